@@ -1,0 +1,23 @@
+"""ngdata: a multi-hand grasp dataset builder (the data half of NeuralGrasps).
+
+The geometry layer lives here:
+
+- :mod:`ngdata.objects` loads YCB objects or user meshes as watertight manifolds in metres.
+- :mod:`ngdata.sdf` answers batched exact signed-distance queries.
+- :mod:`ngdata.hands` builds the five hands as kinematic models that pose by the thousand.
+"""
+
+from ngdata.errors import NgDataError
+from ngdata.objects import ObjectMesh, list_objects, load_object
+
+__all__ = ["NgDataError", "ObjectMesh", "list_objects", "load_object", "load_hand", "list_hands"]
+__version__ = "0.1.0"
+
+
+def __getattr__(name: str):
+    # Hands import heavier modules (PyBullet data, anny); load them on first use only.
+    if name in ("load_hand", "list_hands"):
+        from ngdata import hands
+
+        return getattr(hands, name)
+    raise AttributeError(name)

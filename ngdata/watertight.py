@@ -1,0 +1,155 @@
+"""Watertight manifolds: repair, union, and how far a repair moved a surface.
+
+Every mesh used for signed distances must be a closed, consistently wound 2-manifold. The repair
+ladder is, in order (the first that yields a manifold of positive volume wins):
+
+1. ``as-is``: the mesh already is a manifold;
+2. ``merge``: vertices welded by position and manifold3d's ``merge`` closing near-coincident open
+   edges (removes degenerate slivers, closes cracks);
+3. ``remesh``: a volumetric remesh: distances signed by generalised winding numbers on a grid,
+   marching cubes at the zero level set (closes real holes; moves the surface by about a grid cell);
+4. ``hull``: the convex hull (only where the caller allows it, e.g. for small robot link parts).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import manifold3d as m3d
+import numpy as np
+import trimesh
+
+log = logging.getLogger(__name__)
+
+
+def to_manifold(vertices: np.ndarray, faces: np.ndarray, merge: bool = True) -> m3d.Manifold | None:
+    """A manifold3d solid from a triangle mesh, or None where it is not a valid manifold."""
+    if len(faces) == 0:
+        return None
+    mesh = m3d.Mesh(
+        vert_properties=np.ascontiguousarray(vertices, np.float32),
+        tri_verts=np.ascontiguousarray(faces, np.uint32),
+    )
+    if merge:
+        mesh.merge()
+    solid = m3d.Manifold(mesh)
+    if solid.status() != m3d.Error.NoError or solid.is_empty() or solid.volume() <= 0:
+        return None
+    return solid
+
+
+def from_manifold(solid: m3d.Manifold) -> trimesh.Trimesh:
+    """A trimesh (float64, not re-processed) from a manifold3d solid."""
+    mesh = solid.to_mesh()
+    return trimesh.Trimesh(
+        np.asarray(mesh.vert_properties[:, :3], np.float64), np.asarray(mesh.tri_verts, np.int64), process=False
+    )
+
+
+def weld(mesh: trimesh.Trimesh, digits: int = 7) -> trimesh.Trimesh:
+    """Merge vertices by position only (ignoring UV and normal seams), drop degenerate faces."""
+    out = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    out.merge_vertices(digits_vertex=digits, merge_tex=True, merge_norm=True)
+    out.update_faces(out.nondegenerate_faces())
+    out.update_faces(out.unique_faces())
+    out.remove_unreferenced_vertices()
+    return out
+
+
+def is_watertight_manifold(mesh: trimesh.Trimesh) -> bool:
+    """Closed, consistently wound, and positive volume."""
+    return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
+
+
+def winding_remesh(mesh: trimesh.Trimesh, cells: int = 160) -> trimesh.Trimesh | None:
+    """Volumetric repair: winding-number-signed distance on a grid, surface at its zero level set."""
+    from skimage.measure import marching_cubes
+
+    from ngdata.sdf import winding_signed_distance
+
+    lo, hi = mesh.bounds
+    pitch = float((hi - lo).max()) / cells
+    lo = lo - 3 * pitch
+    shape = np.ceil((hi + 3 * pitch - lo) / pitch).astype(int) + 1
+    axes = [lo[i] + pitch * np.arange(shape[i]) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    d = winding_signed_distance(mesh.vertices, mesh.faces, grid).reshape(shape)
+    if d.min() >= 0:
+        return None
+    verts, faces, _, _ = marching_cubes(d, level=0.0, spacing=(pitch,) * 3)
+    out = trimesh.Trimesh(verts + lo, faces, process=True)
+    if out.volume < 0:
+        out.invert()
+    solid = to_manifold(out.vertices, out.faces)
+    return None if solid is None else from_manifold(solid)
+
+
+@dataclass(frozen=True)
+class Repair:
+    """The outcome of :func:`make_watertight`."""
+
+    mesh: trimesh.Trimesh
+    method: str  # as-is | merge | remesh | hull
+
+    @property
+    def repaired(self) -> bool:
+        return self.method != "as-is"
+
+
+def make_watertight(mesh: trimesh.Trimesh, allow_remesh: bool = True, allow_hull: bool = False) -> Repair:
+    """Return a watertight manifold version of ``mesh`` and the method that produced it.
+
+    Raises ``ValueError`` if no allowed method yields a solid.
+    """
+    if is_watertight_manifold(mesh) and to_manifold(mesh.vertices, mesh.faces, merge=False) is not None:
+        return Repair(trimesh.Trimesh(mesh.vertices, mesh.faces, process=False), "as-is")
+    solid = to_manifold(mesh.vertices, mesh.faces, merge=True)
+    welded = weld(mesh)
+    if solid is None:
+        solid = to_manifold(welded.vertices, welded.faces, merge=True)
+    if solid is not None:
+        return Repair(from_manifold(solid), "merge")
+    if allow_remesh:
+        out = winding_remesh(welded)
+        if out is not None:
+            return Repair(out, "remesh")
+    if allow_hull:
+        hull = welded.convex_hull
+        if hull.volume > 0:
+            return Repair(trimesh.Trimesh(hull.vertices, hull.faces, process=False), "hull")
+    raise ValueError("mesh cannot be made a watertight manifold (no repair method succeeded)")
+
+
+def union(meshes: list[trimesh.Trimesh]) -> trimesh.Trimesh:
+    """Boolean union of watertight meshes (manifold3d), itself watertight."""
+    solids = []
+    for m in meshes:
+        s = to_manifold(m.vertices, m.faces, merge=False)
+        if s is None:
+            s = to_manifold(m.vertices, m.faces, merge=True)
+        if s is None:
+            raise ValueError("union: an input mesh is not a watertight manifold")
+        solids.append(s)
+    if not solids:
+        raise ValueError("union of no meshes")
+    return from_manifold(m3d.Manifold.batch_boolean(solids, m3d.OpType.Add))
+
+
+def surface_deviation(a: trimesh.Trimesh, b: trimesh.Trimesh, n: int = 20000, seed: int = 0) -> dict[str, float]:
+    """Symmetric surface distance between two meshes, metres.
+
+    ``n`` points are sampled on each surface (seeded) and their unsigned distance to the other
+    surface is measured exactly. Returns ``mean_m`` (mean over both directions) and ``max_m``
+    (the larger one-sided maximum, a sampled Hausdorff distance).
+    """
+    from ngdata.sdf import SignedDistance
+
+    pa, _ = trimesh.sample.sample_surface(a, n, seed=seed)
+    pb, _ = trimesh.sample.sample_surface(b, n, seed=seed + 1)
+    dab = np.abs(SignedDistance(b.vertices, b.faces).query(pa)[0])
+    dba = np.abs(SignedDistance(a.vertices, a.faces).query(pb)[0])
+    return {
+        "mean_m": float(0.5 * (dab.mean() + dba.mean())),
+        "max_m": float(max(dab.max(), dba.max())),
+    }
