@@ -1,0 +1,269 @@
+"""One interface for all five hands.
+
+Frames
+------
+- *base frame*: the hand's root link frame (``HandSpec.root``). ``T_base`` arguments give this
+  frame's pose in the object frame (metres).
+- *palm frame*: fixed in the base frame (``Hand.T_base_palm``). Origin on the palm surface where an
+  object would touch it, +z the approach axis (out of the palm, towards the object), +y the
+  closing axis of a parallel gripper (for the multi-fingered hands: across the palm, see
+  ``docs/hands.md``), +x completing a right-handed frame.
+
+Joint vectors ``q`` hold the independent joints (``Hand.joint_names``), in radians or metres.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from ngdata.errors import NgDataError
+from ngdata.hands.kinematics import KinematicTree
+from ngdata.watertight import make_watertight, union
+
+log = logging.getLogger(__name__)
+
+JOINT_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class Finger:
+    """A finger's closing synergy: joint -> rate (signed; q_j += rate * t while closing)."""
+
+    name: str
+    synergy: dict[str, float]
+    links: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class HandSpec:
+    """What makes a kinematic tree a hand: fingers, pre-shape, palm frame, provenance."""
+
+    name: str
+    title: str
+    root: str
+    fingers: tuple[Finger, ...]
+    q_open: dict[str, float]
+    T_base_palm: np.ndarray
+    source: dict[str, str]
+    license: str
+    preshape: dict[str, str] = field(default_factory=dict)  # pre-shape dimension -> joint
+    articulation: str = "rigid links from the robot description"
+    notes: str = ""
+
+
+@dataclass
+class PosedHand:
+    """Surface samples of a batch of posed hands, in the object frame (metres).
+
+    points, normals : (B, N, 3)
+    link_ids : (N,) index into ``link_names`` for each sample
+    """
+
+    points: np.ndarray
+    normals: np.ndarray
+    link_ids: np.ndarray
+    link_names: list[str]
+
+
+class Hand:
+    """A hand: kinematic tree + watertight link meshes + surface samples + synergies.
+
+    Parameters
+    ----------
+    spec : the hand's :class:`HandSpec`
+    tree : its :class:`KinematicTree` (rooted at ``spec.root``)
+    link_meshes : watertight mesh of each link with geometry, in its link frame
+    surface_points : number of surface samples over the whole hand (area-weighted, >= 16 per link)
+    seed : seed of the surface samples
+    """
+
+    def __init__(self, spec: HandSpec, tree: KinematicTree, link_meshes: dict[str, trimesh.Trimesh],
+                 surface_points: int = 2048, seed: int = 0):
+        self.spec = spec
+        self.tree = tree
+        self.name = spec.name
+        self.link_meshes = link_meshes
+        self.mesh_links = [n for n in tree.link_names if n in link_meshes]
+        self.T_base_palm = np.asarray(spec.T_base_palm, float)
+        self.joint_names = list(tree.dof_names)
+        self.lower, self.upper = tree.lower.copy(), tree.upper.copy()
+        index = {n: i for i, n in enumerate(self.joint_names)}
+        for f in spec.fingers:
+            for j in f.synergy:
+                if j not in index:
+                    raise ValueError(f"hand {spec.name}: finger {f.name} uses unknown joint {j!r}")
+        self.q_open = np.clip(np.array([spec.q_open.get(n, 0.0) for n in self.joint_names]), self.lower, self.upper)
+        self._sample_surface(surface_points, seed)
+
+    # -- facts ---------------------------------------------------------------------------------
+    @property
+    def dof(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def approach_axis_base(self) -> np.ndarray:
+        """(3,) approach direction (palm +z) in the base frame."""
+        return self.T_base_palm[:3, 2].copy()
+
+    @property
+    def finger_links(self) -> list[str]:
+        return [n for n in self.mesh_links if any(n in f.links for f in self.spec.fingers)]
+
+    @property
+    def palm_links(self) -> list[str]:
+        """Links with geometry that belong to no finger (palm, base)."""
+        return [n for n in self.mesh_links if n not in self.finger_links]
+
+    @property
+    def contact_links(self) -> list[str]:
+        """Links that may touch the object: every link with geometry (fingers and palm)."""
+        return list(self.mesh_links)
+
+    def synergy_vector(self, finger: str | None = None) -> np.ndarray:
+        """(dof,) closing rates of one finger (or of all fingers together)."""
+        v = np.zeros(self.dof)
+        index = {n: i for i, n in enumerate(self.joint_names)}
+        for f in self.spec.fingers:
+            if finger is None or f.name == finger:
+                for j, r in f.synergy.items():
+                    v[index[j]] = r
+        if finger is not None and not np.any(v):
+            raise NgDataError(f"hand {self.name}: unknown finger {finger!r}; fingers: "
+                              + ", ".join(f.name for f in self.spec.fingers))
+        return v
+
+    def close_along_synergy(self, t: float | np.ndarray, q_start: np.ndarray | None = None) -> np.ndarray:
+        """Joint vectors after closing every finger by synergy parameter ``t`` (B,) from ``q_start``.
+
+        Each joint moves at its synergy rate and stops at its limit (no contacts considered).
+        """
+        q0 = self.q_open if q_start is None else np.asarray(q_start, float)
+        t = np.atleast_1d(np.asarray(t, float))[:, None]
+        return np.clip(q0[None] + t * self.synergy_vector()[None], self.lower, self.upper)
+
+    def preset(self, name: str) -> np.ndarray:
+        """Named joint vectors: ``open`` (pre-shape), ``closed`` (synergy to the limits), ``mid``."""
+        if name == "open":
+            return self.q_open.copy()
+        v = self.synergy_vector()
+        with np.errstate(divide="ignore", invalid="ignore"):
+            span = np.where(v > 0, (self.upper - self.q_open) / v, np.where(v < 0, (self.lower - self.q_open) / v, 0))
+        t_full = float(np.max(span))
+        if name == "closed":
+            return self.close_along_synergy(t_full)[0]
+        if name == "mid":
+            return 0.5 * (self.q_open + self.close_along_synergy(t_full)[0])
+        raise NgDataError(f"joint preset {name!r} is not one of open, mid, closed")
+
+    def facts(self, q: np.ndarray | None = None) -> dict:
+        q = self.q_open if q is None else self.check_q(q)[0]
+        mesh = self.mesh(np.eye(4), q)
+        return {
+            "name": self.name,
+            "title": self.spec.title,
+            "dof": self.dof,
+            "joints": self.joint_names,
+            "limits": {n: [float(lo), float(hi)] for n, lo, hi in zip(self.joint_names, self.lower, self.upper)},
+            "q": {n: float(v) for n, v in zip(self.joint_names, q)},
+            "links": self.mesh_links,
+            "fingers": {f.name: f.synergy for f in self.spec.fingers},
+            "preshape": self.spec.preshape,
+            "approach_axis_base": [float(x) for x in self.approach_axis_base],
+            "extents_m": [round(float(x), 5) for x in mesh.extents],
+            "watertight": bool(mesh.is_watertight),
+            "volume_m3": float(mesh.volume),
+            "source": self.spec.source,
+            "license": self.spec.license,
+            "articulation": self.spec.articulation,
+        }
+
+    # -- validation ----------------------------------------------------------------------------
+    def check_q(self, q) -> np.ndarray:
+        """``q`` as (B, dof); a clear error for a wrong length or a value outside a limit."""
+        arr = np.asarray(q, float)
+        arr2 = np.atleast_2d(arr)
+        if arr.ndim > 2 or arr2.shape[-1] != self.dof:
+            raise NgDataError(
+                f"hand {self.name}: joint vector has {arr2.shape[-1]} values, expected {self.dof} "
+                f"({', '.join(self.joint_names)})"
+            )
+        if not np.isfinite(arr2).all():
+            raise NgDataError(f"hand {self.name}: joint vector has non-finite values")
+        bad = (arr2 < self.lower - JOINT_TOL) | (arr2 > self.upper + JOINT_TOL)
+        if bad.any():
+            b, j = np.argwhere(bad)[0]
+            raise NgDataError(
+                f"hand {self.name}: joint {self.joint_names[j]!r} = {arr2[b, j]:.4g} is outside its "
+                f"limits [{self.lower[j]:.4g}, {self.upper[j]:.4g}]"
+            )
+        return arr2
+
+    # -- posing --------------------------------------------------------------------------------
+    def _sample_surface(self, n: int, seed: int) -> None:
+        areas = np.array([self.link_meshes[n_].area for n_ in self.mesh_links])
+        counts = np.maximum(16, np.round(n * areas / areas.sum()).astype(int))
+        pts, nrm, ids = [], [], []
+        for k, (name, c) in enumerate(zip(self.mesh_links, counts)):
+            mesh = self.link_meshes[name]
+            p, f = trimesh.sample.sample_surface(mesh, int(c), seed=seed + k)
+            pts.append(p)
+            nrm.append(mesh.face_normals[f])
+            ids.append(np.full(len(p), self.tree.link_index[name]))
+        self.surface_points_link = np.concatenate(pts)  # (N, 3) in each sample's link frame
+        self.surface_normals_link = np.concatenate(nrm)
+        self.surface_link_ids = np.concatenate(ids)  # (N,) tree link index
+
+    def link_poses(self, T_base: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """(B, L, 4, 4) link frames in the object frame for base poses (B, 4, 4) and q (B, dof)."""
+        q = self.check_q(q)
+        T_base = np.asarray(T_base, float)
+        T_base = np.broadcast_to(T_base, (max(len(q), 1 if T_base.ndim == 2 else len(T_base)), 4, 4))
+        if len(q) == 1 and len(T_base) > 1:
+            q = np.broadcast_to(q, (len(T_base), self.dof))
+        if len(q) != len(T_base):
+            raise NgDataError(f"hand {self.name}: {len(T_base)} base poses but {len(q)} joint vectors")
+        return T_base[:, None] @ self.tree.link_transforms(q)
+
+    def pose(self, T_base: np.ndarray, q: np.ndarray) -> PosedHand:
+        """Surface points and normals of B posed hands in the object frame (vectorised).
+
+        Parameters
+        ----------
+        T_base : (B, 4, 4) or (4, 4) base-frame poses in the object frame, metres
+        q : (B, dof) or (dof,) joint vectors
+        """
+        T = self.link_poses(T_base, q)[:, self.surface_link_ids]  # (B, N, 4, 4)
+        R, t = T[..., :3, :3], T[..., :3, 3]
+        points = np.einsum("bnij,nj->bni", R, self.surface_points_link) + t
+        normals = np.einsum("bnij,nj->bni", R, self.surface_normals_link)
+        return PosedHand(points, normals, self.surface_link_ids, self.tree.link_names)
+
+    def link_meshes_posed(self, T_base: np.ndarray, q: np.ndarray) -> dict[str, trimesh.Trimesh]:
+        """Each link's watertight mesh posed in the object frame, for one pose."""
+        T = self.link_poses(np.asarray(T_base, float).reshape(4, 4), np.asarray(q, float).reshape(1, -1))[0]
+        out = {}
+        for name in self.mesh_links:
+            m = self.link_meshes[name].copy()
+            m.apply_transform(T[self.tree.link_index[name]])
+            out[name] = m
+        return out
+
+    def mesh(self, T_base: np.ndarray, q: np.ndarray) -> trimesh.Trimesh:
+        """The posed hand as one watertight mesh (boolean union of its links), object frame."""
+        return union(list(self.link_meshes_posed(T_base, q).values()))
+
+
+def link_solid(geoms: list[trimesh.Trimesh], label: str) -> tuple[trimesh.Trimesh, list[str]]:
+    """One watertight solid for a link from its geometry pieces (each repaired or hulled)."""
+    solids, methods = [], []
+    for g in geoms:
+        rep = make_watertight(g, allow_remesh=False, allow_hull=True)
+        solids.append(rep.mesh)
+        methods.append(rep.method)
+    if not solids:
+        raise ValueError(f"link {label} has no geometry")
+    return (solids[0] if len(solids) == 1 else union(solids)), methods
