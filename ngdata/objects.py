@@ -181,7 +181,9 @@ def check_unit(extent_m: float, unit: str, label: str) -> None:
     if MIN_EXTENT_M <= extent_m <= MAX_EXTENT_M:
         return
     raw = extent_m / UNITS[unit]
-    fits = [u for u, s in UNITS.items() if MIN_EXTENT_M <= raw * s <= MAX_EXTENT_M]
+    # of the units that give a plausible size, suggest the one nearest a typical 10 cm object
+    fits = sorted((u for u, s in UNITS.items() if MIN_EXTENT_M <= raw * s <= MAX_EXTENT_M),
+                  key=lambda u: abs(np.log(raw * UNITS[u] / 0.1)))
     hint = f"; did you mean unit={fits[0]!r}?" if fits and fits[0] != unit else ""
     raise NgDataError(
         f"object {label!r}: largest extent is {extent_m:.4g} m with unit={unit!r}, outside the "

@@ -167,8 +167,8 @@ class Hand:
             "title": self.spec.title,
             "dof": self.dof,
             "joints": self.joint_names,
-            "limits": {n: [float(lo), float(hi)] for n, lo, hi in zip(self.joint_names, self.lower, self.upper)},
-            "q": {n: float(v) for n, v in zip(self.joint_names, q)},
+            "limits": {n: [float(lo), float(hi)] for n, lo, hi in zip(self.joint_names, self.lower, self.upper, strict=False)},
+            "q": {n: float(v) for n, v in zip(self.joint_names, q, strict=False)},
             "links": self.mesh_links,
             "fingers": {f.name: f.synergy for f in self.spec.fingers},
             "preshape": self.spec.preshape,
@@ -207,7 +207,7 @@ class Hand:
         areas = np.array([self.link_meshes[n_].area for n_ in self.mesh_links])
         counts = np.maximum(16, np.round(n * areas / areas.sum()).astype(int))
         pts, nrm, ids = [], [], []
-        for k, (name, c) in enumerate(zip(self.mesh_links, counts)):
+        for k, (name, c) in enumerate(zip(self.mesh_links, counts, strict=False)):
             mesh = self.link_meshes[name]
             p, f = trimesh.sample.sample_surface(mesh, int(c), seed=seed + k)
             pts.append(p)

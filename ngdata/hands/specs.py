@@ -11,9 +11,9 @@ import json
 import logging
 import os
 import tempfile
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import trimesh
@@ -243,7 +243,7 @@ def _cache_file(name: str, key: str) -> Path:
 def _save_meshes(path: Path, meshes: dict[str, trimesh.Trimesh], methods: dict[str, list[str]]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {}
-    for i, (name, m) in enumerate(meshes.items()):
+    for i, (_name, m) in enumerate(meshes.items()):
         arrays[f"v{i}"] = np.asarray(m.vertices, np.float64)
         arrays[f"f{i}"] = np.asarray(m.faces, np.int64)
     arrays["meta"] = np.array(json.dumps({"links": list(meshes), "methods": methods}))

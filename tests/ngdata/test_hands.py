@@ -1,0 +1,140 @@
+import numpy as np
+import pytest
+
+from ngdata.errors import NgDataError, UnknownNameError
+from ngdata.hands import HAND_NAMES, load_hand
+from ngdata.hands.specs import BARRETT_DISTAL_RATIO
+
+
+def _gap(hand, q, first: str, second: str) -> float:
+    """Distance between two finger links' facing surfaces along the palm's closing axis (+y)."""
+    posed = hand.pose(np.linalg.inv(hand.T_base_palm), q)  # palm frame = object frame
+    y = posed.points[0, :, 1]
+    a = y[posed.link_ids == hand.tree.link_index[first]]
+    b = y[posed.link_ids == hand.tree.link_index[second]]
+    return float(a.min() - b.max())
+
+
+def test_panda_finger_gap_spans_0_to_8_cm():
+    h = load_hand("panda", surface_points=8000)
+    closed = _gap(h, [h.lower[0]], "panda_leftfinger", "panda_rightfinger")
+    opened = _gap(h, [h.upper[0]], "panda_leftfinger", "panda_rightfinger")
+    assert abs(closed) < 1.5e-3
+    assert abs(opened - 0.08) < 1.5e-3
+
+
+def test_fetch_finger_gap_spans_0_to_10_cm():
+    h = load_hand("fetch", surface_points=8000)
+    closed = _gap(h, [h.lower[0]], "robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")
+    opened = _gap(h, [h.upper[0]], "robot0:r_gripper_finger_link", "robot0:l_gripper_finger_link")
+    assert abs(closed) < 2.5e-3
+    assert abs(opened - 0.10) < 2.5e-3
+
+
+def test_barrett_distal_follows_proximal_at_0344():
+    h = load_hand("barrett")
+    q = h.close_along_synergy(0.5)[0]
+    for k in (1, 2, 3):
+        med = q[h.joint_names.index(f"finger_{k}_med_joint")]
+        dist = q[h.joint_names.index(f"finger_{k}_dist_joint")]
+        assert med == pytest.approx(-0.5) and dist == pytest.approx(-0.5 * BARRETT_DISTAL_RATIO)
+    # the spread turns fingers 1 and 2 in opposite directions (one motor)
+    T = h.tree.link_transforms(np.array([[-1.0] + [0] * 6]))[0]
+    T0 = h.tree.link_transforms(np.zeros((1, 7)))[0]
+    r1 = T[h.tree.link_index["finger_1_prox_link"], :3, :3] @ T0[h.tree.link_index["finger_1_prox_link"], :3, :3].T
+    r2 = T[h.tree.link_index["finger_2_prox_link"], :3, :3] @ T0[h.tree.link_index["finger_2_prox_link"], :3, :3].T
+    a1 = np.arctan2(r1[1, 0], r1[0, 0])
+    a2 = np.arctan2(r2[1, 0], r2[0, 0])
+    assert a1 == pytest.approx(-a2, abs=1e-9) and abs(a1) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_allegro_finger_lengths_from_forward_kinematics():
+    h = load_hand("allegro")
+    assert h.dof == 16
+    link = h.tree.link_index
+
+    def tip_from_joint1(q):
+        T = h.tree.link_transforms(q[None])[0]
+        return np.linalg.norm(T[link["link_3.0_tip"], :3, 3] - T[link["link_1.0"], :3, 3])
+
+    q = np.zeros(16)
+    assert tip_from_joint1(q) == pytest.approx(0.054 + 0.0384 + 0.0267, abs=1e-9)
+    q[h.joint_names.index("joint_2.0")] = np.pi / 2  # a right angle at the middle joint
+    assert tip_from_joint1(q) == pytest.approx(np.hypot(0.054, 0.0384 + 0.0267), abs=1e-9)
+
+
+def test_human_hand_is_anthropomorphic():
+    h = load_hand("human")
+    assert h.dof >= 15
+    posed = h.pose(np.eye(4), np.zeros(h.dof))
+    along = posed.points[0] @ np.array([1.0, 0, 0])  # base x: wrist -> fingers
+    length = along.max() - 0.0  # from the wrist joint to the middle fingertip
+    assert 0.17 <= length <= 0.21
+    palm = posed.points[0, posed.link_ids == h.tree.link_index["palm"]]
+    assert 0.07 <= np.ptp(palm[:, 1]) <= 0.10  # palm breadth across the knuckles
+    assert 0.03 <= np.ptp(palm[:, 2]) <= 0.06  # palm thickness
+    # flexion curls the fingers towards the palm (+z of the base frame)
+    q = np.zeros(h.dof)
+    q[h.joint_names.index("index_mcp_flex")] = 1.2
+    tip = posed.link_ids == h.tree.link_index["index_distal"]
+    z0 = posed.points[0, tip, 2].mean()
+    z1 = h.pose(np.eye(4), q).points[0, tip, 2].mean()
+    assert z1 > z0 + 0.03
+    lo, hi = h.lower[h.joint_names.index("index_pip")], h.upper[h.joint_names.index("index_pip")]
+    assert lo == 0.0 and 1.7 < hi < 2.0  # a human PIP range, radians
+
+
+@pytest.mark.parametrize("name", HAND_NAMES)
+@pytest.mark.parametrize("preset", ["open", "mid", "closed"])
+def test_posed_meshes_are_watertight(name, preset):
+    h = load_hand(name)
+    m = h.mesh(np.eye(4), h.preset(preset))
+    assert m.is_watertight and m.volume > 0
+
+
+@pytest.mark.parametrize("name", HAND_NAMES)
+def test_batched_pose_matches_single_poses_and_moves_rigidly(name):
+    h = load_hand(name)
+    rng = np.random.default_rng(0)
+    B = 5
+    q = rng.uniform(h.lower, h.upper, (B, h.dof))
+    angles = rng.uniform(-np.pi, np.pi, B)
+    T = np.tile(np.eye(4), (B, 1, 1))
+    T[:, 0, 0], T[:, 0, 1], T[:, 1, 0], T[:, 1, 1] = np.cos(angles), -np.sin(angles), np.sin(angles), np.cos(angles)
+    T[:, :3, 3] = rng.normal(0, 0.1, (B, 3))
+    batch = h.pose(T, q)
+    assert batch.points.shape == (B, len(h.surface_link_ids), 3)
+    for b in range(B):
+        one = h.pose(T[b], q[b])
+        np.testing.assert_allclose(one.points[0], batch.points[b], atol=1e-12)
+        local = h.pose(np.eye(4), q[b]).points[0]
+        np.testing.assert_allclose(local @ T[b, :3, :3].T + T[b, :3, 3], batch.points[b], atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(batch.normals, axis=-1), 1.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", HAND_NAMES)
+def test_interface_is_uniform(name):
+    h = load_hand(name)
+    assert len(h.joint_names) == h.dof == len(h.lower) == len(h.upper) == len(h.q_open)
+    assert (h.lower <= h.q_open).all() and (h.q_open <= h.upper).all()
+    assert np.allclose(np.linalg.det(h.T_base_palm[:3, :3]), 1.0)
+    assert any(np.any(h.synergy_vector(f.name)) for f in h.spec.fingers)
+    assert set(h.contact_links) == set(h.mesh_links) and h.palm_links
+    closed = h.preset("closed")
+    assert not np.allclose(closed, h.q_open)
+    assert h.spec.license and h.spec.source["version"]
+
+
+def test_bad_joint_vectors_name_the_joint():
+    h = load_hand("allegro")
+    with pytest.raises(NgDataError, match="16"):
+        h.pose(np.eye(4), np.zeros(5))
+    q = h.q_open.copy()
+    q[h.joint_names.index("joint_2.0")] = 3.0
+    with pytest.raises(NgDataError, match="joint_2.0"):
+        h.pose(np.eye(4), q)
+
+
+def test_unknown_hand_lists_the_valid_names():
+    with pytest.raises(UnknownNameError, match="fetch, panda, barrett, allegro, human"):
+        load_hand("shadow")

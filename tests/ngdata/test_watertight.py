@@ -1,0 +1,52 @@
+import numpy as np
+import pytest
+import trimesh
+
+from ngdata.watertight import make_watertight, surface_deviation, union
+
+
+def test_watertight_input_is_kept():
+    box = trimesh.creation.box(extents=[0.1, 0.1, 0.1])
+    rep = make_watertight(box)
+    assert rep.method == "as-is" and not rep.repaired
+
+
+def test_triangle_soup_is_welded():
+    box = trimesh.creation.box(extents=[0.1, 0.2, 0.3])
+    soup = trimesh.Trimesh(box.vertices[box.faces].reshape(-1, 3), np.arange(36).reshape(-1, 3), process=False)
+    assert not soup.is_watertight
+    rep = make_watertight(soup)
+    assert rep.method == "merge" and rep.mesh.is_watertight
+    assert abs(rep.mesh.volume - 0.006) < 1e-9
+
+
+def test_hole_is_closed_by_remesh_with_small_deviation():
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
+    holed = trimesh.Trimesh(sphere.vertices, sphere.faces[5:], process=False)
+    rep = make_watertight(holed)
+    assert rep.method == "remesh" and rep.mesh.is_watertight and rep.mesh.volume > 0
+    dev = surface_deviation(holed, rep.mesh, n=5000)
+    assert dev["mean_m"] < 1e-3 and dev["max_m"] < 5e-3
+
+
+def test_unrepairable_without_hull_raises():
+    flat = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [0, 1, 0]], [[0, 1, 2]], process=False)
+    with pytest.raises(ValueError):
+        make_watertight(flat, allow_remesh=False, allow_hull=False)
+
+
+def test_union_of_overlapping_boxes():
+    a = trimesh.creation.box(extents=[0.2, 0.1, 0.1])
+    b = trimesh.creation.box(extents=[0.1, 0.2, 0.1])
+    u = union([a, b])
+    assert u.is_watertight
+    assert abs(u.volume - (0.002 + 0.002 - 0.001)) < 1e-9
+
+
+def test_deviation_of_a_known_offset():
+    a = trimesh.creation.box(extents=[0.1, 0.1, 0.1])
+    b = trimesh.creation.box(extents=[0.12, 0.12, 0.12])
+    dev = surface_deviation(a, b, n=4000)
+    # inner-box points are all exactly 1 cm from the outer box; outer-box points 1 cm to sqrt(3) cm
+    assert 0.01 - 1e-6 <= dev["max_m"] <= np.sqrt(3) * 0.01 + 1e-6
+    assert 0.01 - 1e-6 <= dev["mean_m"] < 0.012
