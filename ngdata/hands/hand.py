@@ -179,6 +179,7 @@ class Hand:
             "source": self.spec.source,
             "license": self.spec.license,
             "articulation": self.spec.articulation,
+            "provenance": getattr(self, "provenance", None),
         }
 
     # -- validation ----------------------------------------------------------------------------
@@ -216,6 +217,8 @@ class Hand:
         self.surface_points_link = np.concatenate(pts)  # (N, 3) in each sample's link frame
         self.surface_normals_link = np.concatenate(nrm)
         self.surface_link_ids = np.concatenate(ids)  # (N,) tree link index
+        bounds = np.cumsum([0] + [len(i) for i in ids])
+        self._link_slices = [(int(i[0]), slice(int(a), int(b))) for i, a, b in zip(ids, bounds[:-1], bounds[1:])]
 
     def link_poses(self, T_base: np.ndarray, q: np.ndarray) -> np.ndarray:
         """(B, L, 4, 4) link frames in the object frame for base poses (B, 4, 4) and q (B, dof)."""
@@ -236,10 +239,13 @@ class Hand:
         T_base : (B, 4, 4) or (4, 4) base-frame poses in the object frame, metres
         q : (B, dof) or (dof,) joint vectors
         """
-        T = self.link_poses(T_base, q)[:, self.surface_link_ids]  # (B, N, 4, 4)
-        R, t = T[..., :3, :3], T[..., :3, 3]
-        points = np.einsum("bnij,nj->bni", R, self.surface_points_link) + t
-        normals = np.einsum("bnij,nj->bni", R, self.surface_normals_link)
+        T = self.link_poses(T_base, q)  # (B, L, 4, 4)
+        B, N = len(T), len(self.surface_link_ids)
+        points, normals = np.empty((B, N, 3)), np.empty((B, N, 3))
+        for link, sl in self._link_slices:  # samples are stored contiguously per link
+            Rt = T[:, link, :3, :3].transpose(0, 2, 1)  # (B, 3, 3)
+            points[:, sl] = self.surface_points_link[sl] @ Rt + T[:, link, None, :3, 3]
+            normals[:, sl] = self.surface_normals_link[sl] @ Rt
         return PosedHand(points, normals, self.surface_link_ids, self.tree.link_names)
 
     def link_meshes_posed(self, T_base: np.ndarray, q: np.ndarray) -> dict[str, trimesh.Trimesh]:

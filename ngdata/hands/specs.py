@@ -288,8 +288,25 @@ def _build(name: str, surface_points: int, seed: int) -> Hand:
         log.info("hand %s: link meshes processed and cached in %s", name, cache)
     spec = src.make_spec(tree, meshes)
     hand = Hand(spec, tree, meshes, surface_points=surface_points, seed=seed)
-    hand.link_repair = methods
+    hand.provenance = _provenance(spec, key, methods)
     return hand
+
+
+def _provenance(spec: HandSpec, key: str, methods: dict[str, list[str]]) -> dict:
+    """Where a hand's files came from, under which licence, and how each link was made watertight."""
+    from ngdata.assets import WHEELS
+
+    wheel = WHEELS.get(spec.source["package"])
+    return {
+        "hand": spec.name,
+        "source": spec.source,
+        "license": spec.license,
+        "asset": key,
+        "delivery": "wheel files only (pip download --no-deps), checksummed" if wheel else "installed dependency",
+        "wheel_sha256": wheel.sha256 if wheel else None,
+        "link_geometry": methods,
+        "processing_version": PROCESSING_VERSION,
+    }
 
 
 def load_hand(name: str, surface_points: int = 2048, seed: int = 0) -> Hand:
