@@ -51,6 +51,11 @@ class HandSpec:
     source: dict[str, str]
     license: str
     preshape: dict[str, str] = field(default_factory=dict)  # pre-shape dimension -> joint
+    #: joint -> (low, high) range the grasp sampler draws that pre-shape joint from
+    preshape_range: dict[str, tuple[float, float]] = field(default_factory=dict)
+    #: two fingers driven by one joint (mimic): the sampler closes them independently, then
+    #: re-centres the hand between the contacts, as a symmetric gripper does on a real object
+    parallel_jaw: bool = False
     articulation: str = "rigid links from the robot description"
     notes: str = ""
 

@@ -183,12 +183,16 @@ def make_spec(tree: KinematicTree, meshes: dict[str, trimesh.Trimesh]) -> HandSp
         title="Human right hand (anny, 20 DoF)",
         root="palm",
         fingers=tuple(fingers),
-        q_open={"thumb_cmc_opp": 0.6},
+        # open pre-shape: a flat hand (fingers slightly hyper-extended, thumb abducted), so the palm
+        # meets the object first and the fingers wrap it, as GraspIt's HumanHand pre-shape does
+        q_open={"thumb_cmc_opp": 0.3, "thumb_cmc_flex": -0.3,
+                **{f"{n}_mcp_flex": -0.25 for n in FINGERS.values()}},
         T_base_palm=palm_frame([0, 0, 1], [0, 1, 0], origin),
         source={"package": "anny", "version": package_version("anny"),
                 "file": "Anny(rig='anny-hand.R', topology='hand.R'), default phenotype, rest pose"},
         license="CC0-1.0 (anny mesh data; anny code Apache-2.0)",
         preshape={"thumb_opposition": "thumb_cmc_opp", **{f"{n}_spread": f"{n}_mcp_abd" for n in FINGERS.values()}},
+        preshape_range={"thumb_cmc_opp": (0.0, 0.8), **{f"{n}_mcp_abd": (-0.15, 0.15) for n in FINGERS.values()}},
         articulation=("rigid per-bone segments: convex hulls of the skin vertices each bone dominates "
                       f"(skinning weight >= {SEGMENT_WEIGHT}), posed by forward kinematics; no skinning"),
         notes="Synergy after human coupling: DIP = 0.7 x PIP; thumb CMC, MCP and IP close together.",

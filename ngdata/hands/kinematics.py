@@ -174,3 +174,22 @@ class KinematicTree:
                 local[:, :3, 3] += (j.origin[:3, :3] @ j.axis)[None, :] * values[j.name][:, None]
             T[:, self.link_index[j.child]] = T[:, self.link_index[j.parent]] @ local
         return T
+
+    def link_dofs(self, link: str) -> list[tuple[int, float, str, str]]:
+        """The degrees of freedom that move ``link``, root-most first.
+
+        Each entry is (dof index, multiplier, joint name, kind): ``multiplier`` is 1 for a free
+        joint and the mimic multiplier for a mimic joint (which moves with its master's dof).
+        """
+        by_child = {j.child: j for j in self.joints}
+        chain = []
+        name = link
+        while name in by_child:
+            j = by_child[name]
+            if j.kind != "fixed":
+                if j.mimic is None:
+                    chain.append((self._dof_index[j.name], 1.0, j.name, j.kind))
+                else:
+                    chain.append((self._dof_index[j.mimic[0]], float(j.mimic[1]), j.name, j.kind))
+            name = j.parent
+        return chain[::-1]

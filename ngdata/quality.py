@@ -1,0 +1,129 @@
+"""Grasp quality: the grasp wrench space (GWS), Ferrari-Canny epsilon and GWS volume.
+
+Each contact ``i`` (point ``p_i`` on the object, unit normal ``n_i`` pointing *into* the object, the
+direction the finger pushes) contributes the edges of its linearised Coulomb friction cone,
+``f_ik = n_i + mu (cos a_k t1 + sin a_k t2)`` for ``k = 1..m``, each with unit normal component.
+Its wrenches are ``w = (f, (p - c) x f / rho)`` with ``c`` the object's centre (the canonical
+origin) and ``rho`` the object's maximum radius, so forces and torques are commensurate. A *soft*
+contact (the default, GraspIt's soft-finger model) also resists torsion about its normal up to
+``torsion_m`` x the normal force: each edge appears twice with ``+- torsion_m n / rho`` added to
+the torque.
+
+- L1 GWS: convex hull of every contact's wrenches (sum of normal forces <= 1).
+- L-infinity GWS: Minkowski sum of the contacts' wrench sets, each with the zero wrench included
+  (every contact's normal force in [0, 1]).
+- epsilon: radius of the largest origin-centred ball inside the GWS (0 if the origin is not
+  strictly inside, including degenerate, lower-dimensional hulls); force closure = epsilon > 0.
+- volume: the 6-D volume of the hull.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+log = logging.getLogger(__name__)
+
+DEFAULT_FRICTION = 0.5  # rubber-ish finger on cardboard/plastic; GraspIt's tables range 0.3-1.0
+DEFAULT_CONE_EDGES = 8
+DEFAULT_TORSION_M = 0.005  # soft-contact patch radius, metres
+
+
+@dataclass(frozen=True)
+class Quality:
+    epsilon_l1: float
+    volume_l1: float
+    epsilon_linf: float | None = None
+    volume_linf: float | None = None
+
+    @property
+    def force_closure(self) -> bool:
+        return self.epsilon_l1 > 0.0
+
+
+def tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit tangents (C, 3) orthogonal to unit normals ``n`` (C, 3)."""
+    helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    t1 = np.cross(n, helper)
+    t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
+    return t1, np.cross(n, t1)
+
+
+def contact_wrenches(points: np.ndarray, normals_in: np.ndarray, centre: np.ndarray, rho: float,
+                     mu: float = DEFAULT_FRICTION, edges: int = DEFAULT_CONE_EDGES,
+                     soft: bool = True, torsion_m: float = DEFAULT_TORSION_M) -> np.ndarray:
+    """Primitive wrenches (C, E, 6) of C contacts; E = edges (point) or 2 x edges (soft)."""
+    p = np.asarray(points, float).reshape(-1, 3)
+    n = np.asarray(normals_in, float).reshape(-1, 3)
+    n = n / np.linalg.norm(n, axis=1, keepdims=True)
+    t1, t2 = tangent_basis(n)
+    a = 2 * np.pi * np.arange(edges) / edges
+    f = n[:, None] + mu * (np.cos(a)[None, :, None] * t1[:, None] + np.sin(a)[None, :, None] * t2[:, None])
+    tau = np.cross((p - centre)[:, None], f) / rho
+    w = np.concatenate([f, tau], axis=-1)  # (C, edges, 6)
+    if soft:
+        twist = np.concatenate([np.zeros_like(n), torsion_m * n / rho], axis=-1)[:, None]
+        w = np.concatenate([w + twist, w - twist], axis=1)
+    return w
+
+
+def _hull_epsilon_volume(points: np.ndarray) -> tuple[float, float, ConvexHull | None]:
+    """Epsilon and volume of the hull of (K, 6) points; (0, 0) if degenerate."""
+    if len(points) < 7:
+        return 0.0, 0.0, None
+    try:
+        hull = ConvexHull(points)
+    except QhullError:  # lower-dimensional (e.g. coplanar wrenches): no 6-D interior
+        return 0.0, 0.0, None
+    offsets = hull.equations[:, -1]  # normal . x + offset <= 0 inside, normals unit length
+    eps = float(max(0.0, -offsets.max()))
+    return eps, float(hull.volume), hull
+
+
+def minkowski_vertices(sets: list[np.ndarray], max_points: int = 20000) -> np.ndarray:
+    """Hull vertices of the Minkowski sum of point sets (each (K_i, 6)), reduced after each sum."""
+    acc = np.zeros((1, sets[0].shape[1]))
+    for s in sets:
+        acc = (acc[:, None, :] + s[None, :, :]).reshape(-1, acc.shape[1])
+        if len(acc) > 64:
+            try:
+                acc = acc[ConvexHull(acc).vertices]
+            except QhullError:
+                pass
+        if len(acc) > max_points:
+            raise ValueError(f"Minkowski sum grew past {max_points} hull vertices")
+    return acc
+
+
+def grasp_quality(points: np.ndarray, normals_in: np.ndarray, centre=(0.0, 0.0, 0.0), rho: float = 0.1,
+                  mu: float = DEFAULT_FRICTION, edges: int = DEFAULT_CONE_EDGES, soft: bool = True,
+                  torsion_m: float = DEFAULT_TORSION_M, linf: bool = False) -> Quality:
+    """Ferrari-Canny epsilon and GWS volume of a grasp's contacts (object frame, metres).
+
+    Parameters
+    ----------
+    points : (C, 3) contact points on the object
+    normals_in : (C, 3) contact normals pointing into the object
+    centre : torque origin (the object's centre of mass)
+    rho : torque scale, the object's maximum radius (metres)
+    linf : also compute the L-infinity epsilon and volume (slower for many contacts)
+    """
+    points = np.asarray(points, float).reshape(-1, 3)
+    if len(points) == 0:
+        return Quality(0.0, 0.0, 0.0 if linf else None, 0.0 if linf else None)
+    w = contact_wrenches(points, normals_in, np.asarray(centre, float), rho, mu, edges, soft, torsion_m)
+    eps1, vol1, _ = _hull_epsilon_volume(w.reshape(-1, 6))
+    eps_inf = vol_inf = None
+    if linf:
+        if eps1 == 0.0:
+            eps_inf, vol_inf = 0.0, 0.0
+        else:
+            sets = [np.concatenate([np.zeros((1, 6)), wc], axis=0) for wc in w]
+            try:
+                eps_inf, vol_inf, _ = _hull_epsilon_volume(minkowski_vertices(sets))
+            except ValueError as exc:
+                log.warning("L-infinity quality skipped: %s", exc)
+    return Quality(eps1, vol1, eps_inf, vol_inf)

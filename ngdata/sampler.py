@@ -1,0 +1,382 @@
+"""A GraspIt-like grasp sampler: candidate palm poses, approach, auto-grasp, contacts, quality.
+
+Everything here is pure NumPy over batches of candidates and an explicit ``rng``:
+
+1. :func:`candidate_poses` draws palm poses around the object: approach directions along the inward
+   normal of surface points (with a small tilt) plus a share from a sphere aimed at the centre,
+   a roll about the approach axis, and the hand's pre-shape joints.
+2. :func:`approach` moves each hand along its approach axis until first contact (sphere tracing on
+   the object's signed-distance grid: a step never exceeds the smallest clearance), then backs
+   off by a random standoff.
+3. :func:`auto_grasp` closes every finger along its synergy, GraspIt's autoGrasp: a link that
+   touches stops the joints that move it, distal joints keep closing until they touch or reach
+   a limit. Steps are conservative (clearance / fastest point speed), so links stop at contact.
+4. :func:`evaluate` checks the closed grasps exactly (the mesh's exact signed distance on the
+   full hand samples): penetration, contacts (one per touching link), palm-only grasps, and the
+   Ferrari-Canny epsilon (force closure = epsilon > 0).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ngdata.quality import grasp_quality
+
+log = logging.getLogger(__name__)
+
+REJECT_REASONS = (
+    "collision_at_start",  # the hand intersects the object before approaching
+    "no_contact_on_approach",  # the approach passed the object without touching it
+    "penetration",  # the closed hand penetrates the object more than the tolerance
+    "too_few_contacts",  # fewer than min_contacts touching links
+    "palm_only",  # only palm links touch
+    "not_force_closure",  # epsilon = 0
+)
+
+
+@dataclass
+class SamplerSettings:
+    """Settings of the sampler (``sampler.*`` in the Hydra config)."""
+
+    batch: int = 256  # candidates evaluated together
+    max_candidates: int = 20000  # give up after this many candidates
+    accept_factor: float = 4.0  # stop once accepted >= accept_factor x requested grasps
+    surface_share: float = 0.8  # share of approaches along surface normals (rest: from a sphere)
+    tilt_deg: float = 20.0  # random tilt of surface approaches away from the normal
+    standoff_max_m: float = 0.005  # back-off after first contact, uniform in [0, this]
+    antipodal_share: float = 0.7  # parallel jaws: share of surface approaches set up antipodally
+    approach_points: int = 2048  # hand samples used while approaching and closing
+    eval_points: int = 2048  # hand samples for the exact final check
+    grid_spacing_m: float = 0.002  # object SDF grid spacing (fast path)
+    contact_tol_m: float = 0.001  # a link touches when its clearance is below this
+    contact_dist_m: float = 0.003  # final contacts: hand samples within this of the object
+    penetration_tol_m: float = 0.002  # reject grasps penetrating deeper than this
+    close_iters: int = 120  # auto-grasp iterations
+    close_min_step: float = 0.004  # smallest synergy step (rad or m per unit rate)
+    close_max_step: float = 0.2  # largest synergy step
+    min_contacts: int = 2  # touching links needed
+    contact_spacing_m: float = 0.01  # contacts of one link are at least this far apart (patches)
+    max_contacts_per_link: int = 4
+    friction: float = 0.5  # Coulomb friction coefficient
+    cone_edges: int = 8
+    soft_contacts: bool = True  # soft-finger contacts (torsional friction)
+    torsion_m: float = 0.005  # soft-contact torsion radius, metres
+
+
+@dataclass
+class Grasp:
+    """One accepted grasp, in the object frame (metres)."""
+
+    T_base: np.ndarray  # (4, 4) hand base frame in the object frame
+    T_palm: np.ndarray  # (4, 4) palm frame in the object frame
+    q: np.ndarray  # (dof,)
+    contact_points: np.ndarray  # (C, 3) on the object surface
+    contact_normals: np.ndarray  # (C, 3) unit, pointing into the object
+    contact_links: np.ndarray  # (C,) hand tree link index
+    epsilon_l1: float
+    volume_l1: float
+    candidate: int  # index of the candidate it came from
+    epsilon_linf: float | None = None
+    volume_linf: float | None = None
+    min_sdf_m: float = 0.0  # deepest penetration (negative) or smallest clearance
+
+
+@dataclass
+class SampleResult:
+    grasps: list[Grasp]
+    candidates: int
+    rejected: Counter = field(default_factory=Counter)
+
+    @property
+    def accepted(self) -> int:
+        return len(self.grasps)
+
+
+def _frames_from_axes(z: np.ndarray, roll: np.ndarray) -> np.ndarray:
+    """(B, 3, 3) rotations with third column z (B, 3) and a roll (B,) about it."""
+    helper = np.where(np.abs(z[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    x0 = np.cross(helper, z)
+    x0 /= np.linalg.norm(x0, axis=1, keepdims=True)
+    y0 = np.cross(z, x0)
+    c, s = np.cos(roll)[:, None], np.sin(roll)[:, None]
+    x = c * x0 + s * y0
+    y = np.cross(z, x)
+    return np.stack([x, y, z], axis=-1)
+
+
+def candidate_poses(obj, hand, n: int, rng: np.random.Generator, settings: SamplerSettings):
+    """Palm rotations (n, 3, 3), aim points (n, 3) and pre-shape joint vectors (n, dof).
+
+    Surface approaches come along a (tilted) inward normal with a random roll; the rest from a
+    random direction on a sphere aimed at the object's centre. For parallel jaws a share of the
+    surface approaches is antipodal: the closing axis joins a surface point to where the inward
+    normal leaves the object again (if the jaws can span it), the approach is perpendicular to it.
+    """
+    n_surf = int(round(n * settings.surface_share))
+    pts, nrm = obj.sample_surface(n_surf, seed=int(rng.integers(2**31)))
+    z_surf = -nrm
+    if settings.tilt_deg > 0 and n_surf:
+        tilt = np.radians(settings.tilt_deg) * np.sqrt(rng.uniform(0, 1, n_surf))
+        R = _frames_from_axes(z_surf, rng.uniform(0, 2 * np.pi, n_surf))
+        local = np.stack([np.sin(tilt), np.zeros(n_surf), np.cos(tilt)], axis=1)
+        z_surf = np.einsum("bij,bj->bi", R, local)
+    d = rng.normal(size=(n - n_surf, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    z = np.concatenate([z_surf, -d])
+    aim = np.concatenate([pts, np.zeros((n - n_surf, 3))])
+    R = _frames_from_axes(z, rng.uniform(0, 2 * np.pi, n))
+    if hand.spec.parallel_jaw and n_surf:
+        k = int(round(n_surf * settings.antipodal_share))
+        R_a, aim_a, ok = _antipodal_frames(obj, pts[:k], nrm[:k], _max_aperture(hand), rng)
+        R[:k][ok], aim[:k][ok] = R_a[ok], aim_a[ok]
+    q = np.tile(hand.q_open, (n, 1))
+    for joint, (lo, hi) in hand.spec.preshape_range.items():
+        j = hand.joint_names.index(joint)
+        q[:, j] = rng.uniform(max(lo, hand.lower[j]), min(hi, hand.upper[j]), n)
+    return R, aim, q
+
+
+def _max_aperture(hand) -> float:
+    """Widest gap between a parallel jaw's fingers (metres), from the pre-shape range."""
+    joint, (lo, hi) = next(iter(hand.spec.preshape_range.items()))
+    j = hand.joint_names.index(joint)
+    return 2.0 * min(hi, hand.upper[j])
+
+
+def _antipodal_frames(obj, pts, nrm, max_width: float, rng):
+    """Palm frames whose closing axis (+y) joins each point to the far side along its inward normal."""
+    hits, ray_idx, _ = obj.mesh.ray.intersects_location(pts - 1e-5 * nrm, -nrm, multiple_hits=False)
+    far = np.full_like(pts, np.nan)
+    far[ray_idx] = hits
+    width = np.linalg.norm(far - pts, axis=1)
+    ok = np.isfinite(width) & (width < 0.95 * max_width) & (width > 1e-3)
+    y = -nrm
+    helper = np.where(np.abs(y[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
+    z0 = np.cross(y, helper)
+    z0 /= np.linalg.norm(z0, axis=1, keepdims=True)
+    x0 = np.cross(y, z0)
+    a = rng.uniform(0, 2 * np.pi, len(pts))[:, None]
+    z = np.cos(a) * z0 + np.sin(a) * x0  # approach: any direction perpendicular to the closing axis
+    x = np.cross(y, z)
+    R = np.stack([x, y, z], axis=-1)
+    aim = np.where(ok[:, None], 0.5 * (pts + np.nan_to_num(far)), pts)
+    return R, aim, ok
+
+
+def _palm_to_base(hand, R_palm: np.ndarray, c_palm: np.ndarray) -> np.ndarray:
+    T = np.tile(np.eye(4), (len(R_palm), 1, 1))
+    T[:, :3, :3], T[:, :3, 3] = R_palm, c_palm
+    return T @ np.linalg.inv(hand.T_base_palm)
+
+
+def approach(grid, hand_coarse, R_palm, aim, q, obj_radius: float, settings: SamplerSettings, rng):
+    """Move each hand along its approach axis until first contact, then back off a standoff.
+
+    Returns palm origins (B, 3) and a status array: 0 ok, 1 collision at start, 2 missed.
+    """
+    B = len(R_palm)
+    local = hand_coarse.pose(np.linalg.inv(hand_coarse.T_base_palm), q).points  # (B, N, 3) palm frame
+    fwd = local[..., 2].max(axis=1)  # how far the hand reaches ahead of the palm
+    z = R_palm[:, :, 2]
+    start_back = 2 * obj_radius + fwd + 0.02
+    c0 = aim - z * start_back[:, None]
+    world0 = np.einsum("bij,bnj->bni", R_palm, local) + c0[:, None]
+    s = np.zeros(B)
+    status = np.zeros(B, np.int8)
+    d0 = grid(world0).min(axis=1)
+    status[d0 < 0] = 1
+    live = status == 0
+    s_max = start_back + 2 * obj_radius
+    for _ in range(200):
+        if not live.any():
+            break
+        idx = np.flatnonzero(live)
+        d = grid(world0[idx] + (s[idx, None] * z[idx])[:, None]).min(axis=1)
+        touching = d <= settings.contact_tol_m
+        s[idx] += np.where(touching, 0.0, np.maximum(d - 0.5 * settings.contact_tol_m, 1e-4))
+        missed = s[idx] > s_max[idx]
+        status[idx[missed & ~touching]] = 2
+        live[idx[touching | missed]] = False
+    status[live] = 2  # still not touching after all iterations
+    s = s - rng.uniform(0, settings.standoff_max_m, B)
+    return c0 + s[:, None] * z, status
+
+
+class _FingerGeometry:
+    """Static per-finger bookkeeping for auto-grasp on one (coarse) hand."""
+
+    def __init__(self, hand):
+        self.hand = hand
+        tree = hand.tree
+        self.fingers = []
+        for f in hand.spec.fingers:
+            rate = hand.synergy_vector(f.name)
+            links = [tree.link_index[n] for n in f.links if n in hand.link_meshes]
+            sample_idx = {lk: np.flatnonzero(hand.surface_link_ids == lk) for lk in links}
+            chains = {lk: [(d, m, tree.link_index[tree.joints[tree.joint_index[jn]].child], kind)
+                           for d, m, jn, kind in tree.link_dofs(tree.link_names[lk]) if rate[d] != 0]
+                      for lk in links}
+            self.fingers.append({"name": f.name, "rate": rate, "links": links, "samples": sample_idx,
+                                 "chains": chains})
+
+
+def auto_grasp(grid, hand_coarse, T_base: np.ndarray, q_pre: np.ndarray, settings: SamplerSettings):
+    """Close every finger along its synergy until its links touch (GraspIt's autoGrasp).
+
+    Returns per-finger joint vectors (F, B, dof); for hands whose fingers have disjoint joints they
+    combine into one vector (:func:`combine_fingers`).
+    """
+    geo = _FingerGeometry(hand_coarse)
+    hand = hand_coarse
+    B = len(T_base)
+    lower, upper = hand.lower, hand.upper
+    out = []
+    for f in geo.fingers:
+        rate = f["rate"]
+        q = q_pre.copy()
+        active = np.broadcast_to(rate != 0, q.shape).copy()
+        for _ in range(settings.close_iters):
+            rows = np.flatnonzero(active.any(axis=1))
+            if len(rows) == 0:
+                break
+            T = T_base[rows, None] @ hand.tree.link_transforms(q[rows])  # (b, L, 4, 4)
+            step_bound = np.full(len(rows), np.inf)
+            for lk in f["links"]:
+                idx = f["samples"][lk]
+                p = np.einsum("bij,nj->bni", T[:, lk, :3, :3], hand.surface_points_link[idx]) + T[:, lk, None, :3, 3]
+                clearance = grid(p)  # (b, n)
+                touching = clearance.min(axis=1) <= settings.contact_tol_m
+                speed = np.zeros_like(clearance)
+                for d, mult, child, kind in f["chains"][lk]:
+                    touch_rows = rows[touching]
+                    active[touch_rows, d] = False  # the touching link stops the joints that move it
+                    lever = 1.0 if kind == "prismatic" else np.linalg.norm(p - T[:, child, None, :3, 3], axis=2)
+                    speed = speed + (active[rows, d] * abs(rate[d] * mult))[:, None] * lever
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    ratio = np.where(speed > 0, (clearance - 0.5 * settings.contact_tol_m) / speed, np.inf)
+                step_bound = np.minimum(step_bound, ratio.min(axis=1))
+            dt = np.clip(step_bound, settings.close_min_step, settings.close_max_step)
+            qn = q[rows] + active[rows] * rate[None] * dt[:, None]
+            hit = (qn <= lower) | (qn >= upper)
+            q[rows] = np.clip(qn, lower, upper)
+            active[rows] &= ~hit
+        out.append(q)
+    return np.stack(out)
+
+
+def combine_fingers(hand, q_pre: np.ndarray, q_fingers: np.ndarray, T_base: np.ndarray):
+    """One joint vector per candidate from per-finger closing, and the (possibly shifted) base.
+
+    Multi-finger hands: every finger's joints are its own, so each finger's moves are summed.
+    Parallel jaws (one joint, two fingers): the joint closes to the mean of the two fingers'
+    travels and the base shifts along the closing axis so both fingers end where they touched.
+    """
+    if not hand.spec.parallel_jaw:
+        return q_pre + (q_fingers - q_pre[None]).sum(axis=0), T_base
+    q_sym = 0.5 * (q_fingers[0] + q_fingers[1])
+    link = hand.tree.link_index[hand.spec.fingers[0].links[0]]
+    p_own = (T_base[:, None] @ hand.tree.link_transforms(q_fingers[0]))[:, link, :3, 3]
+    p_sym = (T_base[:, None] @ hand.tree.link_transforms(q_sym))[:, link, :3, 3]
+    shifted = T_base.copy()
+    shifted[:, :3, 3] += p_own - p_sym
+    return q_sym, shifted
+
+
+def _spread_out(points: np.ndarray, depth: np.ndarray, spacing: float, k: int) -> list[int]:
+    """Indices of up to ``k`` points, deepest first, each ``spacing`` from those already taken."""
+    order = np.argsort(depth)
+    taken: list[int] = []
+    for i in order:
+        if all(np.linalg.norm(points[i] - points[j]) >= spacing for j in taken):
+            taken.append(int(i))
+            if len(taken) == k:
+                break
+    return taken
+
+
+def evaluate(obj, hand_fine, T_base: np.ndarray, q: np.ndarray, settings: SamplerSettings):
+    """Exact final check of closed grasps. Returns (status reason or None, Grasp fields) per row."""
+    posed = hand_fine.pose(T_base, q)
+    B, N, _ = posed.points.shape
+    sdf, closest, face = obj.sdf.query(posed.points.reshape(-1, 3))
+    sdf, closest, face = sdf.reshape(B, N), closest.reshape(B, N, 3), face.reshape(B, N)
+    palm_links = {hand_fine.tree.link_index[n] for n in hand_fine.palm_links}
+    rho = obj.max_radius_m
+    results = []
+    for b in range(B):
+        if sdf[b].min() < -settings.penetration_tol_m:
+            results.append(("penetration", None))
+            continue
+        near = np.flatnonzero(sdf[b] < settings.contact_dist_m)
+        links = posed.link_ids[near]
+        pts, nrm, lks = [], [], []
+        for lk in np.unique(links):
+            cand = near[links == lk]
+            for k in _spread_out(closest[b, cand], sdf[b, cand], settings.contact_spacing_m,
+                                 settings.max_contacts_per_link):
+                k = cand[k]
+                gap = posed.points[b, k] - closest[b, k]
+                dist = np.linalg.norm(gap)
+                # contact normal: hand-to-object direction (exact at edges), else the face normal
+                n_out = gap / dist if dist > 1e-4 and sdf[b, k] > 0 else obj.mesh.face_normals[face[b, k]]
+                pts.append(closest[b, k])
+                nrm.append(-n_out)
+                lks.append(lk)
+        n_links = len(set(lks))
+        if n_links < settings.min_contacts:
+            results.append(("too_few_contacts", None))
+            continue
+        if all(lk in palm_links for lk in lks):
+            results.append(("palm_only", None))
+            continue
+        pts, nrm = np.array(pts), np.array(nrm)
+        qual = grasp_quality(pts, nrm, rho=rho, mu=settings.friction, edges=settings.cone_edges,
+                             soft=settings.soft_contacts, torsion_m=settings.torsion_m)
+        if not qual.force_closure:
+            results.append(("not_force_closure", None))
+            continue
+        results.append((None, dict(contact_points=pts, contact_normals=nrm, contact_links=np.array(lks),
+                                   epsilon_l1=qual.epsilon_l1, volume_l1=qual.volume_l1,
+                                   min_sdf_m=float(sdf[b].min()))))
+    return results
+
+
+def sample_grasps(obj, hand_name: str, n_wanted: int, rng: np.random.Generator, settings: SamplerSettings,
+                  grid=None, progress=None) -> SampleResult:
+    """Sample candidates in batches until ``accept_factor x n_wanted`` are accepted or the
+    candidate budget is spent. ``progress`` is an optional callable(candidates, accepted)."""
+    from ngdata.hands import load_hand
+    from ngdata.sdfgrid import SDFGrid
+
+    coarse = load_hand(hand_name, surface_points=settings.approach_points)
+    fine = load_hand(hand_name, surface_points=settings.eval_points)
+    if grid is None:
+        grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=settings.grid_spacing_m)
+    target = int(np.ceil(settings.accept_factor * n_wanted))
+    result = SampleResult([], 0)
+    while result.candidates < settings.max_candidates and result.accepted < target:
+        B = min(settings.batch, settings.max_candidates - result.candidates)
+        R, aim, q_pre = candidate_poses(obj, coarse, B, rng, settings)
+        c, status = approach(grid, coarse, R, aim, q_pre, obj.max_radius_m, settings, rng)
+        result.rejected["collision_at_start"] += int((status == 1).sum())
+        result.rejected["no_contact_on_approach"] += int((status == 2).sum())
+        ok = np.flatnonzero(status == 0)
+        if len(ok):
+            T_base = _palm_to_base(coarse, R[ok], c[ok])
+            q_f = auto_grasp(grid, coarse, T_base, q_pre[ok], settings)
+            q, T_base = combine_fingers(coarse, q_pre[ok], q_f, T_base)
+            for i, (reason, fields) in enumerate(evaluate(obj, fine, T_base, q, settings)):
+                if reason is not None:
+                    result.rejected[reason] += 1
+                    continue
+                T_palm = T_base[i] @ coarse.T_base_palm
+                result.grasps.append(Grasp(T_base=T_base[i], T_palm=T_palm, q=q[i],
+                                           candidate=result.candidates + int(ok[i]), **fields))
+        result.candidates += B
+        if progress is not None:
+            progress(B, result.accepted)
+    return result

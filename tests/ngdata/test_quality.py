@@ -1,0 +1,73 @@
+import numpy as np
+import pytest
+
+from ngdata.quality import contact_wrenches, grasp_quality
+
+R = 0.05  # sphere / cylinder radius, metres
+
+
+def test_two_antipodal_soft_contacts_on_a_sphere_are_force_closure():
+    p = np.array([[R, 0, 0], [-R, 0, 0]])
+    n_in = -p / R
+    q = grasp_quality(p, n_in, rho=R, mu=0.5, soft=True, linf=True)
+    assert q.force_closure and q.epsilon_l1 > 0.01
+    assert q.epsilon_linf >= q.epsilon_l1 - 1e-12  # the L-inf space contains the L1 space
+    assert q.volume_l1 > 0
+
+
+def test_two_antipodal_point_contacts_cannot_resist_torsion():
+    p = np.array([[R, 0, 0], [-R, 0, 0]])
+    q = grasp_quality(p, -p / R, rho=R, mu=0.5, soft=False)
+    assert q.epsilon_l1 == 0.0 and not q.force_closure  # no torque about the contact axis
+
+
+def test_two_contacts_on_the_same_side_are_not_force_closure():
+    p = np.array([[R, 0.01, 0], [R, -0.01, 0]])
+    q = grasp_quality(p, np.array([[-1.0, 0, 0], [-1.0, 0, 0]]), rho=R, mu=0.5, soft=True)
+    assert q.epsilon_l1 == 0.0 and not q.force_closure
+
+
+def test_three_contacts_at_120_degrees_on_a_cylinder():
+    a = np.radians([0, 120, 240])
+    p = np.stack([R * np.cos(a), R * np.sin(a), np.zeros(3)], axis=1)
+    n_in = -p / R
+    with_friction = grasp_quality(p, n_in, rho=R, mu=0.5, soft=False, linf=True)
+    assert with_friction.force_closure and with_friction.epsilon_linf > 0
+    frictionless = grasp_quality(p, n_in, rho=R, mu=0.0, soft=False)
+    assert not frictionless.force_closure
+
+
+def test_more_friction_gives_a_larger_epsilon():
+    a = np.radians([0, 120, 240])
+    p = np.stack([R * np.cos(a), R * np.sin(a), np.zeros(3)], axis=1)
+    lo = grasp_quality(p, -p / R, rho=R, mu=0.3, soft=False).epsilon_l1
+    hi = grasp_quality(p, -p / R, rho=R, mu=0.8, soft=False).epsilon_l1
+    assert 0 < lo < hi
+
+
+def test_degenerate_hull_gives_zero_not_a_crash():
+    # frictionless contacts all in one plane with parallel normals: wrenches span < 6 dimensions
+    p = np.array([[0, 0, R], [0.01, 0, R], [0, 0.01, R], [0.01, 0.01, R]])
+    q = grasp_quality(p, np.tile([0, 0, -1.0], (4, 1)), rho=R, mu=0.0, soft=False, linf=True)
+    assert q.epsilon_l1 == 0.0 and q.volume_l1 == 0.0 and q.epsilon_linf == 0.0
+    assert grasp_quality(np.zeros((0, 3)), np.zeros((0, 3))).epsilon_l1 == 0.0
+
+
+def test_wrench_torques_are_scaled_by_rho():
+    w1 = contact_wrenches(np.array([[R, 0, 0]]), np.array([[-1.0, 0, 0]]), np.zeros(3), rho=1.0, soft=False)
+    w2 = contact_wrenches(np.array([[R, 0, 0]]), np.array([[-1.0, 0, 0]]), np.zeros(3), rho=0.5, soft=False)
+    np.testing.assert_allclose(w2[..., 3:], 2 * w1[..., 3:])
+    np.testing.assert_allclose(w1[..., :3], w2[..., :3])
+    assert w1.shape == (1, 8, 6)
+    assert contact_wrenches(np.array([[R, 0, 0]]), np.array([[-1.0, 0, 0]]), np.zeros(3), 1.0).shape == (1, 16, 6)
+    np.testing.assert_allclose(np.einsum("cei,i->ce", w1[..., :3], [-1.0, 0, 0]), 1.0)  # unit normal part
+
+
+@pytest.mark.parametrize("mu", [0.3, 1.0])
+def test_epsilon_is_invariant_to_contact_order(mu):
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(4, 3))
+    p = R * d / np.linalg.norm(d, axis=1, keepdims=True)
+    a = grasp_quality(p, -p / R, rho=R, mu=mu).epsilon_l1
+    b = grasp_quality(p[::-1], -p[::-1] / R, rho=R, mu=mu).epsilon_l1
+    assert a == pytest.approx(b, rel=1e-9)
