@@ -6,8 +6,8 @@ direction the finger pushes) contributes the edges of its linearised Coulomb fri
 Its wrenches are ``w = (f, (p - c) x f / rho)`` with ``c`` the object's centre (the canonical
 origin) and ``rho`` the object's maximum radius, so forces and torques are commensurate. A *soft*
 contact (the default, GraspIt's soft-finger model) also resists torsion about its normal up to
-``torsion_m`` x the normal force: each edge appears twice with ``+- torsion_m n / rho`` added to
-the torque.
+``torsion_m`` x the normal force: two more primitives per contact, the unit normal force with
+``+- torsion_m n / rho`` of torque (a linearised soft-finger wrench set).
 
 - L1 GWS: convex hull of every contact's wrenches (sum of normal forces <= 1).
 - L-infinity GWS: Minkowski sum of the contacts' wrench sets, each with the zero wrench included
@@ -27,7 +27,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 log = logging.getLogger(__name__)
 
-DEFAULT_FRICTION = 0.5  # rubber-ish finger on cardboard/plastic; GraspIt's tables range 0.3-1.0
+DEFAULT_FRICTION = 0.8  # rubber finger pads on cardboard/plastic (GraspIt's tables: 0.3-1.0)
 DEFAULT_CONE_EDGES = 8
 DEFAULT_TORSION_M = 0.005  # soft-contact patch radius, metres
 
@@ -65,9 +65,33 @@ def contact_wrenches(points: np.ndarray, normals_in: np.ndarray, centre: np.ndar
     tau = np.cross((p - centre)[:, None], f) / rho
     w = np.concatenate([f, tau], axis=-1)  # (C, edges, 6)
     if soft:
-        twist = np.concatenate([np.zeros_like(n), torsion_m * n / rho], axis=-1)[:, None]
-        w = np.concatenate([w + twist, w - twist], axis=1)
+        torque_n = np.cross(p - centre, n) / rho
+        twist = torsion_m * n / rho
+        extra = np.stack([np.concatenate([n, torque_n + twist], -1), np.concatenate([n, torque_n - twist], -1)], 1)
+        w = np.concatenate([w, extra], axis=1)
     return w
+
+
+def contains_origin(wrenches: np.ndarray) -> bool:
+    """Whether the origin lies strictly inside the convex hull of (K, 6) wrenches (a linear
+    program: full rank, and a convex combination summing to zero with every weight > 0)."""
+    from scipy.optimize import linprog
+
+    W = np.asarray(wrenches, float)
+    if len(W) < 7 or np.linalg.matrix_rank(W, tol=1e-9) < W.shape[1]:
+        return False
+    K = len(W)
+    # variables (lambda_1..K, t): maximise t s.t. W^T lambda = 0, sum lambda = 1, lambda_i >= t
+    c = np.zeros(K + 1)
+    c[-1] = -1.0
+    A_eq = np.zeros((W.shape[1] + 1, K + 1))
+    A_eq[:-1, :K], A_eq[-1, :K] = W.T, 1.0
+    b_eq = np.zeros(W.shape[1] + 1)
+    b_eq[-1] = 1.0
+    A_ub = np.concatenate([-np.eye(K), np.ones((K, 1))], axis=1)  # t - lambda_i <= 0
+    res = linprog(c, A_ub=A_ub, b_ub=np.zeros(K), A_eq=A_eq, b_eq=b_eq,
+                  bounds=[(0, None)] * K + [(None, 1.0)], method="highs")
+    return bool(res.status == 0 and -res.fun > 1e-9)
 
 
 def _hull_epsilon_volume(points: np.ndarray) -> tuple[float, float, ConvexHull | None]:
@@ -100,7 +124,8 @@ def minkowski_vertices(sets: list[np.ndarray], max_points: int = 20000) -> np.nd
 
 def grasp_quality(points: np.ndarray, normals_in: np.ndarray, centre=(0.0, 0.0, 0.0), rho: float = 0.1,
                   mu: float = DEFAULT_FRICTION, edges: int = DEFAULT_CONE_EDGES, soft: bool = True,
-                  torsion_m: float = DEFAULT_TORSION_M, linf: bool = False) -> Quality:
+                  torsion_m: float = DEFAULT_TORSION_M, linf: bool = False,
+                  volume_always: bool = False) -> Quality:
     """Ferrari-Canny epsilon and GWS volume of a grasp's contacts (object frame, metres).
 
     Parameters
@@ -110,11 +135,15 @@ def grasp_quality(points: np.ndarray, normals_in: np.ndarray, centre=(0.0, 0.0, 
     centre : torque origin (the object's centre of mass)
     rho : torque scale, the object's maximum radius (metres)
     linf : also compute the L-infinity epsilon and volume (slower for many contacts)
+    volume_always : compute the hull volume also when the grasp is not force closure
     """
     points = np.asarray(points, float).reshape(-1, 3)
     if len(points) == 0:
         return Quality(0.0, 0.0, 0.0 if linf else None, 0.0 if linf else None)
     w = contact_wrenches(points, normals_in, np.asarray(centre, float), rho, mu, edges, soft, torsion_m)
+    if not contains_origin(w.reshape(-1, 6)):  # cheap test first: no hull for non-closure grasps
+        zero = 0.0 if linf else None
+        return Quality(0.0, _hull_epsilon_volume(w.reshape(-1, 6))[1] if volume_always else 0.0, zero, zero)
     eps1, vol1, _ = _hull_epsilon_volume(w.reshape(-1, 6))
     eps_inf = vol_inf = None
     if linf:

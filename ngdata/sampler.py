@@ -60,8 +60,8 @@ class SamplerSettings:
     close_max_step: float = 0.2  # largest synergy step
     min_contacts: int = 2  # touching links needed
     contact_spacing_m: float = 0.01  # contacts of one link are at least this far apart (patches)
-    max_contacts_per_link: int = 4
-    friction: float = 0.5  # Coulomb friction coefficient
+    max_contacts_per_link: int = 2
+    friction: float = 0.8  # Coulomb friction coefficient (rubber pads on cardboard/plastic)
     cone_edges: int = 8
     soft_contacts: bool = True  # soft-finger contacts (torsional friction)
     torsion_m: float = 0.005  # soft-contact torsion radius, metres
@@ -298,11 +298,18 @@ def _spread_out(points: np.ndarray, depth: np.ndarray, spacing: float, k: int) -
     return taken
 
 
-def evaluate(obj, hand_fine, T_base: np.ndarray, q: np.ndarray, settings: SamplerSettings):
+def evaluate(obj, hand_fine, T_base: np.ndarray, q: np.ndarray, settings: SamplerSettings, grid=None):
     """Exact final check of closed grasps. Returns (status reason or None, Grasp fields) per row."""
     posed = hand_fine.pose(T_base, q)
     B, N, _ = posed.points.shape
-    sdf, closest, face = obj.sdf.query(posed.points.reshape(-1, 3))
+    flat = posed.points.reshape(-1, 3)
+    # exact queries only where the grid says the hand is near the object (the grid errs by less
+    # than a spacing); elsewhere the grid's lower bound stands and no contact can form
+    sdf = grid(flat) if grid is not None else np.full(len(flat), -np.inf)
+    near_all = np.flatnonzero(sdf < settings.contact_dist_m + 2 * settings.grid_spacing_m)
+    closest = np.zeros((len(flat), 3))
+    face = np.full(len(flat), -1)
+    sdf[near_all], closest[near_all], face[near_all] = obj.sdf.query(flat[near_all])
     sdf, closest, face = sdf.reshape(B, N), closest.reshape(B, N, 3), face.reshape(B, N)
     palm_links = {hand_fine.tree.link_index[n] for n in hand_fine.palm_links}
     rho = obj.max_radius_m
@@ -352,8 +359,8 @@ def sample_grasps(obj, hand_name: str, n_wanted: int, rng: np.random.Generator, 
     from ngdata.hands import load_hand
     from ngdata.sdfgrid import SDFGrid
 
-    coarse = load_hand(hand_name, surface_points=settings.approach_points)
-    fine = load_hand(hand_name, surface_points=settings.eval_points)
+    coarse = load_hand(hand_name, surface_points=settings.approach_points, hull_vertices=True)
+    fine = load_hand(hand_name, surface_points=settings.eval_points, seed=1, hull_vertices=True)
     if grid is None:
         grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=settings.grid_spacing_m)
     target = int(np.ceil(settings.accept_factor * n_wanted))
@@ -369,7 +376,7 @@ def sample_grasps(obj, hand_name: str, n_wanted: int, rng: np.random.Generator, 
             T_base = _palm_to_base(coarse, R[ok], c[ok])
             q_f = auto_grasp(grid, coarse, T_base, q_pre[ok], settings)
             q, T_base = combine_fingers(coarse, q_pre[ok], q_f, T_base)
-            for i, (reason, fields) in enumerate(evaluate(obj, fine, T_base, q, settings)):
+            for i, (reason, fields) in enumerate(evaluate(obj, fine, T_base, q, settings, grid)):
                 if reason is not None:
                     result.rejected[reason] += 1
                     continue

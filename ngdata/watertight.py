@@ -153,3 +153,35 @@ def surface_deviation(a: trimesh.Trimesh, b: trimesh.Trimesh, n: int = 20000, se
         "mean_m": float(0.5 * (dab.mean() + dba.mean())),
         "max_m": float(max(dab.max(), dba.max())),
     }
+
+
+def convex_pieces(mesh: trimesh.Trimesh, cells=(3, 3, 3)) -> list[trimesh.Trimesh]:
+    """Convex hulls of the solid cut into a grid of ``cells`` slabs per axis (a cheap convex
+    decomposition for physics engines: each hull bulges past a concave surface by at most what
+    one cell's piece does, instead of the whole object's hull)."""
+    solid = to_manifold(mesh.vertices, mesh.faces)
+    if solid is None:
+        raise ValueError("convex_pieces needs a watertight manifold")
+    lo, hi = mesh.bounds
+    pieces = [solid]
+    for axis in range(3):
+        cuts = np.linspace(lo[axis], hi[axis], cells[axis] + 1)[1:-1]
+        normal = [0.0, 0.0, 0.0]
+        normal[axis] = 1.0
+        nxt = []
+        for p in pieces:
+            rest = p
+            for c in cuts:
+                above, below = rest.split_by_plane(normal, float(c))
+                if not below.is_empty():
+                    nxt.append(below)
+                rest = above
+            if not rest.is_empty():
+                nxt.append(rest)
+        pieces = nxt
+    out = []
+    for p in pieces:
+        for part in p.decompose():
+            if part.volume() > 1e-12:
+                out.append(from_manifold(part.hull()))
+    return out

@@ -84,10 +84,12 @@ class Hand:
     link_meshes : watertight mesh of each link with geometry, in its link frame
     surface_points : number of surface samples over the whole hand (area-weighted, >= 16 per link)
     seed : seed of the surface samples
+    hull_vertices : also include each link's convex-hull vertices (its extreme points, <= 400 per
+        link), so clearance checks see the tips and corners that random samples may miss
     """
 
     def __init__(self, spec: HandSpec, tree: KinematicTree, link_meshes: dict[str, trimesh.Trimesh],
-                 surface_points: int = 2048, seed: int = 0):
+                 surface_points: int = 2048, seed: int = 0, hull_vertices: bool = False):
         self.spec = spec
         self.tree = tree
         self.name = spec.name
@@ -102,7 +104,7 @@ class Hand:
                 if j not in index:
                     raise ValueError(f"hand {spec.name}: finger {f.name} uses unknown joint {j!r}")
         self.q_open = np.clip(np.array([spec.q_open.get(n, 0.0) for n in self.joint_names]), self.lower, self.upper)
-        self._sample_surface(surface_points, seed)
+        self._sample_surface(surface_points, seed, hull_vertices)
 
     # -- facts ---------------------------------------------------------------------------------
     @property
@@ -209,15 +211,23 @@ class Hand:
         return arr2
 
     # -- posing --------------------------------------------------------------------------------
-    def _sample_surface(self, n: int, seed: int) -> None:
+    def _sample_surface(self, n: int, seed: int, hull_vertices: bool = False) -> None:
         areas = np.array([self.link_meshes[n_].area for n_ in self.mesh_links])
         counts = np.maximum(16, np.round(n * areas / areas.sum()).astype(int))
         pts, nrm, ids = [], [], []
         for k, (name, c) in enumerate(zip(self.mesh_links, counts, strict=False)):
             mesh = self.link_meshes[name]
             p, f = trimesh.sample.sample_surface(mesh, int(c), seed=seed + k)
+            normals = mesh.face_normals[f]
+            if hull_vertices:
+                hull = mesh.convex_hull
+                keep = np.arange(len(hull.vertices))
+                if len(keep) > 400:
+                    keep = np.random.default_rng(seed + k).choice(keep, 400, replace=False)
+                p = np.concatenate([p, hull.vertices[keep]])
+                normals = np.concatenate([normals, hull.vertex_normals[keep]])
             pts.append(p)
-            nrm.append(mesh.face_normals[f])
+            nrm.append(normals)
             ids.append(np.full(len(p), self.tree.link_index[name]))
         self.surface_points_link = np.concatenate(pts)  # (N, 3) in each sample's link frame
         self.surface_normals_link = np.concatenate(nrm)

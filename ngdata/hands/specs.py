@@ -272,7 +272,7 @@ def _load_meshes(path: Path) -> tuple[dict[str, trimesh.Trimesh], dict]:
 
 
 @functools.cache
-def _build(name: str, surface_points: int, seed: int) -> Hand:
+def _build(name: str, surface_points: int, seed: int, hull_vertices: bool = False) -> Hand:
     src = SOURCES[name]()
     links, joints, key = src.load()
     root = {"fetch": "robot0:gripper_link", "panda": "panda_hand", "barrett": "base_link",
@@ -294,7 +294,7 @@ def _build(name: str, surface_points: int, seed: int) -> Hand:
         _save_meshes(cache, meshes, methods)
         log.info("hand %s: link meshes processed and cached in %s", name, cache)
     spec = src.make_spec(tree, meshes)
-    hand = Hand(spec, tree, meshes, surface_points=surface_points, seed=seed)
+    hand = Hand(spec, tree, meshes, surface_points=surface_points, seed=seed, hull_vertices=hull_vertices)
     hand.provenance = _provenance(spec, key, methods)
     return hand
 
@@ -316,13 +316,14 @@ def _provenance(spec: HandSpec, key: str, methods: dict[str, list[str]]) -> dict
     }
 
 
-def load_hand(name: str, surface_points: int = 2048, seed: int = 0) -> Hand:
+def load_hand(name: str, surface_points: int = 2048, seed: int = 0, hull_vertices: bool = False) -> Hand:
     """One of the five hands by name (``fetch``, ``panda``, ``barrett``, ``allegro``, ``human``).
 
-    The hand object is cached per (name, surface_points, seed); treat it as read-only.
+    The hand object is cached per (name, surface_points, seed, hull_vertices); treat it as
+    read-only. ``hull_vertices`` adds each link's convex-hull vertices to the surface samples.
     """
     if name not in SOURCES:
         raise UnknownNameError("hand", str(name), list(HAND_NAMES))
     if surface_points < 16:
         raise NgDataError(f"surface_points={surface_points} is too small (need >= 16)")
-    return _build(name, int(surface_points), int(seed))
+    return _build(name, int(surface_points), int(seed), bool(hull_vertices))

@@ -48,7 +48,7 @@ def test_more_friction_gives_a_larger_epsilon():
 def test_degenerate_hull_gives_zero_not_a_crash():
     # frictionless contacts all in one plane with parallel normals: wrenches span < 6 dimensions
     p = np.array([[0, 0, R], [0.01, 0, R], [0, 0.01, R], [0.01, 0.01, R]])
-    q = grasp_quality(p, np.tile([0, 0, -1.0], (4, 1)), rho=R, mu=0.0, soft=False, linf=True)
+    q = grasp_quality(p, np.tile([0, 0, -1.0], (4, 1)), rho=R, mu=0.0, soft=False, linf=True, volume_always=True)
     assert q.epsilon_l1 == 0.0 and q.volume_l1 == 0.0 and q.epsilon_linf == 0.0
     assert grasp_quality(np.zeros((0, 3)), np.zeros((0, 3))).epsilon_l1 == 0.0
 
@@ -59,7 +59,7 @@ def test_wrench_torques_are_scaled_by_rho():
     np.testing.assert_allclose(w2[..., 3:], 2 * w1[..., 3:])
     np.testing.assert_allclose(w1[..., :3], w2[..., :3])
     assert w1.shape == (1, 8, 6)
-    assert contact_wrenches(np.array([[R, 0, 0]]), np.array([[-1.0, 0, 0]]), np.zeros(3), 1.0).shape == (1, 16, 6)
+    assert contact_wrenches(np.array([[R, 0, 0]]), np.array([[-1.0, 0, 0]]), np.zeros(3), 1.0).shape == (1, 10, 6)
     np.testing.assert_allclose(np.einsum("cei,i->ce", w1[..., :3], [-1.0, 0, 0]), 1.0)  # unit normal part
 
 
@@ -71,3 +71,14 @@ def test_epsilon_is_invariant_to_contact_order(mu):
     a = grasp_quality(p, -p / R, rho=R, mu=mu).epsilon_l1
     b = grasp_quality(p[::-1], -p[::-1] / R, rho=R, mu=mu).epsilon_l1
     assert a == pytest.approx(b, rel=1e-9)
+
+
+def test_linear_program_agrees_with_the_hull():
+    from ngdata.quality import _hull_epsilon_volume, contains_origin
+
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        d = rng.normal(size=(int(rng.integers(2, 5)), 3))
+        p = R * d / np.linalg.norm(d, axis=1, keepdims=True)
+        w = contact_wrenches(p, -p / R, np.zeros(3), R, mu=0.4).reshape(-1, 6)
+        assert contains_origin(w) == (_hull_epsilon_volume(w)[0] > 1e-12)

@@ -1,0 +1,227 @@
+"""Physics check of grasps in PyBullet (an edge module: it owns a PyBullet client per call).
+
+Protocol (per grasp): the hand is fixed in space at its grasp pose; its joints are position
+controlled towards the grasp configuration plus a squeeze along the closing synergy, with bounded
+force; the object is a dynamic body with mass and friction. After a short settle without gravity,
+gravity is applied from each of six directions (+-x, +-y, +-z of the object frame) for
+``duration_s`` each, every test starting from the settled state. ``sim_success`` means the object
+moved less than ``max_displacement_m`` from its settled position in all six tests; the six
+displacements are kept (and how far the squeeze moved the object while settling).
+
+Collision shapes: PyBullet uses the convex hull of each mesh for moving bodies. Hand links collide
+as their hulls (exact for the convex finger segments, an approximation for concave palms); the
+object is cut into a grid of pieces (``object_cells``) whose hulls form a compound shape, which
+follows its concave surfaces to within a piece's bulge.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ngdata.watertight import convex_pieces
+
+log = logging.getLogger(__name__)
+
+#: Masses (kg) of the paper's YCB objects, from the YCB object set's published table.
+YCB_MASS_KG = {
+    "003_cracker_box": 0.411, "005_tomato_soup_can": 0.349, "006_mustard_bottle": 0.603,
+    "008_pudding_box": 0.187, "009_gelatin_box": 0.097, "010_potted_meat_can": 0.370,
+    "021_bleach_cleanser": 1.131,
+}
+DEFAULT_DENSITY = 400.0  # kg/m^3 for objects without a known mass
+DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+
+
+@dataclass
+class PhysicsSettings:
+    """Settings of the physics check (``sampler.physics.*``)."""
+
+    enabled: bool = True
+    duration_s: float = 1.0  # per gravity direction
+    settle_s: float = 0.5
+    timestep_s: float = 1.0 / 240.0
+    gravity: float = 9.81
+    max_displacement_m: float = 0.02
+    friction: float = 0.8  # Coulomb friction (Bullet multiplies the two bodies' values: both get sqrt)
+    spinning_friction: float = 0.004  # torsional friction, metres (torque / normal force): friction
+    # x a 5 mm soft-contact radius, as in the sampler's quality measure
+    squeeze_rad: float = 0.25  # revolute targets beyond the grasp along the synergy
+    squeeze_m: float = 0.01  # prismatic targets beyond the grasp
+    max_torque_nm: float = 3.0
+    max_force_n: float = 60.0
+    object_cells: list[int] = field(default_factory=lambda: [3, 3, 3])  # convex pieces (grid cuts)
+    collision_margin_m: float = 0.0002  # Bullet's default convex margin (mm) would make the
+    # grasp's sub-millimetre clearances read as penetrations and eject the object
+
+
+def object_mass(obj) -> float:
+    yid = obj.source.split(":", 1)[1] if obj.source.startswith("ycb:") else None
+    return YCB_MASS_KG.get(yid, DEFAULT_DENSITY * float(obj.mesh.volume))
+
+
+def _rpy(R: np.ndarray) -> tuple[float, float, float]:
+    """URDF roll-pitch-yaw of a rotation matrix."""
+    pitch = np.arcsin(-np.clip(R[2, 0], -1, 1))
+    if abs(np.cos(pitch)) > 1e-9:
+        roll, yaw = np.arctan2(R[2, 1], R[2, 2]), np.arctan2(R[1, 0], R[0, 0])
+    else:
+        roll, yaw = np.arctan2(-R[1, 2], R[1, 1]), 0.0
+    return float(roll), float(pitch), float(yaw)
+
+
+def hand_urdf(hand, folder: Path) -> Path:
+    """Write the hand's tree and watertight link meshes as a URDF in ``folder`` (idempotent)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / f"{hand.name}.urdf"
+    if path.exists():
+        return path
+    parts = [f'<robot name="{hand.name}">']
+    for name in hand.tree.link_names:
+        safe = name.replace(":", "_")
+        parts.append(f'<link name="{safe}"><inertial><mass value="0.05"/>'
+                     '<inertia ixx="1e-5" iyy="1e-5" izz="1e-5" ixy="0" ixz="0" iyz="0"/></inertial>')
+        if name in hand.link_meshes:
+            mesh_file = folder / f"{safe}.obj"
+            hand.link_meshes[name].export(mesh_file)
+            geom = f'<geometry><mesh filename="{mesh_file.name}"/></geometry>'
+            parts.append(f"<visual>{geom}</visual><collision>{geom}</collision>")
+        parts.append("</link>")
+    for j in hand.tree.joints:
+        xyz = " ".join(f"{v:.9g}" for v in j.origin[:3, 3])
+        rpy = " ".join(f"{v:.9g}" for v in _rpy(j.origin[:3, :3]))
+        kind = "fixed" if j.kind == "fixed" else j.kind
+        lo, hi = (j.lower, j.upper)
+        if j.mimic is not None:  # PyBullet ignores mimic tags: the joint is driven to its value
+            master = hand.tree.dof_joints[hand.tree.dof_names.index(j.mimic[0])]
+            lo, hi = sorted((j.mimic[1] * master.lower + j.mimic[2], j.mimic[1] * master.upper + j.mimic[2]))
+        parts.append(
+            f'<joint name="{j.name.replace(":", "_")}" type="{kind}"><parent link="{j.parent.replace(":", "_")}"/>'
+            f'<child link="{j.child.replace(":", "_")}"/><origin xyz="{xyz}" rpy="{rpy}"/>'
+            f'<axis xyz="{" ".join(f"{v:.9g}" for v in j.axis)}"/>'
+            f'<limit lower="{lo}" upper="{hi}" effort="100" velocity="10"/></joint>')
+    parts.append("</robot>")
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".urdf.partial")
+    with os.fdopen(fd, "w") as f:
+        f.write("\n".join(parts))
+    os.replace(tmp, path)
+    return path
+
+
+def write_pieces_obj(pieces, path: Path) -> None:
+    """One OBJ with an object per convex piece (PyBullet loads it as a compound of hulls)."""
+    lines, base = [], 1
+    for i, m in enumerate(pieces):
+        lines.append(f"o piece{i}")
+        lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in m.vertices]
+        lines += [f"f {a + base} {b + base} {c + base}" for a, b, c in m.faces]
+        base += len(m.vertices)
+    path.write_text("\n".join(lines) + "\n")
+
+
+def _pose7(T: np.ndarray):
+    from scipy.spatial.transform import Rotation
+
+    return T[:3, 3].tolist(), Rotation.from_matrix(T[:3, :3]).as_quat().tolist()
+
+
+class GraspSimulator:
+    """One PyBullet world for one (object, hand) pair; ``check`` tests one grasp at a time."""
+
+    def __init__(self, obj, hand, settings: PhysicsSettings | None = None):
+        import pybullet as pb
+
+        from ngdata.assets import cache_root
+
+        self.pb, self.obj, self.hand = pb, obj, hand
+        self.s = settings or PhysicsSettings()
+        self.cid = pb.connect(pb.DIRECT)
+        folder = cache_root() / "urdf" / f"{hand.name}-{hand.provenance['asset']}-p{hand.provenance['processing_version']}"
+        self.urdf = hand_urdf(hand, folder)
+        obj_file = Path(tempfile.mkdtemp(prefix="ngdata-obj-")) / "object.obj"
+        write_pieces_obj(convex_pieces(obj.mesh, self.s.object_cells), obj_file)
+        self._obj_file = obj_file
+        col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(obj_file), physicsClientId=self.cid)
+        self.obj_id = pb.createMultiBody(baseMass=object_mass(obj), baseCollisionShapeIndex=col,
+                                         basePosition=[0, 0, 0], physicsClientId=self.cid)
+        mu = float(np.sqrt(self.s.friction))  # Bullet combines friction as the product of both bodies'
+        spin = float(np.sqrt(self.s.spinning_friction))  # likewise combined as a product
+        pb.changeDynamics(self.obj_id, -1, lateralFriction=mu, spinningFriction=spin,
+                          collisionMargin=self.s.collision_margin_m, physicsClientId=self.cid)
+        self.hand_id = pb.loadURDF(str(self.urdf), useFixedBase=True, physicsClientId=self.cid,
+                                   flags=pb.URDF_USE_SELF_COLLISION * 0)
+        pb.setTimeStep(self.s.timestep_s, physicsClientId=self.cid)
+        self._joints = {}
+        for i in range(pb.getNumJoints(self.hand_id, physicsClientId=self.cid)):
+            info = pb.getJointInfo(self.hand_id, i, physicsClientId=self.cid)
+            self._joints[info[1].decode()] = (i, info[2])
+            pb.changeDynamics(self.hand_id, i, lateralFriction=mu, spinningFriction=spin,
+                              collisionMargin=self.s.collision_margin_m, physicsClientId=self.cid)
+        pb.changeDynamics(self.hand_id, -1, lateralFriction=mu,
+                          collisionMargin=self.s.collision_margin_m, physicsClientId=self.cid)
+
+    def close(self) -> None:
+        self.pb.disconnect(self.cid)
+        try:
+            os.remove(self._obj_file)
+            os.rmdir(self._obj_file.parent)
+        except OSError:
+            pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _joint_targets(self, q: np.ndarray):
+        """(bullet joint index, value at grasp, squeezed target, force limit) for moving joints."""
+        hand = self.hand
+        rate = hand.synergy_vector()
+        squeeze = np.array([self.s.squeeze_m if j.kind == "prismatic" else self.s.squeeze_rad for j in hand.tree.dof_joints])
+        q_target = np.clip(q + np.sign(rate) * squeeze, hand.lower, hand.upper)
+        values = hand.tree.joint_values(q[None])
+        targets = hand.tree.joint_values(q_target[None])
+        out = []
+        for j in hand.tree.joints:
+            if j.kind == "fixed":
+                continue
+            idx, _ = self._joints[j.name.replace(":", "_")]
+            limit = self.s.max_force_n if j.kind == "prismatic" else self.s.max_torque_nm
+            out.append((idx, float(values[j.name][0]), float(targets[j.name][0]), limit))
+        return out
+
+    def check(self, T_base: np.ndarray, q: np.ndarray) -> tuple[bool, np.ndarray]:
+        """(sim_success, displacements (6,) in metres) of one grasp."""
+        pb, cid = self.pb, self.cid
+        pos, orn = _pose7(T_base)
+        pb.resetBasePositionAndOrientation(self.hand_id, pos, orn, physicsClientId=cid)
+        pb.resetBasePositionAndOrientation(self.obj_id, [0, 0, 0], [0, 0, 0, 1], physicsClientId=cid)
+        pb.resetBaseVelocity(self.obj_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+        targets = self._joint_targets(np.asarray(q, float))
+        for idx, value, target, limit in targets:
+            pb.resetJointState(self.hand_id, idx, value, physicsClientId=cid)
+            pb.setJointMotorControl2(self.hand_id, idx, pb.POSITION_CONTROL, targetPosition=target, force=limit,
+                                     physicsClientId=cid)
+        pb.setGravity(0, 0, 0, physicsClientId=cid)
+        for _ in range(int(round(self.s.settle_s / self.s.timestep_s))):
+            pb.stepSimulation(physicsClientId=cid)
+        settled = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
+        self.last_settle_m = float(np.linalg.norm(settled))
+        state = pb.saveState(physicsClientId=cid)
+        disp = np.zeros(len(DIRECTIONS))
+        steps = int(round(self.s.duration_s / self.s.timestep_s))
+        for k, d in enumerate(DIRECTIONS):
+            pb.restoreState(stateId=state, physicsClientId=cid)
+            pb.setGravity(*(self.s.gravity * d), physicsClientId=cid)
+            for _ in range(steps):
+                pb.stepSimulation(physicsClientId=cid)
+            now = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
+            disp[k] = np.linalg.norm(now - settled)  # under gravity, from where the squeeze seated it
+        pb.removeState(state, physicsClientId=cid)
+        return bool((disp < self.s.max_displacement_m).all()), disp
