@@ -11,6 +11,9 @@ from pathlib import Path
 
 from hydra.core.config_store import ConfigStore
 
+from ngdata.physics import PhysicsSettings
+from ngdata.sampler import SamplerSettings
+
 #: The repository's ``conf/`` folder (the project is installed in editable mode).
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf"
 
@@ -46,8 +49,50 @@ class DemoConf:
     image_size: int = 256
 
 
+@dataclass
+class SampleConf:
+    """``ngdata sample``: grasps of one (object, hand) pair."""
+
+    object: ObjectConf = field(default_factory=ObjectConf)  # group object/ (or a mesh path)
+    hand: HandConf = field(default_factory=HandConf)  # group hand/
+    n: int = 60  # grasps to select
+    seed: int = 0
+    out: str = "outputs/grasps/${object_label:${object.name_or_path}}/${hand.name}"
+    select_metric: str = "pose"  # pose | position (the paper's)
+    sheet: bool = True  # write sheet.png
+    sampler: SamplerSettings = field(default_factory=SamplerSettings)
+    physics: PhysicsSettings = field(default_factory=PhysicsSettings)
+
+
+def object_label(name_or_path: str) -> str:
+    """A folder-safe label for an object: its name, or a mesh file's stem."""
+    return Path(str(name_or_path)).stem
+
+
+def group_options(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF_DIR / group).glob("*.yaml") if p.stem not in ("schema", "mesh"))
+
+
+def rewrite_object_override(argv: list[str]) -> list[str]:
+    """``object=VALUE`` selects conf/object/VALUE.yaml; any other value (a YCB id or a mesh path)
+    becomes ``object=mesh object.name_or_path=VALUE``."""
+    out = []
+    for arg in argv:
+        key, sep, value = arg.partition("=")
+        if sep and key == "object" and value not in group_options("object") and value != "mesh":
+            out += ["object=mesh", f"object.name_or_path={value}"]
+        else:
+            out.append(arg)
+    return out
+
+
 def register_configs() -> None:
+    from omegaconf import OmegaConf
+
+    if not OmegaConf.has_resolver("object_label"):
+        OmegaConf.register_new_resolver("object_label", object_label)
     cs = ConfigStore.instance()
     cs.store(group="object", name="schema", node=ObjectConf)
     cs.store(group="hand", name="schema", node=HandConf)
     cs.store(name="demo_schema", node=DemoConf)
+    cs.store(name="sample_schema", node=SampleConf)

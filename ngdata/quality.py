@@ -11,7 +11,10 @@ contact (the default, GraspIt's soft-finger model) also resists torsion about it
 
 - L1 GWS: convex hull of every contact's wrenches (sum of normal forces <= 1).
 - L-infinity GWS: Minkowski sum of the contacts' wrench sets, each with the zero wrench included
-  (every contact's normal force in [0, 1]).
+  (every contact's normal force in [0, 1]). Its hull is never built (it has up to E^C vertices);
+  its epsilon is the minimum over unit directions u of its support function
+  ``h(u) = sum_i max(0, max_k u . w_ik)``, minimised from the L1 hull's facet normals and random
+  directions with a local search: an upper bound that is tight when the search finds the minimum.
 - epsilon: radius of the largest origin-centred ball inside the GWS (0 if the origin is not
   strictly inside, including degenerate, lower-dimensional hulls); force closure = epsilon > 0.
 - volume: the 6-D volume of the hull.
@@ -107,6 +110,34 @@ def _hull_epsilon_volume(points: np.ndarray) -> tuple[float, float, ConvexHull |
     return eps, float(hull.volume), hull
 
 
+def linf_epsilon(wrenches: np.ndarray, seed_directions: np.ndarray | None = None, n_random: int = 4000,
+                 seed: int = 0) -> float:
+    """Epsilon of the L-infinity GWS: min over unit u of sum_i max(0, max_k u . w_ik).
+
+    wrenches : (C, E, 6) per-contact primitive wrenches
+    """
+    from scipy.optimize import minimize
+
+    W = np.asarray(wrenches, float)
+
+    def support(U: np.ndarray) -> np.ndarray:  # (M, 6) -> (M,)
+        dots = np.einsum("cek,mk->mce", W, U)
+        return np.maximum(dots.max(axis=2), 0.0).sum(axis=1)
+
+    rng = np.random.default_rng(seed)
+    U = rng.normal(size=(n_random, 6))
+    if seed_directions is not None:
+        U = np.concatenate([U, seed_directions])
+    U /= np.linalg.norm(U, axis=1, keepdims=True)
+    h = support(U)
+    best = float(h.min())
+    for u0 in U[np.argsort(h)[:5]]:
+        res = minimize(lambda u: support((u / np.linalg.norm(u))[None])[0], u0, method="Nelder-Mead",
+                       options={"xatol": 1e-6, "fatol": 1e-9, "maxiter": 2000})
+        best = min(best, float(res.fun))
+    return max(best, 0.0)
+
+
 def minkowski_vertices(sets: list[np.ndarray], max_points: int = 20000) -> np.ndarray:
     """Hull vertices of the Minkowski sum of point sets (each (K_i, 6)), reduced after each sum."""
     acc = np.zeros((1, sets[0].shape[1]))
@@ -147,12 +178,6 @@ def grasp_quality(points: np.ndarray, normals_in: np.ndarray, centre=(0.0, 0.0, 
     eps1, vol1, _ = _hull_epsilon_volume(w.reshape(-1, 6))
     eps_inf = vol_inf = None
     if linf:
-        if eps1 == 0.0:
-            eps_inf, vol_inf = 0.0, 0.0
-        else:
-            sets = [np.concatenate([np.zeros((1, 6)), wc], axis=0) for wc in w]
-            try:
-                eps_inf, vol_inf, _ = _hull_epsilon_volume(minkowski_vertices(sets))
-            except ValueError as exc:
-                log.warning("L-infinity quality skipped: %s", exc)
+        hull = _hull_epsilon_volume(w.reshape(-1, 6))[2]
+        eps_inf = linf_epsilon(w, hull.equations[:, :-1] if hull is not None else None)
     return Quality(eps1, vol1, eps_inf, vol_inf)

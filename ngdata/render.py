@@ -51,12 +51,20 @@ def look_at_view(centre, radius: float, azimuth_deg: float, elevation_deg: float
 
 
 def render(meshes: list[tuple[trimesh.Trimesh, tuple]], azimuth_deg: float = 45.0, elevation_deg: float = 25.0,
-           size: int = 320, fov_deg: float = 40.0) -> np.ndarray:
-    """One view (size, size, 3) uint8 of coloured meshes, camera aimed at their common centre."""
+           size: int = 320, fov_deg: float = 40.0, direction=None) -> np.ndarray:
+    """One view (size, size, 3) uint8 of coloured meshes, camera aimed at their common centre.
+
+    The camera sits at ``azimuth_deg``/``elevation_deg`` about the centre, or along the unit
+    vector ``direction`` (centre -> camera) when given.
+    """
     allv = np.concatenate([m.vertices for m, _ in meshes])
     lo, hi = allv.min(axis=0), allv.max(axis=0)
     centre = 0.5 * (lo + hi)
     radius = max(float(np.linalg.norm(allv - centre, axis=1).max()), 1e-3)
+    if direction is not None:
+        d = np.asarray(direction, float) / np.linalg.norm(direction)
+        elevation_deg = float(np.degrees(np.arcsin(np.clip(d[2], -1, 1))))
+        azimuth_deg = float(np.degrees(np.arctan2(d[1], d[0])))
     eye = look_at_view(centre, radius, azimuth_deg, elevation_deg, fov_deg)
     up = [0, 0, 1] if abs(elevation_deg) < 80 else [0, 1, 0]
     with _client() as (pb, cid):

@@ -82,3 +82,17 @@ def test_linear_program_agrees_with_the_hull():
         p = R * d / np.linalg.norm(d, axis=1, keepdims=True)
         w = contact_wrenches(p, -p / R, np.zeros(3), R, mu=0.4).reshape(-1, 6)
         assert contains_origin(w) == (_hull_epsilon_volume(w)[0] > 1e-12)
+
+
+def test_linf_epsilon_matches_the_exact_minkowski_hull_on_a_small_case():
+    from ngdata.quality import _hull_epsilon_volume, linf_epsilon, minkowski_vertices
+
+    a = np.radians([0, 120, 240])
+    p = np.stack([R * np.cos(a), R * np.sin(a), np.zeros(3)], axis=1)
+    w = contact_wrenches(p, -p / R, np.zeros(3), R, mu=0.6, edges=4, soft=False)
+    sets = [np.concatenate([np.zeros((1, 6)), wc]) for wc in w]
+    exact = _hull_epsilon_volume(minkowski_vertices(sets))[0]
+    approx = linf_epsilon(w)
+    assert exact > 0
+    assert approx >= exact - 1e-9  # the support-function minimum is never below the true one
+    assert approx == pytest.approx(exact, rel=0.02)

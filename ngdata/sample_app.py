@@ -1,0 +1,212 @@
+"""``ngdata sample``: sample, select and physics-check the grasps of one (object, hand) pair.
+
+Writes into ``out``:
+
+- ``grasps.zarr``: the selected grasps (schema below; the dataset store holds the same arrays);
+- ``summary.json``: candidates, accepted, selected, epsilon quartiles, sim success, timings,
+  rejection reasons, settings;
+- ``sheet.png``: a contact sheet of the selected grasps (object + posed hand).
+
+``grasps.zarr`` arrays (K selected grasps, C = most contacts of any grasp, object frame, metres):
+
+=====================  =================  =======  ==========================================
+array                  shape              dtype    meaning
+=====================  =================  =======  ==========================================
+T_base                 (K, 4, 4)          float64  hand base frame in the object frame
+T_palm                 (K, 4, 4)          float64  palm frame (+z approach) in the object frame
+q                      (K, dof)           float64  joint values (rad / m), attrs ``joint_names``
+contact_points         (K, C, 3)          float32  contacts on the object surface (NaN padded)
+contact_normals        (K, C, 3)          float32  unit, into the object (NaN padded)
+contact_links          (K, C)             int16    hand tree link index (-1 padded)
+n_contacts             (K,)               int16
+epsilon_l1             (K,)               float64  Ferrari-Canny epsilon, L1 GWS
+volume_l1              (K,)               float64  GWS volume, L1
+epsilon_linf           (K,)               float64  Ferrari-Canny epsilon, L-infinity GWS
+volume_linf            (K,)               float64
+sim_success            (K,)               bool     physics check verdict
+sim_displacement_m     (K, 6)             float32  object displacement per gravity direction
+sim_settle_m           (K,)               float32  displacement while the grip settled
+candidate              (K,)               int64    candidate index (reproducible with the seed)
+=====================  =================  =======  ==========================================
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from ngdata.errors import NgDataError
+
+log = logging.getLogger(__name__)
+
+GRASPS_SCHEMA = "ngdata.grasps"
+GRASPS_VERSION = "0.1.0"
+
+
+def _quartiles(x) -> dict:
+    if len(x) == 0:
+        return {"q25": None, "median": None, "q75": None}
+    q25, q50, q75 = np.percentile(np.asarray(x, float), [25, 50, 75])
+    return {"q25": float(q25), "median": float(q50), "q75": float(q75)}
+
+
+def write_grasps(path: Path, grasps, hand, attrs: dict) -> None:
+    """Write selected grasps as a Zarr v3 group (arrays by role, units in attributes)."""
+    import zarr
+
+    K = len(grasps)
+    C = max((len(g.contact_links) for g in grasps), default=0)
+    cp = np.full((K, C, 3), np.nan, np.float32)
+    cn = np.full((K, C, 3), np.nan, np.float32)
+    cl = np.full((K, C), -1, np.int16)
+    for k, g in enumerate(grasps):
+        c = len(g.contact_links)
+        cp[k, :c], cn[k, :c], cl[k, :c] = g.contact_points, g.contact_normals, g.contact_links
+    root = zarr.open_group(str(path), mode="w", zarr_format=3)
+    root.attrs.update({"schema": GRASPS_SCHEMA, "schema_version": GRASPS_VERSION, **attrs})
+
+    def put(name, data, unit, meaning, **extra):
+        arr = root.create_array(name, data=np.asarray(data))
+        arr.attrs.update({"unit": unit, "frame": "object", "meaning": meaning, **extra})
+
+    put("T_base", np.array([g.T_base for g in grasps]).reshape(K, 4, 4), "m", "hand base frame pose")
+    put("T_palm", np.array([g.T_palm for g in grasps]).reshape(K, 4, 4), "m", "palm frame pose (+z approach)")
+    put("q", np.array([g.q for g in grasps]).reshape(K, hand.dof), "rad|m", "joint values",
+        joint_names=hand.joint_names)
+    put("contact_points", cp, "m", "contact points on the object surface, NaN padded")
+    put("contact_normals", cn, "1", "contact normals into the object, NaN padded")
+    put("contact_links", cl, "1", "hand link index of each contact, -1 padded", link_names=hand.tree.link_names)
+    put("n_contacts", np.array([len(g.contact_links) for g in grasps], np.int16), "1", "contacts per grasp")
+    for name in ("epsilon_l1", "volume_l1", "epsilon_linf", "volume_linf"):
+        put(name, np.array([np.nan if getattr(g, name) is None else getattr(g, name) for g in grasps], float),
+            "1", f"grasp wrench space {name.replace('_', ' ')}")
+    put("sim_success", np.array([bool(getattr(g, "sim_success", False)) for g in grasps]), "1", "physics verdict")
+    put("sim_displacement_m", np.array([getattr(g, "sim_displacement_m", np.full(6, np.nan)) for g in grasps],
+                                       np.float32).reshape(K, 6), "m",
+        "object displacement under gravity along +x, -x, +y, -y, +z, -z")
+    put("sim_settle_m", np.array([getattr(g, "sim_settle_m", np.nan) for g in grasps], np.float32), "m",
+        "object displacement while the grip settled")
+    put("candidate", np.array([g.candidate for g in grasps], np.int64), "1", "candidate index")
+
+
+def read_grasps(path: str | Path) -> dict[str, np.ndarray]:
+    """All arrays of a ``grasps.zarr`` group, plus ``attrs``."""
+    import zarr
+
+    root = zarr.open_group(str(path), mode="r")
+    if root.attrs.get("schema") != GRASPS_SCHEMA:
+        raise NgDataError(f"{path}: not a grasps group (schema {root.attrs.get('schema')!r})")
+    out = {name: arr[...] for name, arr in root.arrays()}
+    out["attrs"] = dict(root.attrs)
+    return out
+
+
+def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | Path, settings, physics,
+               object_unit: str | None = None, select_metric: str = "pose", sheet: bool = True,
+               show_progress: bool = True) -> dict:
+    """Sample -> select -> quality -> physics -> write. Returns the summary (also summary.json).
+
+    Raises :class:`NgDataError` (after writing the summary) when no grasp is accepted.
+    """
+    from ngdata.fps import farthest_point_selection
+    from ngdata.hands import load_hand
+    from ngdata.objects import load_object
+    from ngdata.physics import GraspSimulator
+    from ngdata.quality import grasp_quality
+    from ngdata.sampler import sample_grasps
+
+    if n < 1:
+        raise NgDataError(f"n={n}: ask for at least one grasp")
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.time()
+    obj = load_object(object_name, unit=object_unit)
+    hand = load_hand(hand_name)
+    rng = np.random.default_rng(seed)
+    bar = tqdm(total=settings.max_candidates, desc=f"{obj.name}/{hand.name} candidates", unit="cand",
+               disable=not show_progress, leave=False)
+    result = sample_grasps(obj, hand_name, n, rng, settings,
+                           progress=lambda b, acc: (bar.update(b), bar.set_postfix(accepted=acc)))
+    bar.close()
+    t_sample = time.time() - t0
+    summary = {
+        "object": obj.name, "object_source": obj.source, "hand": hand.name, "seed": seed, "requested": n,
+        "candidates": result.candidates, "accepted": result.accepted,
+        "acceptance_rate": result.accepted / max(result.candidates, 1),
+        "rejected": dict(result.rejected),
+    }
+    if result.accepted == 0:
+        reasons = ", ".join(f"{k} {v}" for k, v in result.rejected.most_common(3))
+        summary.update({"selected": 0, "seconds": time.time() - t0})
+        (out / "summary.json").write_text(json.dumps(summary, indent=2))
+        raise NgDataError(f"{hand.name} on {obj.name}: 0 accepted after {result.candidates} candidates "
+                          f"(main rejection reasons: {reasons}); is the object too big or too small for the hand?")
+    if result.accepted < n:
+        log.warning("asked for %d grasps but only %d were accepted after %d candidates: keeping %d",
+                    n, result.accepted, result.candidates, result.accepted)
+    T = np.array([g.T_base for g in result.grasps])
+    Q = np.array([g.q for g in result.grasps])
+    order = farthest_point_selection(T, Q, n, metric=select_metric, lower=hand.lower, upper=hand.upper)
+    selected = [result.grasps[i] for i in order]
+    for g in selected:
+        qual = grasp_quality(g.contact_points, g.contact_normals, rho=obj.max_radius_m, mu=settings.friction,
+                             edges=settings.cone_edges, soft=settings.soft_contacts, torsion_m=settings.torsion_m,
+                             linf=True)
+        g.epsilon_linf, g.volume_linf = qual.epsilon_linf, qual.volume_linf
+    t_phys = time.time()
+    if physics.enabled:
+        with GraspSimulator(obj, hand, physics) as sim:
+            for g in tqdm(selected, desc=f"{obj.name}/{hand.name} physics", unit="grasp", disable=not show_progress,
+                          leave=False):
+                g.sim_success, g.sim_displacement_m = sim.check(g.T_base, g.q)
+                g.sim_settle_m = sim.last_settle_m
+    t_phys = time.time() - t_phys
+    attrs = {"object": obj.name, "object_source": obj.source, "hand": hand.name, "seed": seed,
+             "select_metric": select_metric, "sampler": asdict(settings), "physics": asdict(physics),
+             "hand_provenance": hand.provenance}
+    write_grasps(out / "grasps.zarr", selected, hand, attrs)
+    sim = [g.sim_success for g in selected] if physics.enabled else []
+    summary.update({
+        "selected": len(selected),
+        "epsilon_l1": _quartiles([g.epsilon_l1 for g in selected]),
+        "epsilon_median": float(np.median([g.epsilon_l1 for g in selected])),
+        "epsilon_linf": _quartiles([g.epsilon_linf for g in selected if g.epsilon_linf is not None]),
+        "volume_l1": _quartiles([g.volume_l1 for g in selected]),
+        "sim_success_rate": float(np.mean(sim)) if sim else None,
+        "seconds_sampling": t_sample, "seconds_physics": t_phys,
+        "candidates_per_second": result.candidates / max(t_sample, 1e-9),
+        "settings": asdict(settings), "physics": asdict(physics),
+    })
+    if sheet:
+        from ngdata.sheet import grasp_sheet
+
+        grasp_sheet(obj, hand, selected, out / "sheet.png")
+        summary["sheet"] = str(out / "sheet.png")
+    summary["seconds"] = time.time() - t0
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def format_summary(s: dict) -> str:
+    """A one-screen summary of a sampling run."""
+    lines = [
+        f"{s['hand']} on {s['object']} (seed {s['seed']})",
+        f"  candidates {s['candidates']}, accepted {s['accepted']} ({100 * s['acceptance_rate']:.1f} %), "
+        f"selected {s['selected']} of {s['requested']} requested",
+    ]
+    if s.get("selected"):
+        e = s["epsilon_l1"]
+        lines.append(f"  epsilon (L1) median {e['median']:.4f} [q25 {e['q25']:.4f}, q75 {e['q75']:.4f}]")
+        if s.get("sim_success_rate") is not None:
+            lines.append(f"  physics: {100 * s['sim_success_rate']:.0f} % held in all six gravity directions")
+        lines.append(f"  time {s['seconds']:.1f} s (sampling {s['seconds_sampling']:.1f} s at "
+                     f"{s['candidates_per_second']:.0f} candidates/s, physics {s['seconds_physics']:.1f} s)")
+    rej = sorted(s["rejected"].items(), key=lambda kv: -kv[1])
+    lines.append("  rejected: " + ", ".join(f"{k} {v}" for k, v in rej if v))
+    return "\n".join(lines)
