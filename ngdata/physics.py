@@ -45,6 +45,7 @@ class PhysicsSettings:
     enabled: bool = True
     duration_s: float = 1.0  # per gravity direction
     settle_s: float = 0.5
+    ramp_fraction: float = 0.6  # share of the settle over which the squeeze ramps up
     timestep_s: float = 1.0 / 240.0
     gravity: float = 9.81
     max_displacement_m: float = 0.02
@@ -204,12 +205,17 @@ class GraspSimulator:
         pb.resetBasePositionAndOrientation(self.obj_id, [0, 0, 0], [0, 0, 0, 1], physicsClientId=cid)
         pb.resetBaseVelocity(self.obj_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
         targets = self._joint_targets(np.asarray(q, float))
-        for idx, value, target, limit in targets:
+        for idx, value, _, _ in targets:
             pb.resetJointState(self.hand_id, idx, value, physicsClientId=cid)
-            pb.setJointMotorControl2(self.hand_id, idx, pb.POSITION_CONTROL, targetPosition=target, force=limit,
-                                     physicsClientId=cid)
         pb.setGravity(0, 0, 0, physicsClientId=cid)
-        for _ in range(int(round(self.s.settle_s / self.s.timestep_s))):
+        settle = int(round(self.s.settle_s / self.s.timestep_s))
+        ramp = max(1, int(round(self.s.ramp_fraction * settle)))
+        for step in range(settle):  # the squeeze ramps up, then holds
+            if step <= ramp:
+                a = step / ramp
+                for idx, value, target, limit in targets:
+                    pb.setJointMotorControl2(self.hand_id, idx, pb.POSITION_CONTROL, force=limit,
+                                             targetPosition=(1 - a) * value + a * target, physicsClientId=cid)
             pb.stepSimulation(physicsClientId=cid)
         settled = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
         self.last_settle_m = float(np.linalg.norm(settled))

@@ -232,7 +232,6 @@ def auto_grasp(grid, hand_coarse, T_base: np.ndarray, q_pre: np.ndarray, setting
     """
     geo = _FingerGeometry(hand_coarse)
     hand = hand_coarse
-    B = len(T_base)
     lower, upper = hand.lower, hand.upper
     out = []
     for f in geo.fingers:

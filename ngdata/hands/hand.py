@@ -233,7 +233,7 @@ class Hand:
         self.surface_normals_link = np.concatenate(nrm)
         self.surface_link_ids = np.concatenate(ids)  # (N,) tree link index
         bounds = np.cumsum([0] + [len(i) for i in ids])
-        self._link_slices = [(int(i[0]), slice(int(a), int(b))) for i, a, b in zip(ids, bounds[:-1], bounds[1:])]
+        self._link_slices = [(int(i[0]), slice(int(a), int(b))) for i, a, b in zip(ids, bounds[:-1], bounds[1:], strict=True)]
 
     def link_poses(self, T_base: np.ndarray, q: np.ndarray) -> np.ndarray:
         """(B, L, 4, 4) link frames in the object frame for base poses (B, 4, 4) and q (B, dof)."""

@@ -1,0 +1,83 @@
+"""Sampler benchmark: per-hand speed on the cracker box, and the 35 (object, hand) pairs.
+
+Prints tables and writes JSON. One core per sampling process (``NGDATA_THREADS=1``).
+
+    python bench/sampler.py                      # 5 hands on the cracker box
+    python bench/sampler.py --pairs --part 0/2   # half of the 35 pairs (run 0/2 and 1/2 in parallel)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("NGDATA_THREADS", "1")
+
+OBJECTS = ["cracker_box", "soup_can", "mustard_bottle", "pudding_box", "gelatin_box", "potted_meat_can",
+           "bleach_cleanser"]
+HANDS = ["fetch", "panda", "barrett", "allegro", "human"]
+
+
+def run_pair(obj: str, hand: str, n: int, seed: int, out: Path) -> dict:
+    from ngdata.physics import PhysicsSettings
+    from ngdata.sample_app import run_sample
+    from ngdata.sampler import SamplerSettings
+
+    t = time.time()
+    try:
+        s = run_sample(obj, hand, n, seed, out / obj / hand, SamplerSettings(), PhysicsSettings(), show_progress=False)
+    except Exception as exc:  # a pair that fails is reported, the others still run
+        return {"object": obj, "hand": hand, "error": str(exc), "seconds": time.time() - t}
+    keys = ("candidates", "accepted", "acceptance_rate", "selected", "epsilon_l1", "epsilon_median",
+            "sim_success_rate", "seconds", "seconds_sampling", "seconds_physics", "candidates_per_second", "rejected")
+    r = {"object": obj, "hand": hand, **{k: s[k] for k in keys}}
+    r["accepted_per_minute"] = s["accepted"] / max(s["seconds_sampling"], 1e-9) * 60
+    return r
+
+
+def table(rows: list[dict]) -> str:
+    lines = ["| object | hand | accepted % | epsilon median [q25, q75] | sim success % | seconds |",
+             "|---|---|---|---|---|---|"]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| {r['object']} | {r['hand']} | error: {r['error'][:60]} | | | {r['seconds']:.0f} |")
+            continue
+        e = r["epsilon_l1"]
+        lines.append(f"| {r['object']} | {r['hand']} | {100 * r['acceptance_rate']:.1f} | {e['median']:.4f} "
+                     f"[{e['q25']:.4f}, {e['q75']:.4f}] | {100 * (r['sim_success_rate'] or 0):.0f} | {r['seconds']:.0f} |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--pairs", action="store_true", help="all 35 (object, hand) pairs")
+    ap.add_argument("--part", default="0/1", help="K/N: run every N-th pair starting at K")
+    ap.add_argument("--n", type=int, default=60)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="bench/results")
+    args = ap.parse_args()
+    out = Path(args.out)
+    pairs = [(o, h) for o in OBJECTS for h in HANDS] if args.pairs else [("cracker_box", h) for h in HANDS]
+    k, n = (int(x) for x in args.part.split("/"))
+    pairs = pairs[k::n]
+    rows = []
+    for obj, hand in pairs:
+        r = run_pair(obj, hand, args.n, args.seed, out / "grasps")
+        rows.append(r)
+        print(table([r]).splitlines()[-1], flush=True)
+    name = f"sampler_pairs_{k}of{n}.json" if args.pairs else "sampler.json"
+    (out / name).write_text(json.dumps(rows, indent=2))
+    print(table(rows))
+    if not args.pairs:
+        print("\n| hand | candidates/s (1 core) | accepted/min | seconds to 60 selected |\n|---|---|---|---|")
+        for r in rows:
+            if "error" not in r:
+                print(f"| {r['hand']} | {r['candidates_per_second']:.0f} | {r['accepted_per_minute']:.0f} | {r['seconds']:.0f} |")
+    print(f"wrote {out / name}")
+
+
+if __name__ == "__main__":
+    main()

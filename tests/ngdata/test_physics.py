@@ -1,0 +1,44 @@
+import numpy as np
+import trimesh
+
+from ngdata.hands import load_hand
+from ngdata.objects import ObjectMesh
+from ngdata.physics import GraspSimulator, PhysicsSettings, object_mass
+from ngdata.sampler import SamplerSettings, auto_grasp, combine_fingers
+from ngdata.sdfgrid import SDFGrid
+
+
+def _box(extents):
+    mesh = trimesh.creation.box(extents=extents)
+    return ObjectMesh("box", "test", mesh, np.zeros(3), "m", True, "as-is", {"mean_m": 0.0, "max_m": 0.0})
+
+
+def _centred_grasp(hand, obj, depth=0.02):
+    """Palm above the box, fingers reaching ``depth`` down its sides, closed onto it."""
+    grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces)
+    R = np.array([[0, 1.0, 0], [1.0, 0, 0], [0, 0, -1.0]])
+    tip = hand.pose(np.linalg.inv(hand.T_base_palm), hand.q_open).points[0, :, 2].max()
+    T_palm = np.eye(4)
+    T_palm[:3, :3], T_palm[:3, 3] = R, [0, 0, obj.mesh.bounds[1, 2] + tip - depth]
+    T = (T_palm @ np.linalg.inv(hand.T_base_palm))[None]
+    q_f = auto_grasp(grid, hand, T, hand.q_open[None], SamplerSettings())
+    q, T = combine_fingers(hand, hand.q_open[None], q_f, T)
+    return T[0], q[0]
+
+
+def test_a_good_grasp_holds_and_an_open_gripper_drops():
+    hand = load_hand("panda")
+    obj = _box([0.05, 0.03, 0.06])
+    T, q = _centred_grasp(hand, obj)
+    with GraspSimulator(obj, hand, PhysicsSettings()) as sim:
+        held, disp = sim.check(T, q)
+        assert held and disp.max() < 0.02 and disp.shape == (6,)
+        dropped, disp_open = sim.check(T, hand.q_open)  # the same pose with the fingers wide open
+        assert not dropped and disp_open.max() > 0.05
+
+
+def test_object_masses():
+    from ngdata.objects import load_object
+
+    assert abs(object_mass(load_object("cracker_box")) - 0.411) < 1e-9
+    assert abs(object_mass(_box([0.1, 0.1, 0.1])) - 0.4) < 1e-9  # 400 kg/m^3 by default

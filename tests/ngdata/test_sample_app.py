@@ -1,0 +1,72 @@
+import json
+
+import numpy as np
+import pytest
+
+from ngdata.cli import main
+from ngdata.errors import NgDataError
+from ngdata.physics import PhysicsSettings
+from ngdata.sample_app import read_grasps, run_sample
+from ngdata.sampler import SamplerSettings
+
+SMALL = SamplerSettings(max_candidates=512, batch=128, accept_factor=3)
+
+
+def test_run_sample_writes_grasps_and_summary(tmp_path):
+    s = run_sample("pudding_box", "panda", 4, 7, tmp_path / "a", SMALL, PhysicsSettings(duration_s=0.3), sheet=True)
+    for key in ("candidates", "accepted", "selected", "epsilon_median", "sim_success_rate", "seconds"):
+        assert key in s
+    assert s["selected"] == 4 and json.loads((tmp_path / "a" / "summary.json").read_text())["selected"] == 4
+    g = read_grasps(tmp_path / "a" / "grasps.zarr")
+    assert g["T_base"].shape == (4, 4, 4) and g["q"].shape == (4, 1)
+    assert g["sim_displacement_m"].shape == (4, 6) and g["sim_success"].dtype == bool
+    assert (g["epsilon_l1"] > 0).all() and (g["epsilon_linf"] >= g["epsilon_l1"] - 1e-9).all()
+    assert g["attrs"]["seed"] == 7 and g["attrs"]["hand"] == "panda"
+    assert (tmp_path / "a" / "sheet.png").stat().st_size > 1000
+    # the same seed gives the same grasps
+    run_sample("pudding_box", "panda", 4, 7, tmp_path / "b", SMALL, PhysicsSettings(enabled=False), sheet=False)
+    g2 = read_grasps(tmp_path / "b" / "grasps.zarr")
+    np.testing.assert_array_equal(g["T_base"], g2["T_base"])
+    np.testing.assert_array_equal(g["q"], g2["q"])
+
+
+def test_zero_accepted_is_a_clear_error_with_a_summary(tmp_path):
+    import trimesh
+
+    big = tmp_path / "crate.stl"
+    trimesh.creation.box(extents=[0.6, 0.6, 0.6]).export(big)
+    settings = SamplerSettings(max_candidates=128, batch=128)
+    with pytest.raises(NgDataError, match="0 accepted after 128 candidates"):
+        run_sample(str(big), "panda", 5, 0, tmp_path / "out", settings, PhysicsSettings(enabled=False))
+    summary = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert summary["accepted"] == 0 and summary["rejected"]["too_few_contacts"] > 0
+
+
+def test_asking_for_more_than_accepted_keeps_what_was_found(tmp_path, caplog):
+    s = run_sample("gelatin_box", "panda", 500, 1, tmp_path, SamplerSettings(max_candidates=256, batch=128),
+                   PhysicsSettings(enabled=False), sheet=False)
+    assert 0 < s["selected"] == s["accepted"] < 500
+    assert "only" in caplog.text and "keeping" in caplog.text
+
+
+def test_cli_sample_and_grasp_sheet(tmp_path, capsys):
+    out = tmp_path / "cli"
+    rc = main(["sample", "object=potted_meat_can", "hand=fetch", "n=3", "seed=0", f"out={out}",
+               "sampler.max_candidates=256", "sampler.batch=128", "physics.duration_s=0.2", "sheet=false"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "fetch on potted_meat_can" in text and "accepted" in text
+    assert main(["grasp-sheet", str(out), "--index", "0", "--png", str(tmp_path / "one.png")]) == 0
+    assert (tmp_path / "one.png").exists()
+    assert main(["grasp-sheet", str(out), "--index", "99"]) == 2
+
+
+def test_cli_sample_accepts_a_mesh_path_and_reports_failure(tmp_path, capsys):
+    import trimesh
+
+    big = tmp_path / "crate.obj"
+    trimesh.creation.box(extents=[600, 600, 600]).export(big)
+    rc = main(["sample", f"object={big}", "object.unit=mm", "hand=panda", "n=2", f"out={tmp_path / 'o'}",
+               "sampler.max_candidates=128", "sampler.batch=128"])
+    assert rc == 3
+    assert "0 accepted" in capsys.readouterr().err

@@ -1,0 +1,126 @@
+import numpy as np
+import pytest
+import trimesh
+
+from ngdata.hands import Finger, Hand, HandSpec, load_hand
+from ngdata.hands.kinematics import Joint, KinematicTree, Link, transform
+from ngdata.objects import ObjectMesh
+from ngdata.sampler import SamplerSettings, approach, auto_grasp, candidate_poses, combine_fingers, sample_grasps
+from ngdata.sdfgrid import SDFGrid
+
+
+def box_object(extents, centre=(0.0, 0.0, 0.0)) -> ObjectMesh:
+    mesh = trimesh.creation.box(extents=extents)
+    mesh.apply_translation(centre)
+    return ObjectMesh("box", "test", mesh, np.zeros(3), "m", True, "as-is", {"mean_m": 0.0, "max_m": 0.0})
+
+
+def palm_pose(R, c):
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, c
+    return T
+
+
+def test_sdf_grid_is_close_near_the_surface_and_a_lower_bound_far_away():
+    obj = box_object([0.05, 0.06, 0.07])
+    grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=0.002, margin=0.02)
+    rng = np.random.default_rng(0)
+    near = rng.uniform(-0.05, 0.05, (5000, 3))
+    assert np.abs(grid(near) - obj.signed_distance(near)).max() < 0.002
+    far = rng.uniform(0.2, 0.5, (100, 3))
+    assert (grid(far) <= obj.signed_distance(far) + 1e-6).all() and (grid(far) > 0).all()
+
+
+def test_candidates_are_seeded_and_well_formed():
+    obj = box_object([0.05, 0.06, 0.07])
+    hand = load_hand("panda")
+    a = candidate_poses(obj, hand, 64, np.random.default_rng(5), SamplerSettings())
+    b = candidate_poses(obj, hand, 64, np.random.default_rng(5), SamplerSettings())
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x, y)
+    R, aim, q = a
+    np.testing.assert_allclose(np.einsum("bij,bik->bjk", R, R), np.tile(np.eye(3), (64, 1, 1)), atol=1e-9)
+    assert (q >= hand.lower).all() and (q <= hand.upper).all()
+
+
+def test_approach_stops_at_first_contact():
+    obj = box_object([0.04, 0.04, 0.04])
+    grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces)
+    hand = load_hand("panda")
+    R = np.array([[[0, 1.0, 0], [1.0, 0, 0], [0, 0, -1.0]]])  # approach straight down
+    q = hand.q_open[None]
+    s = SamplerSettings(standoff_max_m=0.0)
+    c, status = approach(grid, hand, R, np.array([[0, 0, 0.02]]), q, 0.035, s, np.random.default_rng(0))
+    assert status[0] == 0
+    T = palm_pose(R[0], c[0]) @ np.linalg.inv(hand.T_base_palm)
+    clearance = obj.signed_distance(hand.pose(T, q).points[0]).min()
+    assert 0 <= clearance <= s.contact_tol_m + 1e-4  # touching, not penetrating
+
+
+def test_parallel_jaw_closes_on_an_off_centre_box_and_recentres():
+    hand = load_hand("panda")
+    width = 0.05
+    obj = box_object([width, 0.02, 0.02], centre=(0.008, 0.0, 0.0))  # 8 mm off the gripper's centre
+    grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces)
+    # palm y (closing axis) along world x, fingers reaching down over the box
+    R = np.array([[0, 1.0, 0], [1.0, 0, 0], [0, 0, -1.0]])
+    tip = hand.pose(np.linalg.inv(hand.T_base_palm), hand.q_open).points[0, :, 2].max()
+    T = (palm_pose(R, [0, 0, tip - 0.01]) @ np.linalg.inv(hand.T_base_palm))[None]
+    q_f = auto_grasp(grid, hand, T, hand.q_open[None], SamplerSettings())
+    q, T2 = combine_fingers(hand, hand.q_open[None], q_f, T)
+    assert 2 * q[0, 0] == pytest.approx(width, abs=0.003)  # the aperture closed onto the box
+    d = obj.signed_distance(hand.pose(T2, q).points[0])
+    for link in ("panda_leftfinger", "panda_rightfinger"):
+        on_link = hand.pose(T2, q).link_ids == hand.tree.link_index[link]
+        assert -0.002 < d[on_link].min() < 0.003  # both fingers touch after re-centring
+
+
+def _toy_hand():
+    """A palm and one two-link finger that curls about y (each link 5 cm long)."""
+    def bar(length):
+        m = trimesh.creation.box(extents=[length, 0.01, 0.01])
+        m.apply_translation([length / 2, 0, 0])
+        return m
+
+    palm = trimesh.creation.box(extents=[0.02, 0.02, 0.02])
+    links = {"palm": Link("palm"), "prox": Link("prox"), "dist": Link("dist")}
+    joints = [Joint("j1", "revolute", "palm", "prox", transform(None, [0.01, 0, 0]), np.array([0, -1.0, 0]), 0, 1.5),
+              Joint("j2", "revolute", "prox", "dist", transform(None, [0.05, 0, 0]), np.array([0, -1.0, 0]), 0, 1.5)]
+    tree = KinematicTree("palm", links, joints)
+    meshes = {"palm": palm, "prox": bar(0.05), "dist": bar(0.05)}
+    spec = HandSpec("toy", "toy", "palm", (Finger("f", {"j1": 1.0, "j2": 1.0}, ("prox", "dist")),), {},
+                    np.eye(4), {"package": "test", "version": "0", "file": "-"}, "test")
+    return Hand(spec, tree, meshes, surface_points=1024)
+
+
+def test_auto_grasp_stops_a_touching_link_and_keeps_closing_distal_joints():
+    hand = _toy_hand()
+    # an obstacle above the proximal link: it touches after the finger lifts ~0.2 rad
+    obj = box_object([0.03, 0.05, 0.01], centre=(0.035, 0.0, 0.018))
+    grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=0.001)
+    q = auto_grasp(grid, hand, np.eye(4)[None], np.zeros((1, 2)), SamplerSettings(close_iters=400))[0, 0]
+    assert 0.1 < q[0] < 0.35  # the proximal joint stopped when its link touched
+    assert q[1] > q[0] + 0.3  # the distal joint kept closing after that
+    posed = hand.pose(np.eye(4), q)
+    d = obj.signed_distance(posed.points[0])
+    assert d[posed.link_ids == hand.tree.link_index["prox"]].min() > -0.001
+
+
+def test_sample_grasps_is_reproducible_and_force_closure():
+    obj = box_object([0.05, 0.05, 0.05])
+    s = SamplerSettings(max_candidates=256, batch=128, accept_factor=100)
+    a = sample_grasps(obj, "panda", 5, np.random.default_rng(3), s)
+    b = sample_grasps(obj, "panda", 5, np.random.default_rng(3), s)
+    assert a.accepted > 5 and a.accepted == b.accepted
+    np.testing.assert_array_equal(np.array([g.q for g in a.grasps]), np.array([g.q for g in b.grasps]))
+    assert all(g.epsilon_l1 > 0 for g in a.grasps)
+    hand = load_hand("panda", surface_points=8000)
+    for g in a.grasps[:5]:  # exact check with denser samples than the sampler used
+        assert obj.signed_distance(hand.pose(g.T_base, g.q).points[0]).min() > -s.penetration_tol_m - 1e-3
+    assert sum(a.rejected.values()) + a.accepted == a.candidates
+
+
+def test_an_object_too_big_for_the_gripper_yields_nothing():
+    obj = box_object([0.3, 0.3, 0.3])
+    r = sample_grasps(obj, "panda", 5, np.random.default_rng(0), SamplerSettings(max_candidates=128, batch=128))
+    assert r.accepted == 0 and r.rejected["too_few_contacts"] > 0
