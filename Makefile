@@ -23,6 +23,7 @@ test-slow: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python bench/geometry.py --out bench/results/geometry.json
+	$(BIN)/python bench/sampler.py --out bench/results
 
 lint: $(STAMP)
 	$(BIN)/ruff check ngdata ngmodel tests bench

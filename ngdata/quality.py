@@ -17,7 +17,7 @@ contact (the default, GraspIt's soft-finger model) also resists torsion about it
   directions with a local search: an upper bound that is tight when the search finds the minimum.
 - epsilon: radius of the largest origin-centred ball inside the GWS (0 if the origin is not
   strictly inside, including degenerate, lower-dimensional hulls); force closure = epsilon > 0.
-- volume: the 6-D volume of the hull.
+- volume: the 6-D volume of the L1 hull.
 """
 
 from __future__ import annotations
@@ -40,7 +40,6 @@ class Quality:
     epsilon_l1: float
     volume_l1: float
     epsilon_linf: float | None = None
-    volume_linf: float | None = None
 
     @property
     def force_closure(self) -> bool:
@@ -170,14 +169,14 @@ def grasp_quality(points: np.ndarray, normals_in: np.ndarray, centre=(0.0, 0.0, 
     """
     points = np.asarray(points, float).reshape(-1, 3)
     if len(points) == 0:
-        return Quality(0.0, 0.0, 0.0 if linf else None, 0.0 if linf else None)
+        return Quality(0.0, 0.0, 0.0 if linf else None)
     w = contact_wrenches(points, normals_in, np.asarray(centre, float), rho, mu, edges, soft, torsion_m)
     if not contains_origin(w.reshape(-1, 6)):  # cheap test first: no hull for non-closure grasps
-        zero = 0.0 if linf else None
-        return Quality(0.0, _hull_epsilon_volume(w.reshape(-1, 6))[1] if volume_always else 0.0, zero, zero)
+        return Quality(0.0, _hull_epsilon_volume(w.reshape(-1, 6))[1] if volume_always else 0.0,
+                       0.0 if linf else None)
     eps1, vol1, _ = _hull_epsilon_volume(w.reshape(-1, 6))
-    eps_inf = vol_inf = None
+    eps_inf = None
     if linf:
         hull = _hull_epsilon_volume(w.reshape(-1, 6))[2]
         eps_inf = linf_epsilon(w, hull.equations[:, :-1] if hull is not None else None)
-    return Quality(eps1, vol1, eps_inf, vol_inf)
+    return Quality(eps1, vol1, eps_inf)

@@ -22,7 +22,6 @@ n_contacts             (K,)               int16
 epsilon_l1             (K,)               float64  Ferrari-Canny epsilon, L1 GWS
 volume_l1              (K,)               float64  GWS volume, L1
 epsilon_linf           (K,)               float64  Ferrari-Canny epsilon, L-infinity GWS
-volume_linf            (K,)               float64
 sim_success            (K,)               bool     physics check verdict
 sim_displacement_m     (K, 6)             float32  object displacement per gravity direction
 sim_settle_m           (K,)               float32  displacement while the grip settled
@@ -83,7 +82,7 @@ def write_grasps(path: Path, grasps, hand, attrs: dict) -> None:
     put("contact_normals", cn, "1", "contact normals into the object, NaN padded")
     put("contact_links", cl, "1", "hand link index of each contact, -1 padded", link_names=hand.tree.link_names)
     put("n_contacts", np.array([len(g.contact_links) for g in grasps], np.int16), "1", "contacts per grasp")
-    for name in ("epsilon_l1", "volume_l1", "epsilon_linf", "volume_linf"):
+    for name in ("epsilon_l1", "volume_l1", "epsilon_linf"):
         put(name, np.array([np.nan if getattr(g, name) is None else getattr(g, name) for g in grasps], float),
             "1", f"grasp wrench space {name.replace('_', ' ')}")
     put("sim_success", np.array([bool(getattr(g, "sim_success", False)) for g in grasps]), "1", "physics verdict")
@@ -129,10 +128,17 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     obj = load_object(object_name, unit=object_unit)
     hand = load_hand(hand_name)
     rng = np.random.default_rng(seed)
-    bar = tqdm(total=settings.max_candidates, desc=f"{obj.name}/{hand.name} candidates", unit="cand",
-               disable=not show_progress, leave=False)
-    result = sample_grasps(obj, hand_name, n, rng, settings,
-                           progress=lambda b, acc: (bar.update(b), bar.set_postfix(accepted=acc)))
+    target = int(np.ceil(settings.accept_factor * n))
+    bar = tqdm(total=target, desc=f"{obj.name}/{hand.name} accepted", unit="grasp", disable=not show_progress,
+               leave=False)
+    seen = {"candidates": 0}
+
+    def progress(batch: int, accepted: int) -> None:
+        seen["candidates"] += batch
+        bar.update(min(accepted, target) - bar.n)
+        bar.set_postfix(candidates=f"{seen['candidates']}/{settings.max_candidates}")
+
+    result = sample_grasps(obj, hand_name, n, rng, settings, progress=progress)
     bar.close()
     t_sample = time.time() - t0
     summary = {
@@ -158,7 +164,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         qual = grasp_quality(g.contact_points, g.contact_normals, rho=obj.max_radius_m, mu=settings.friction,
                              edges=settings.cone_edges, soft=settings.soft_contacts, torsion_m=settings.torsion_m,
                              linf=True)
-        g.epsilon_linf, g.volume_linf = qual.epsilon_linf, qual.volume_linf
+        g.epsilon_linf = qual.epsilon_linf
     t_phys = time.time()
     if physics.enabled:
         with GraspSimulator(obj, hand, physics) as sim:

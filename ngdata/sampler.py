@@ -81,7 +81,6 @@ class Grasp:
     volume_l1: float
     candidate: int  # index of the candidate it came from
     epsilon_linf: float | None = None
-    volume_linf: float | None = None
     min_sdf_m: float = 0.0  # deepest penetration (negative) or smallest clearance
 
 

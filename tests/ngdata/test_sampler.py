@@ -124,3 +124,14 @@ def test_an_object_too_big_for_the_gripper_yields_nothing():
     obj = box_object([0.3, 0.3, 0.3])
     r = sample_grasps(obj, "panda", 5, np.random.default_rng(0), SamplerSettings(max_candidates=128, batch=128))
     assert r.accepted == 0 and r.rejected["too_few_contacts"] > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("hand", ["fetch", "panda", "barrett", "allegro", "human"])
+def test_every_hand_finds_force_closure_grasps_on_the_cracker_box(hand):
+    from ngdata.objects import load_object
+
+    obj = load_object("cracker_box")
+    r = sample_grasps(obj, hand, 10, np.random.default_rng(0), SamplerSettings(max_candidates=2048, accept_factor=1))
+    assert r.accepted >= 10
+    assert all(g.epsilon_l1 > 0 for g in r.grasps)
