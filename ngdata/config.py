@@ -65,8 +65,11 @@ class SampleConf:
 
 
 def object_label(name_or_path: str) -> str:
-    """A folder-safe label for an object: its name, or a mesh file's stem."""
-    return Path(str(name_or_path)).stem
+    """A folder-safe label for an object: the paper's short name for its YCB id, or the stem."""
+    from ngdata.objects import PAPER_OBJECTS
+
+    stem = Path(str(name_or_path)).stem
+    return {v: k for k, v in PAPER_OBJECTS.items()}.get(stem, stem)
 
 
 def group_options(group: str) -> list[str]:

@@ -70,3 +70,13 @@ def test_cli_sample_accepts_a_mesh_path_and_reports_failure(tmp_path, capsys):
                "sampler.max_candidates=128", "sampler.batch=128"])
     assert rc == 3
     assert "0 accepted" in capsys.readouterr().err
+
+
+def test_cli_multirun_writes_one_folder_per_pair(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    rc = main(["sample", "-m", "object=gelatin_box", "hand=fetch,panda", "n=2", "sampler.max_candidates=128",
+               "sampler.batch=128", "physics.enabled=false", "sheet=false"])
+    assert rc == 0
+    for hand in ("fetch", "panda"):
+        summary = json.loads((tmp_path / "outputs/grasps/gelatin_box" / hand / "summary.json").read_text())
+        assert summary["hand"] == hand and summary["selected"] == 2

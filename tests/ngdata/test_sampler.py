@@ -5,7 +5,14 @@ import trimesh
 from ngdata.hands import Finger, Hand, HandSpec, load_hand
 from ngdata.hands.kinematics import Joint, KinematicTree, Link, transform
 from ngdata.objects import ObjectMesh
-from ngdata.sampler import SamplerSettings, approach, auto_grasp, candidate_poses, combine_fingers, sample_grasps
+from ngdata.sampler import (
+    SamplerSettings,
+    approach,
+    auto_grasp,
+    candidate_poses,
+    combine_fingers,
+    sample_grasps,
+)
 from ngdata.sdfgrid import SDFGrid
 
 
