@@ -182,6 +182,21 @@ def fetch_wheels(dest: str | Path) -> list[Path]:
     return out
 
 
+def atomic_savez(path: Path, **arrays) -> None:
+    """``np.savez`` to a temporary file beside ``path``, renamed into place (never half-written)."""
+    import numpy as np
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".partial.npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+
+
 def package_dir(module: str) -> Path:
     """Folder of an installed Python package (for assets that ship inside a dependency)."""
     import importlib.util

@@ -20,13 +20,11 @@ extracted rest geometry is cached under ``<cache>/hands/``.
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 
 import numpy as np
 import trimesh
 
-from ngdata.assets import cache_root, package_version
+from ngdata.assets import atomic_savez, cache_root, package_version
 from ngdata.hands.hand import Finger, HandSpec
 from ngdata.hands.kinematics import Geom, Joint, KinematicTree, Link, transform
 
@@ -70,15 +68,7 @@ def _anny_rest() -> dict[str, np.ndarray]:
         "vertex_bone_indices": model.vertex_bone_indices.numpy().astype(np.int64),
         "vertex_bone_weights": model.vertex_bone_weights.double().numpy(),
     }
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".partial.npz")
-    os.close(fd)
-    try:
-        np.savez(tmp, **data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    atomic_savez(path, **data)
     return data
 
 

@@ -9,8 +9,6 @@ from __future__ import annotations
 import functools
 import json
 import logging
-import os
-import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from ngdata.assets import asset_dir, cache_root, package_dir, package_version
+from ngdata.assets import asset_dir, atomic_savez, cache_root, package_dir, package_version
 from ngdata.errors import NgDataError, UnknownNameError
 from ngdata.hands.description import parse_mjcf, parse_urdf
 from ngdata.hands.hand import Finger, Hand, HandSpec, link_solid
@@ -248,20 +246,12 @@ def _cache_file(name: str, key: str) -> Path:
 
 
 def _save_meshes(path: Path, meshes: dict[str, trimesh.Trimesh], methods: dict[str, list[str]]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
     arrays = {}
     for i, (_name, m) in enumerate(meshes.items()):
         arrays[f"v{i}"] = np.asarray(m.vertices, np.float64)
         arrays[f"f{i}"] = np.asarray(m.faces, np.int64)
     arrays["meta"] = np.array(json.dumps({"links": list(meshes), "methods": methods}))
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".partial.npz")
-    os.close(fd)
-    try:
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.remove(tmp)
+    atomic_savez(path, **arrays)
 
 
 def _load_meshes(path: Path) -> tuple[dict[str, trimesh.Trimesh], dict]:
