@@ -8,10 +8,9 @@ gravity is applied from each of six directions (+-x, +-y, +-z of the object fram
 moved less than ``max_displacement_m`` from its settled position in all six tests; the six
 displacements are kept (and how far the squeeze moved the object while settling).
 
-Collision shapes: PyBullet uses the convex hull of each mesh for moving bodies. Hand links collide
-as their hulls (exact for the convex finger segments, an approximation for concave palms); the
-object is cut into a grid of pieces (``object_cells``) whose hulls form a compound shape, which
-follows its concave surfaces to within a piece's bulge.
+Collision shapes: PyBullet uses the convex hull of each mesh for moving bodies, so every mesh is
+cut into a grid of pieces whose hulls form a compound shape that follows concave surfaces to
+within a piece's bulge: hand links 2 x 2 x 2 (concave palms), the object ``object_cells``.
 """
 
 from __future__ import annotations
@@ -35,6 +34,8 @@ YCB_MASS_KG = {
     "021_bleach_cleanser": 1.131,
 }
 DEFAULT_DENSITY = 400.0  # kg/m^3 for objects without a known mass
+LINK_CELLS = (2, 2, 2)  # each link collides as the hulls of a 2 x 2 x 2 grid of its pieces
+URDF_VERSION = 2  # bumped when the exported URDF changes
 DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
 
 
@@ -90,8 +91,10 @@ def hand_urdf(hand, folder: Path) -> Path:
         if name in hand.link_meshes:
             mesh_file = folder / f"{safe}.obj"
             hand.link_meshes[name].export(mesh_file)
-            geom = f'<geometry><mesh filename="{mesh_file.name}"/></geometry>'
-            parts.append(f"<visual>{geom}</visual><collision>{geom}</collision>")
+            pieces_file = folder / f"{safe}_collision.obj"
+            write_pieces_obj(convex_pieces(hand.link_meshes[name], LINK_CELLS), pieces_file)
+            parts.append(f'<visual><geometry><mesh filename="{mesh_file.name}"/></geometry></visual>'
+                         f'<collision><geometry><mesh filename="{pieces_file.name}"/></geometry></collision>')
         parts.append("</link>")
     for j in hand.tree.joints:
         xyz = " ".join(f"{v:.9g}" for v in j.origin[:3, 3])
@@ -142,7 +145,8 @@ class GraspSimulator:
         self.pb, self.obj, self.hand = pb, obj, hand
         self.s = settings or PhysicsSettings()
         self.cid = pb.connect(pb.DIRECT)
-        folder = cache_root() / "urdf" / f"{hand.name}-{hand.provenance['asset']}-p{hand.provenance['processing_version']}"
+        folder = cache_root() / "urdf" / (f"{hand.name}-{hand.provenance['asset']}"
+                                          f"-p{hand.provenance['processing_version']}-u{URDF_VERSION}")
         self.urdf = hand_urdf(hand, folder)
         obj_file = Path(tempfile.mkdtemp(prefix="ngdata-obj-")) / "object.obj"
         write_pieces_obj(convex_pieces(obj.mesh, self.s.object_cells), obj_file)

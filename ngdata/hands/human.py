@@ -10,8 +10,9 @@ and the skeleton becomes a kinematic tree of 20 revolute joints with human range
 - index, middle, ring, little: MCP abduction and flexion, PIP flexion, DIP flexion (4 x 4);
 - thumb: CMC opposition (about the hand's long axis) and flexion, MCP flexion, IP flexion.
 
-Flexion axes are ``bone direction x palmar normal`` at rest, so positive flexion curls a finger
-towards the palm. The base frame has its origin at the wrist joint, +x along the hand (wrist to
+Finger flexion axes are ``bone direction x palmar normal`` at rest, so positive flexion curls a
+finger towards the palm; the thumb flexes about the rig's own thumb-bone x axes (its plane of
+flexion is not the palm's), signed so that flexion moves its pad palmar and ulnar. The base frame has its origin at the wrist joint, +x along the hand (wrist to
 middle knuckle), +z the palmar normal, +y = z x x (towards the little finger).
 The rest pose (anny's, fingers slightly flexed) is q = 0. Skinning is not used at run time: the
 extracted rest geometry is cached under ``<cache>/hands/``.
@@ -49,7 +50,7 @@ SEGMENT_WEIGHT = 0.3  # a vertex joins a bone's segment when that bone's skinnin
 def _anny_rest() -> dict[str, np.ndarray]:
     """Rest geometry of anny's right hand (cached as .npz; anny is imported only to fill it)."""
     version = package_version("anny")
-    path = cache_root() / "hands" / f"anny-{version}-hand.R.npz"
+    path = cache_root() / "hands" / f"anny-{version}-hand.R-v2.npz"
     if path.exists():
         with np.load(path) as z:
             return {k: z[k] for k in z.files}
@@ -63,6 +64,7 @@ def _anny_rest() -> dict[str, np.ndarray]:
         "vertices": out["rest_vertices"][0].double().numpy(),
         "faces": model.get_triangular_faces().numpy().astype(np.int64),
         "bone_heads": out["rest_bone_heads"][0].double().numpy(),
+        "bone_rotations": out["rest_bone_poses"][0, :, :3, :3].double().numpy(),  # bone y along the bone
         "bone_labels": np.array(model.bone_labels),
         "bone_parents": np.array(model.bone_parents),
         "vertex_bone_indices": model.vertex_bone_indices.numpy().astype(np.int64),
@@ -145,15 +147,21 @@ def load_links_joints() -> tuple[dict[str, Link], list[Joint], str]:
         add(f"{name}_mcp_flex", f"{name}_knuckle", f"{name}_proximal", h1, h1, np.cross(d1, n_b), LIMITS["mcp_flex"])
         add(f"{name}_pip", f"{name}_proximal", f"{name}_middle", h1, h2, np.cross(d2, n_b), LIMITS["pip"])
         add(f"{name}_dip", f"{name}_middle", f"{name}_distal", h2, h3, np.cross(d3, n_b), LIMITS["dip"])
-    # thumb: pad faces palmar and ulnar
+    # thumb: flexion about the rig's own bone x axes (the thumb's plane of flexion is the rig
+    # designer's, not the palm's), signed so that flexion moves the pad palmar and ulnar
     t1, t2, t3 = (Hb[bone[f"finger1-{s}.R"]] for s in (1, 2, 3))
-    e1, e2 = direction("finger1-1.R"), direction("finger1-2.R")
-    e3 = direction("finger1-3.R") or e2
     n_t = _unit(n_b + y_b)
+
+    def thumb_axis(b):
+        e = direction(b)
+        e = direction("finger1-2.R") if e is None else e
+        a = R_bw @ d["bone_rotations"][bone[b]][:, 0]
+        return a if np.dot(np.cross(a, e), n_t) > 0 else -a
+
     add("thumb_cmc_opp", "palm", "thumb_base", np.zeros(3), t1, -x_b, LIMITS["thumb_cmc_opp"])
-    add("thumb_cmc_flex", "thumb_base", "thumb_metacarpal", t1, t1, np.cross(e1, n_t), LIMITS["thumb_cmc_flex"])
-    add("thumb_mcp", "thumb_metacarpal", "thumb_proximal", t1, t2, np.cross(e2, n_t), LIMITS["thumb_mcp"])
-    add("thumb_ip", "thumb_proximal", "thumb_distal", t2, t3, np.cross(e3, n_t), LIMITS["thumb_ip"])
+    add("thumb_cmc_flex", "thumb_base", "thumb_metacarpal", t1, t1, thumb_axis("finger1-1.R"), LIMITS["thumb_cmc_flex"])
+    add("thumb_mcp", "thumb_metacarpal", "thumb_proximal", t1, t2, thumb_axis("finger1-2.R"), LIMITS["thumb_mcp"])
+    add("thumb_ip", "thumb_proximal", "thumb_distal", t2, t3, thumb_axis("finger1-3.R"), LIMITS["thumb_ip"])
     return links, joints, f"anny-{package_version('anny')}"
 
 

@@ -25,7 +25,7 @@ from ngdata.hands.kinematics import Joint, KinematicTree, Link
 log = logging.getLogger(__name__)
 
 #: Bumped whenever link processing changes, so stale caches are rebuilt.
-PROCESSING_VERSION = 1
+PROCESSING_VERSION = 2
 
 
 def palm_frame(z_axis, y_axis, origin) -> np.ndarray:
