@@ -163,8 +163,10 @@ def _demo_app(argv: list[str]) -> int:
 
     @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="demo")
     def main(cfg: DictConfig) -> None:
-        summary = run_demo(cfg.out, list(cfg.objects), list(cfg.hands), cfg.image_size)
-        print(f"demo: {len(summary['objects'])} objects, {len(summary['hands'])} hands in {summary['seconds']} s")
+        summary = run_demo(cfg.out, list(cfg.objects), list(cfg.hands), cfg.image_size, cfg.grasp_object,
+                           cfg.grasp_n, cfg.grasp_max_candidates)
+        print(f"demo: {len(summary['objects'])} objects, {len(summary['hands'])} hands, grasps for "
+              f"{len(summary['grasps'])} hands on {cfg.grasp_object} in {summary['seconds']} s")
         print(f"demo: open {cfg.out}/index.html (or index.md)")
 
     sys.argv = ["ngdata demo", *argv]
@@ -198,7 +200,7 @@ def _sample_app(argv: list[str]) -> int:
         print(format_summary(summary))
         print(f"  wrote {cfg.out}/grasps.zarr, summary.json" + (", sheet.png" if cfg.sheet else ""))
 
-    sys.argv = ["ngdata sample", *rewrite_object_override(argv)]
+    sys.argv = ["ngdata sample", *rewrite_object_override(argv)]  # may raise UnknownNameError
     main()
     return status["rc"]
 

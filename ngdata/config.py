@@ -47,6 +47,9 @@ class DemoConf:
         "bleach_cleanser"])
     hands: list[str] = field(default_factory=lambda: ["fetch", "panda", "barrett", "allegro", "human"])
     image_size: int = 256
+    grasp_object: str = "cracker_box"  # grasps sampled for every hand on this object
+    grasp_n: int = 8  # grasps per hand (0: skip sampling)
+    grasp_max_candidates: int = 1024
 
 
 @dataclass
@@ -77,12 +80,20 @@ def group_options(group: str) -> list[str]:
 
 
 def rewrite_object_override(argv: list[str]) -> list[str]:
-    """``object=VALUE`` selects conf/object/VALUE.yaml; any other value (a YCB id or a mesh path)
-    becomes ``object=mesh object.name_or_path=VALUE``."""
+    """``object=VALUE`` selects conf/object/VALUE.yaml (``a,b`` sweeps over them); any other value
+    (YCB ids or mesh paths, comma-separated for a sweep) becomes
+    ``object=mesh object.name_or_path=VALUE``. ``hand=`` values must name conf/hand/ files."""
+    from ngdata.errors import UnknownNameError
+
     out = []
     for arg in argv:
         key, sep, value = arg.partition("=")
-        if sep and key == "object" and value not in group_options("object") and value != "mesh":
+        if sep and key == "hand":
+            for name in value.split(","):  # a sweep lists several
+                if name not in group_options("hand"):
+                    raise UnknownNameError("hand", name, group_options("hand"))
+        options = group_options("object") + ["mesh"]
+        if sep and key == "object" and not all(v in options for v in value.split(",")):
             out += ["object=mesh", f"object.name_or_path={value}"]
         else:
             out.append(arg)

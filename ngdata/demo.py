@@ -1,6 +1,6 @@
-"""``ngdata demo``: facts and pictures of every object and hand, written under ``out``.
+"""``ngdata demo``: facts and pictures of every object and hand, and a few grasps per hand.
 
-Later stages (dataset, training, evaluation) extend this job; today it shows the geometry layer.
+Later stages (dataset, training, evaluation) extend this job.
 """
 
 from __future__ import annotations
@@ -20,9 +20,11 @@ from ngdata.render import PALETTE, hand_scene, render_views, save_png
 log = logging.getLogger(__name__)
 
 
-def run_demo(out: str | Path, objects: list[str], hands: list[str], image_size: int = 256) -> dict:
+def run_demo(out: str | Path, objects: list[str], hands: list[str], image_size: int = 256,
+             grasp_object: str = "cracker_box", grasp_n: int = 8, grasp_max_candidates: int = 1024) -> dict:
     """Write ``objects/<name>.{json,png}``, ``hands/<name>.json`` and ``hands/<name>_<q>.png``,
-    plus ``index.md`` and ``index.html`` that show them. Returns the summary."""
+    ``grasps/<hand>/`` (a small ``ngdata sample`` run per hand on ``grasp_object``), plus
+    ``index.md`` and ``index.html`` that show them. Returns the summary."""
     out = Path(out)
     (out / "objects").mkdir(parents=True, exist_ok=True)
     (out / "hands").mkdir(parents=True, exist_ok=True)
@@ -44,6 +46,23 @@ def run_demo(out: str | Path, objects: list[str], hands: list[str], image_size: 
             save_png(render_views(hand_scene(hand, q), size=image_size, title=f"{name}: q={preset}"),
                      out / "hands" / f"{name}_{preset}.png")
         summary["hands"][name] = facts
+    summary["grasps"] = {}
+    if grasp_n > 0:
+        from ngdata.errors import NgDataError
+        from ngdata.physics import PhysicsSettings
+        from ngdata.sample_app import run_sample
+        from ngdata.sampler import SamplerSettings
+
+        settings = SamplerSettings(max_candidates=grasp_max_candidates, accept_factor=2.0)
+        for name in tqdm(hands, desc=f"grasps on {grasp_object}", unit="hand"):
+            try:
+                s = run_sample(grasp_object, name, grasp_n, 0, out / "grasps" / name, settings, PhysicsSettings(),
+                               show_progress=False)
+            except NgDataError as exc:
+                log.warning("demo: %s", exc)
+                continue
+            summary["grasps"][name] = {k: s[k] for k in ("candidates", "accepted", "selected", "epsilon_median",
+                                                         "sim_success_rate", "seconds")}
     summary["seconds"] = round(time.time() - t0, 2)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     _write_index(out, summary)
@@ -63,13 +82,22 @@ def _write_index(out: Path, summary: dict) -> None:
     for n, f in summary["hands"].items():
         lines.append(f"| {n} | {f['dof']} | {len(f['links'])} | {f['source']['package']} "
                      f"{f['source']['version']} | {f['license']} |")
+    if summary.get("grasps"):
+        lines += ["", "## Grasps (`ngdata sample`, seed 0)", "",
+                  "| hand | candidates | accepted | selected | epsilon median | held in physics | seconds |",
+                  "|---|---|---|---|---|---|---|"]
+        for n, g in summary["grasps"].items():
+            lines.append(f"| {n} | {g['candidates']} | {g['accepted']} | {g['selected']} | {g['epsilon_median']:.4f} | "
+                         f"{100 * (g['sim_success_rate'] or 0):.0f} % | {g['seconds']:.0f} |")
     lines += ["", "## Pictures", ""]
     lines += [f"![{n}](objects/{n}.png)" for n in summary["objects"]]
     lines += [f"![{n} {p}](hands/{n}_{p}.png)" for n in summary["hands"] for p in ("open", "mid", "closed")]
+    lines += [f"![grasps {n}](grasps/{n}/sheet.png)" for n in summary.get("grasps", {})]
     (out / "index.md").write_text("\n".join(lines) + "\n")
     imgs = "".join(f'<figure><img src="{p}"><figcaption>{p}</figcaption></figure>'
                    for p in [f"objects/{n}.png" for n in summary["objects"]]
-                   + [f"hands/{n}_{q}.png" for n in summary["hands"] for q in ("open", "mid", "closed")])
+                   + [f"hands/{n}_{q}.png" for n in summary["hands"] for q in ("open", "mid", "closed")]
+                   + [f"grasps/{n}/sheet.png" for n in summary.get("grasps", {})])
     html = ("<!doctype html><meta charset='utf-8'><title>NeuralGrasps demo</title>"
             "<style>body{font-family:sans-serif;margin:2em}img{max-width:100%}table{border-collapse:collapse}"
             "td,th{border:1px solid #ccc;padding:4px 8px}</style>"

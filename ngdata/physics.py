@@ -158,8 +158,8 @@ class GraspSimulator:
         spin = float(np.sqrt(self.s.spinning_friction))  # likewise combined as a product
         pb.changeDynamics(self.obj_id, -1, lateralFriction=mu, spinningFriction=spin,
                           collisionMargin=self.s.collision_margin_m, physicsClientId=self.cid)
-        self.hand_id = pb.loadURDF(str(self.urdf), useFixedBase=True, physicsClientId=self.cid,
-                                   flags=pb.URDF_USE_SELF_COLLISION * 0)
+        # no self-collision: neighbouring segments overlap at their joints by construction
+        self.hand_id = pb.loadURDF(str(self.urdf), useFixedBase=True, physicsClientId=self.cid)
         pb.setTimeStep(self.s.timestep_s, physicsClientId=self.cid)
         self._joints = {}
         for i in range(pb.getNumJoints(self.hand_id, physicsClientId=self.cid)):

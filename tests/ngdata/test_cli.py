@@ -52,7 +52,10 @@ def test_objects_lists_the_paper_seven(capsys):
 
 def test_demo_writes_facts_and_pictures(tmp_path):
     out = tmp_path / "demo"
-    assert main(["demo", f"out={out}", "objects=[pudding_box]", "hands=[fetch]", "image_size=96"]) == 0
+    assert main(["demo", f"out={out}", "objects=[pudding_box]", "hands=[fetch]", "image_size=96",
+                 "grasp_object=pudding_box", "grasp_n=2", "grasp_max_candidates=256"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     assert list(summary["objects"]) == ["pudding_box"] and list(summary["hands"]) == ["fetch"]
     assert (out / "hands" / "fetch_closed.png").exists() and (out / "index.html").exists()
+    assert summary["grasps"]["fetch"]["selected"] == 2 and (out / "grasps" / "fetch" / "sheet.png").exists()
+    assert "grasps/fetch/sheet.png" in (out / "index.html").read_text()

@@ -80,3 +80,8 @@ def test_cli_multirun_writes_one_folder_per_pair(tmp_path, monkeypatch):
     for hand in ("fetch", "panda"):
         summary = json.loads((tmp_path / "outputs/grasps/gelatin_box" / hand / "summary.json").read_text())
         assert summary["hand"] == hand and summary["selected"] == 2
+
+
+def test_cli_sample_unknown_hand_lists_the_hands(capsys):
+    assert main(["sample", "object=cracker_box", "hand=shadow"]) == 2
+    assert "valid hands: allegro, barrett, fetch, human, panda" in capsys.readouterr().err
