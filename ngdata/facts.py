@@ -1,9 +1,8 @@
-"""Facts about hands and objects as plain dicts (what ``ngdata hands/objects/hand/object`` print)."""
+"""Facts about hands as plain dicts (what ``ngdata hands`` and ``ngdata hand`` print)."""
 
 from __future__ import annotations
 
 from ngdata.hands import load_hand
-from ngdata.objects import load_object
 
 
 def hand_entry(name: str) -> dict:
@@ -28,7 +27,3 @@ def hand_facts(name: str, q_preset: str = "open") -> dict:
     facts = h.facts(q)
     facts["q_preset"] = q_preset
     return facts
-
-
-def object_facts(name_or_path: str, unit: str | None = None) -> dict:
-    return load_object(name_or_path, unit=unit).facts()

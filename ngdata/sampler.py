@@ -209,7 +209,6 @@ class _FingerGeometry:
     """Static per-finger bookkeeping for auto-grasp on one (coarse) hand."""
 
     def __init__(self, hand):
-        self.hand = hand
         tree = hand.tree
         self.fingers = []
         for f in hand.spec.fingers:
