@@ -179,7 +179,7 @@ def make_spec(tree: KinematicTree, meshes: dict[str, trimesh.Trimesh]) -> HandSp
     return HandSpec(
         name="human",
         title="Human right hand (anny, 20 DoF)",
-        root="palm",
+        root=tree.root,
         fingers=tuple(fingers),
         # open pre-shape: a flat hand (fingers slightly hyper-extended, thumb abducted), so the palm
         # meets the object first and the fingers wrap it, as GraspIt's HumanHand pre-shape does

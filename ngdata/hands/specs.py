@@ -64,6 +64,7 @@ class HandSource:
     """How to build one hand: a loader of (links, joints), the spec factory, and provenance."""
 
     name: str
+    root: str  # the hand's base link: root of its kinematic tree
     load: Callable[[], tuple[dict[str, Link], list[Joint], str]]  # -> links, joints, source key
     make_spec: Callable[[KinematicTree, dict[str, trimesh.Trimesh]], HandSpec]
 
@@ -92,7 +93,7 @@ def _fetch_spec(tree, meshes) -> HandSpec:
     return HandSpec(
         name="fetch",
         title="Fetch parallel-jaw gripper",
-        root="robot0:gripper_link",
+        root=tree.root,
         fingers=(
             Finger("right", {"robot0:r_gripper_finger_joint": -1.0}, ("robot0:r_gripper_finger_link",)),
             Finger("left", {"robot0:r_gripper_finger_joint": -1.0}, ("robot0:l_gripper_finger_link",)),
@@ -122,7 +123,7 @@ def _panda_spec(tree, meshes) -> HandSpec:
     return HandSpec(
         name="panda",
         title="Franka Emika Panda gripper",
-        root="panda_hand",
+        root=tree.root,
         fingers=(
             Finger("left", {"panda_finger_joint1": -1.0}, ("panda_leftfinger",)),
             Finger("right", {"panda_finger_joint1": -1.0}, ("panda_rightfinger",)),
@@ -167,7 +168,7 @@ def _barrett_spec(tree, meshes) -> HandSpec:
     return HandSpec(
         name="barrett",
         title="Barrett BH8 three-finger hand",
-        root="base_link",
+        root=tree.root,
         fingers=tuple(fingers),
         q_open={"finger_1_prox_joint": 0.0},
         T_base_palm=palm_frame([0, 0, 1], [0, 1, 0], origin),
@@ -203,7 +204,7 @@ def _allegro_spec(tree, meshes) -> HandSpec:
     return HandSpec(
         name="allegro",
         title="Allegro Hand (right, 16 DoF)",
-        root="palm_link",
+        root=tree.root,
         fingers=tuple(fingers),
         q_open={"joint_12.0": 1.2, "joint_13.0": 0.2},
         T_base_palm=palm_frame([1, 0, 0], [0, 1, 0], origin),
@@ -223,14 +224,14 @@ def _allegro_spec(tree, meshes) -> HandSpec:
 def _human_source() -> HandSource:
     from ngdata.hands import human
 
-    return HandSource("human", human.load_links_joints, human.make_spec)
+    return HandSource("human", "palm", human.load_links_joints, human.make_spec)
 
 
 SOURCES: dict[str, Callable[[], HandSource]] = {
-    "fetch": lambda: HandSource("fetch", _fetch_load, _fetch_spec),
-    "panda": lambda: HandSource("panda", _panda_load, _panda_spec),
-    "barrett": lambda: HandSource("barrett", _barrett_load, _barrett_spec),
-    "allegro": lambda: HandSource("allegro", _allegro_load, _allegro_spec),
+    "fetch": lambda: HandSource("fetch", "robot0:gripper_link", _fetch_load, _fetch_spec),
+    "panda": lambda: HandSource("panda", "panda_hand", _panda_load, _panda_spec),
+    "barrett": lambda: HandSource("barrett", "base_link", _barrett_load, _barrett_spec),
+    "allegro": lambda: HandSource("allegro", "palm_link", _allegro_load, _allegro_spec),
     "human": _human_source,
 }
 
@@ -265,9 +266,7 @@ def _load_meshes(path: Path) -> tuple[dict[str, trimesh.Trimesh], dict]:
 def _build(name: str, surface_points: int, seed: int, hull_vertices: bool = False) -> Hand:
     src = SOURCES[name]()
     links, joints, key = src.load()
-    root = {"fetch": "robot0:gripper_link", "panda": "panda_hand", "barrett": "base_link",
-            "allegro": "palm_link", "human": "palm"}[name]
-    tree = KinematicTree(root, links, joints)
+    tree = KinematicTree(src.root, links, joints)
     cache = _cache_file(name, key)
     meshes = None
     if cache.exists():
