@@ -1,7 +1,8 @@
 """The ``ngdata`` command line: thin wiring over the library.
 
-Plain commands (argparse): ``hands``, ``objects``, ``object``, ``hand``, ``fetch-wheels``.
-Hydra apps (``key=value`` overrides, multirun): ``demo``, ``sample``.
+Plain commands (argparse): ``hands``, ``objects``, ``object``, ``hand``, ``grasp-sheet``, ``validate``,
+``info``, ``pack``, ``fetch-wheels``.
+Hydra apps (``key=value`` overrides, multirun): ``demo``, ``sample``, ``build``.
 """
 
 from __future__ import annotations
@@ -120,7 +121,7 @@ def cmd_fetch_wheels(args) -> int:
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ngdata", description="NeuralGrasps dataset builder.",
                                 epilog="Hydra apps: `ngdata demo [key=value ...]`, `ngdata sample object=NAME hand=NAME n=K seed=S out=DIR` "
-                                       "(see conf/demo.yaml, conf/sample.yaml).")
+                                       "`ngdata build [preset=demo] [key=value ...]` (see conf/demo.yaml, conf/sample.yaml, conf/build.yaml).")
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("hands", help="the five hands")
     s.add_argument("--json", action="store_true")
@@ -146,6 +147,18 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--index", type=int, default=None, help="one grasp alone")
     s.add_argument("--png", metavar="FILE", help="output picture (default: in DIR)")
     s.set_defaults(func=cmd_grasp_sheet)
+    s = sub.add_parser("validate", help="check every invariant of a dataset store (exit 1 naming the first broken array)")
+    s.add_argument("path", help="store folder (dataset.zarr) or packed zip")
+    s.add_argument("--no-mesh-check", action="store_true", help="skip recomputing SDF signs from the meshes")
+    s.set_defaults(func=cmd_validate)
+    s = sub.add_parser("info", help="objects, hands, grasp and scene counts per split, sizes of a store")
+    s.add_argument("path")
+    s.add_argument("--json", action="store_true")
+    s.set_defaults(func=cmd_info)
+    s = sub.add_parser("pack", help="write a store as one zip with a SHA-256 manifest (for publishing)")
+    s.add_argument("path")
+    s.add_argument("out", help="output .zip")
+    s.set_defaults(func=cmd_pack)
     s = sub.add_parser("fetch-wheels", help="download the pinned asset wheels into DEST (for offline use)")
     s.add_argument("dest")
     s.set_defaults(func=cmd_fetch_wheels)
@@ -205,6 +218,65 @@ def _sample_app(argv: list[str]) -> int:
     return status["rc"]
 
 
+def _build_app(argv: list[str]) -> int:
+    import hydra
+    from omegaconf import DictConfig, OmegaConf
+
+    from ngdata.build import format_build_summary, run_build
+    from ngdata.config import CONF_DIR, register_configs
+
+    register_configs()
+
+    @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="build")
+    def main(cfg: DictConfig) -> None:
+        plan = OmegaConf.to_object(cfg)
+        summary = run_build(plan, config=OmegaConf.to_container(cfg, resolve=True))
+        print(format_build_summary(summary))
+        print(f"  check it: ngdata validate {summary['store']}   describe it: ngdata info {summary['store']}")
+
+    sys.argv = ["ngdata build", *argv]
+    main()
+    return 0
+
+
+def cmd_validate(args) -> int:
+    from ngdata.store import validate
+
+    problems = validate(args.path, mesh_check=not args.no_mesh_check)
+    if problems:
+        print(f"ngdata validate: {args.path}: {len(problems)} problem(s); first: {problems[0]}", file=sys.stderr)
+        for p in problems[1:10]:
+            print(f"  also: {p}", file=sys.stderr)
+        return 1
+    print(f"{args.path}: valid")
+    return 0
+
+
+def cmd_info(args) -> int:
+    from ngdata.store import info
+
+    d = info(args.path)
+    if args.json:
+        print(json.dumps(d, indent=2))
+        return 0
+    print(f"{d['path']}: {d['schema']} {d['schema_version']}, {'complete' if d['complete'] else 'INCOMPLETE'}, "
+          f"{d['size_bytes'] / 2**20:.1f} MiB, {d['scenes']} scenes "
+          f"({', '.join(f'{k} {v}' for k, v in d['per_split'].items())})")
+    rows = [{"object": o, "hand": h, **{k: v for k, v in s.items() if k != "sim_success_rate"},
+             "sim_ok": f"{100 * s['sim_success_rate']:.0f}%"}
+            for o, od in d["objects"].items() for h, s in od["hands"].items()]
+    _print_table(rows, ["object", "hand", "grasps", "train", "test", "unused", "done", "sim_ok"])
+    return 0
+
+
+def cmd_pack(args) -> int:
+    from ngdata.store import pack
+
+    out = pack(args.path, args.out)
+    print(f"{out}: {out.stat().st_size / 2**20:.1f} MiB with a SHA-256 manifest")
+    return 0
+
+
 def cmd_grasp_sheet(args) -> int:
     from ngdata.hands import load_hand
     from ngdata.objects import load_object
@@ -237,7 +309,7 @@ def cmd_grasp_sheet(args) -> int:
     return 0
 
 
-HYDRA_APPS = {"demo": _demo_app, "sample": _sample_app}
+HYDRA_APPS = {"demo": _demo_app, "sample": _sample_app, "build": _build_app}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -110,3 +110,6 @@ def register_configs() -> None:
     cs.store(group="hand", name="schema", node=HandConf)
     cs.store(name="demo_schema", node=DemoConf)
     cs.store(name="sample_schema", node=SampleConf)
+    from ngdata.build import BuildPlan
+
+    cs.store(name="build_schema", node=BuildPlan)
