@@ -5,12 +5,15 @@ The geometry layer lives here:
 - :mod:`ngdata.objects` loads YCB objects or user meshes as watertight manifolds in metres.
 - :mod:`ngdata.sdf` answers batched exact signed-distance queries.
 - :mod:`ngdata.hands` builds the five hands as kinematic models that pose by the thousand.
+
+The dataset: :mod:`ngdata.build` (``ngdata build``) writes one versioned Zarr store that
+:func:`open_dataset` reads (:mod:`ngdata.store`; format in docs/dataset_format.md).
 """
 
 from ngdata.errors import NgDataError
 from ngdata.objects import ObjectMesh, list_objects, load_object
 
-__all__ = ["NgDataError", "ObjectMesh", "list_objects", "load_object", "load_hand", "list_hands"]
+__all__ = ["NgDataError", "ObjectMesh", "list_objects", "load_object", "load_hand", "list_hands", "open_dataset"]
 __version__ = "0.1.0"
 
 
@@ -20,4 +23,8 @@ def __getattr__(name: str):
         from ngdata import hands
 
         return getattr(hands, name)
+    if name == "open_dataset":
+        from ngdata.store import open_dataset
+
+        return open_dataset
     raise AttributeError(name)

@@ -200,14 +200,24 @@ def _layout_object(root, plan: BuildPlan, oname: str) -> dict:
     offset, scale = scene_normalisation(obj.mesh.vertices, hand_points, margin=plan.margin)
     pts_m, nrm = object_point_set(obj, plan.contact.points, seed=int(name_seed(plan.seed, oname, "points")[1] % 2**31))
     alpha_m = plan.contact.alpha if plan.contact.alpha_unit == "m" else plan.contact.alpha * scale
+    result = {"offset": offset, "scale": scale, "alpha_m": alpha_m, "points_m": pts_m}
     if oname in root:
         grp = root[oname]
         if grp.attrs.get("build_key") != plan.key():
             raise NgDataError(f"{plan.out}: object {oname} in this store was built with other settings "
                               f"(build_key {grp.attrs.get('build_key')} != {plan.key()}); use another out= or "
                               "build.overwrite=true")
-        return {"offset": offset, "scale": scale, "alpha_m": alpha_m, "points_m": pts_m}
+        if grp.attrs.get("layout_done") or "offset_m" in grp.attrs:  # (offset_m: stores laid out before layout_done)
+            missing = [h for h in plan.hands if h not in grp or any(n not in grp[h] for n in HAND_ARRAYS)]
+            if missing:
+                raise NgDataError(f"{plan.out}: object {oname} lacks the arrays of hand(s) {missing}: the store "
+                                  "was damaged after it was laid out; rebuild it with build.overwrite=true")
+            return result
+        import shutil
+
+        shutil.rmtree(Path(plan.out) / "dataset.zarr" / oname)  # a layout cut short: no scene was written yet
     grp = root.create_group(oname)
+    grp.attrs["build_key"] = plan.key()
     for name, data in (("object_points", (pts_m - offset) / scale), ("object_normals", nrm)):
         unit, frame, meaning = OBJECT_ARRAYS[name]
         a = grp.create_array(name, data=np.asarray(data, np.float32))
@@ -254,8 +264,9 @@ def _layout_object(root, plan: BuildPlan, oname: str) -> dict:
         "alpha_unit": plan.contact.alpha_unit, "alpha_m": alpha_m, "repair_method": obj.repair_method,
         "repair_deviation_m": obj.deviation_m, "build_key": plan.key(),
         "units": "normalised = (metres - offset_m) / scale_m; distances normalised = metres / scale_m",
+        "layout_done": True,
     })
-    return {"offset": offset, "scale": scale, "alpha_m": alpha_m, "points_m": pts_m}
+    return result
 
 
 def _put(group, name: str, **kw):

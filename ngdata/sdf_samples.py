@@ -84,6 +84,7 @@ def sample_scene_sdf(object_surface: np.ndarray, hand_surface: np.ndarray, sdf_o
             return uniform_in_ball(m, rng)
         src = np.concatenate([object_surface[rng.integers(len(object_surface), size=m - m // 2)],
                               hand_surface[rng.integers(len(hand_surface), size=m // 2)]])
+        src = src[rng.permutation(m)]  # pools are cut in draw order: mix object- and hand-seeded points
         sig = np.where(rng.random(m) < 0.5, s.sigmas[0], s.sigmas[1])[:, None]
         return src + rng.normal(size=(m, 3)) * sig
 
