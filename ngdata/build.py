@@ -296,7 +296,7 @@ def _cached(kind: str, name: str):
 def build_scene(plan: BuildPlan, oname: str, hname: str, i: int, T_base: np.ndarray, q: np.ndarray,
                 layout: dict) -> dict:
     """All arrays of one scene (pure of the store). Returns name -> array and stage timings."""
-    from ngdata.contact import contact_map
+    from ngdata.contact import HAND_SIGN, contact_map
     from ngdata.objects import sample_surface
     from ngdata.sdf import SignedDistance
     from ngdata.sdf_samples import pointcloud_sdf, sample_scene_sdf
@@ -319,7 +319,7 @@ def build_scene(plan: BuildPlan, oname: str, hname: str, i: int, T_base: np.ndar
     t0 = time.perf_counter()
     cloud_n = (views.points - offset) / scale
     if plan.sdf.method == "mesh":
-        hand_sd = SignedDistance(hand_mesh.vertices, hand_mesh.faces)
+        hand_sd = SignedDistance(hand_mesh.vertices, hand_mesh.faces, sign=HAND_SIGN)  # see ngdata.contact.HAND_SIGN
 
         def sdf_object(x):
             return obj.signed_distance(x * scale + offset) / scale
@@ -478,6 +478,9 @@ def run_build(plan: BuildPlan, config: dict | None = None, show_progress: bool =
     import zarr
     from joblib import Parallel, delayed
 
+    from ngdata.config import object_label
+
+    plan.objects = [object_label(o) for o in plan.objects]  # store groups use the short names
     plan.check()
     out = Path(plan.out)
     store = out / "dataset.zarr"

@@ -15,6 +15,11 @@ import numpy as np
 
 DEFAULT_ALPHA_M = 0.05
 
+#: Sign method for posed hand meshes. The boolean unions of hand links carry sliver triangles
+#: on which pseudo-normal signs fail (up to 4.5 % of SDF samples of a Fetch scene came out with
+#: the wrong sign); the generalised winding number is robust there, at half the speed.
+HAND_SIGN = "winding"
+
 
 def object_point_set(obj, n: int = 2048, seed: int = 0, oversample: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """(n, 3) points on the object's surface (metres, object frame) and their outward normals,
@@ -35,7 +40,7 @@ def contact_map(object_points: np.ndarray, hand_mesh, alpha: float = DEFAULT_ALP
 
     if alpha <= 0:
         raise ValueError(f"alpha must be positive, got {alpha}")
-    d = SignedDistance(hand_mesh.vertices, hand_mesh.faces)(object_points)
+    d = SignedDistance(hand_mesh.vertices, hand_mesh.faces, sign=HAND_SIGN)(object_points)
     return np.exp(-np.maximum(d, 0.0) / alpha).astype(np.float32)
 
 

@@ -419,7 +419,7 @@ def _mesh_sign_check(obj: ObjectData, h: HandData, n: int) -> list[str]:
         x_m = obj.to_metres(xyz[pick])
         d_obj = mesh.signed_distance(x_m) / obj.scale_m
         hm = hand.mesh(h.array("T_base", i), h.array("q", i))
-        d_hand = SignedDistance(hm.vertices, hm.faces)(x_m) / obj.scale_m
+        d_hand = SignedDistance(hm.vertices, hm.faces, sign="winding")(x_m) / obj.scale_m
         for col, d in ((0, d_obj), (1, d_hand)):
             sure = np.abs(d) > 2e-3
             agree = np.mean(np.sign(d[sure]) == np.sign(val[pick, col][sure])) if sure.any() else 1.0

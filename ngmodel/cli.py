@@ -1,21 +1,53 @@
-"""The ``ngmodel`` command line (training, evaluation and downstream tasks)."""
+"""The ``ngmodel`` command line: Hydra apps over the library (train; eval and downstream follow)."""
 
 from __future__ import annotations
 
+import logging
 import sys
 
-COMMANDS: dict[str, str] = {}  # filled as the trainer, evaluator and downstream tasks land
+from ngdata.errors import NgDataError
+
+
+def _train_app(argv: list[str]) -> int:
+    import hydra
+    from omegaconf import DictConfig, OmegaConf
+
+    from ngdata.config import CONF_DIR, rewrite_object_override
+    from ngmodel.config import register_configs
+    from ngmodel.train import format_metrics, run_train
+
+    register_configs()
+
+    @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
+    def main(cfg: DictConfig) -> None:
+        metrics = run_train(OmegaConf.to_object(cfg))
+        print(format_metrics(metrics))
+
+    sys.argv = ["ngmodel train", *rewrite_object_override(argv)]
+    main()
+    return 0
+
+
+COMMANDS = {"train": _train_app}
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    logging.getLogger("trimesh").setLevel(logging.ERROR)  # Hydra apps configure logging themselves
     if not argv or argv[0] in ("-h", "--help"):
-        print("usage: ngmodel COMMAND [key=value ...]")
-        print("commands: " + (", ".join(COMMANDS) if COMMANDS else "none yet (the trainer needs the dataset store)"))
+        print("usage: ngmodel COMMAND [key=value ...]   (Hydra overrides; --help after COMMAND for its config)")
+        print("commands: " + ", ".join(COMMANDS))
+        print("  train  dataset=PATH object=NAME [experiment=smoke|demo|cpu|paper] [model=paper|authors] "
+              "[trainer=cpu|gpu|ddp]")
         return 0
-    print(f"ngmodel: error: unknown command {argv[0]!r}; commands: {', '.join(COMMANDS) or 'none yet'}",
-          file=sys.stderr)
-    return 2
+    if argv[0] not in COMMANDS:
+        print(f"ngmodel: error: unknown command {argv[0]!r}; commands: {', '.join(COMMANDS)}", file=sys.stderr)
+        return 2
+    try:
+        return COMMANDS[argv[0]](argv[1:])
+    except NgDataError as exc:
+        print(f"ngmodel: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -49,7 +49,7 @@ def test_reader_gives_consistent_typed_arrays(tiny_store):
     x_m = obj.to_metres(xyz[:300])
     np.testing.assert_allclose(val[:300, 0], mesh.signed_distance(x_m) / obj.scale_m, atol=1e-4)
     hm = hand.mesh(h.T_base[0], h.q[0])
-    np.testing.assert_allclose(val[:300, 1], SignedDistance(hm.vertices, hm.faces)(x_m) / obj.scale_m, atol=1e-4)
+    np.testing.assert_allclose(val[:300, 1], SignedDistance(hm.vertices, hm.faces, sign="winding")(x_m) / obj.scale_m, atol=1e-4)
     pts, nrm, lab = h.cloud(0)
     assert len(pts) == h.array("cloud_count", 0) and set(np.unique(lab)) >= {0, 1}
     assert lab.max() <= len(h.link_names)

@@ -1,0 +1,20 @@
+# @package _global_
+# Seconds, for tests: a tiny decoder, two epochs.
+experiment: smoke
+model:
+  layers: 3
+  width: 64
+  dropout_layers: 0
+  skip: []
+latent:
+  dim: 16
+data:
+  samples: 512
+  scenes_per_batch: 4
+loss:
+  triplets: 16
+trainer:
+  max_epochs: 2
+  checkpoint_every: 1
+  log_every_n_steps: 1
+  progress: false

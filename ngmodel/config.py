@@ -1,0 +1,13 @@
+"""Typed schemas of ngmodel's Hydra configs (conf/train.yaml and the model/, trainer/, experiment/ groups)."""
+
+from __future__ import annotations
+
+from hydra.core.config_store import ConfigStore
+
+
+def register_configs() -> None:
+    from ngdata.config import register_configs as register_ngdata
+    from ngmodel.train import TrainConf
+
+    register_ngdata()
+    ConfigStore.instance().store(name="train_schema", node=TrainConf)

@@ -1,0 +1,74 @@
+"""The training losses (pure tensor functions).
+
+- :func:`clamped_l1`: DeepSDF's clamped L1 ``|clamp(f) - clamp(s)|`` (clamp to [-delta, delta]),
+  except that the prediction is clamped only on the side where the target is clamped too.
+- :func:`variable_margin_triplet`: the paper's triplet loss on latent codes whose margin is the
+  contact-map distance gap ``m = ||phi_a - phi_n|| - ||phi_a - phi_p||`` (positive = the scene whose
+  contact map is closer to the anchor's, so ``m >= 0`` always; ties are dropped).
+- :func:`latent_prior`: the Gaussian prior ``||z||^2 / sigma^2`` on the codes.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def clamped_l1(pred: torch.Tensor, target: torch.Tensor, delta: float = 0.05) -> torch.Tensor:
+    """Mean clamped L1 over all elements (same shapes, normalised SDF units).
+
+    Equal to DeepSDF's ``|clamp(pred) - clamp(target)|`` whenever ``|pred| <= delta``. Beyond the
+    band, the prediction is clamped only on the side of a clamped target (``target >= delta``:
+    ``min(pred, delta)``; ``target <= -delta``: ``max(pred, -delta)``), so a prediction that overshoots
+    past ``delta`` for a near-surface target still gets a gradient back. With both sides clamped, an
+    output that drifts to ``+delta`` everywhere (the median of mostly-far targets) stops learning.
+    """
+    t = target.clamp(-delta, delta)
+    p = torch.where(target >= delta, pred.clamp(max=delta), torch.where(target <= -delta, pred.clamp(min=-delta), pred))
+    return (p - t).abs().mean()
+
+
+def sample_triplets(n: int, k: int, generator: torch.Generator | None = None,
+                    device: torch.device | None = None) -> torch.Tensor:
+    """(k, 3) random index triplets (anchor, i, j) of three distinct items among ``n`` (n >= 3)."""
+    if n < 3:
+        raise ValueError(f"triplets need at least 3 scenes in a batch, got {n}")
+    a = torch.randint(n, (k,), generator=generator, device=device)
+    i = (a + 1 + torch.randint(n - 1, (k,), generator=generator, device=device)) % n
+    # j differs from a and i: draw among the n - 2 others
+    j = torch.randint(n - 2, (k,), generator=generator, device=device)
+    lo, hi = torch.minimum(a, i), torch.maximum(a, i)
+    j = j + (j >= lo).long()
+    j = j + (j >= hi).long()
+    return torch.stack([a, i, j], dim=1)
+
+
+def variable_margin_triplet(z: torch.Tensor, phi: torch.Tensor, triplets: torch.Tensor,
+                            margin_scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Triplet loss with the contact-map margin; returns (loss, margins used).
+
+    ``z`` (B, d) latent codes, ``phi`` (B, P) contact maps, ``triplets`` (k, 3) indices (a, i, j).
+    For each triplet, the positive ``p`` is whichever of i, j has the contact map closer to the
+    anchor's (L2), ``n`` the other; ``m = (||phi_a - phi_n|| - ||phi_a - phi_p||) * margin_scale``
+    is therefore >= 0; triplets with m == 0 (equal distances) carry no order and are dropped.
+    Loss = mean over the kept triplets of ``relu(||z_a - z_p|| - ||z_a - z_n|| + m)``.
+    """
+    a, i, j = triplets.unbind(1)
+    phi = phi.float()
+    d_ai = (phi[a] - phi[i]).norm(dim=1)
+    d_aj = (phi[a] - phi[j]).norm(dim=1)
+    i_closer = d_ai <= d_aj
+    p = torch.where(i_closer, i, j)
+    n = torch.where(i_closer, j, i)
+    margin = (torch.maximum(d_ai, d_aj) - torch.minimum(d_ai, d_aj)) * margin_scale
+    keep = margin > 0
+    if not keep.any():
+        return z.sum() * 0.0, margin[keep]
+    a, p, n, margin = a[keep], p[keep], n[keep], margin[keep]
+    zf = z.float()
+    loss = torch.relu((zf[a] - zf[p]).norm(dim=1) - (zf[a] - zf[n]).norm(dim=1) + margin)
+    return loss.mean(), margin
+
+
+def latent_prior(z: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Mean over codes of ``||z||^2 / sigma^2`` (the negative log of N(0, sigma^2 I), up to a constant)."""
+    return z.float().pow(2).sum(dim=1).mean() / sigma**2

@@ -1,0 +1,150 @@
+"""The LightningModule: latent codes + decoder, the three loss terms, optimisers, logging."""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass, field
+
+import lightning as L
+import torch
+from torch import nn
+
+from ngmodel.losses import clamped_l1, latent_prior, sample_triplets, variable_margin_triplet
+from ngmodel.model import Decoder, DecoderConf
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class LatentConf:
+    """``latent.*``: one code per training scene, initialised N(0, sigma^2)."""
+
+    dim: int = 128
+    sigma: float = 0.01
+    max_norm: float | None = None  # the authors' code: 1.0
+
+
+@dataclass
+class LossConf:
+    """``loss.*``. Total = w_o L1_o + w_h L1_h + w_t triplet + w_p prior.
+
+    ``prior_weight`` multiplies ``mean_b ||z_b||^2 / sigma^2``: the default 1e-8 with sigma = 0.01
+    equals DeepSDF's regulariser 1e-4 ||z||^2 per sample. ``margin_scale`` multiplies the contact-map
+    L2 distances of the triplet margin; the default 1 / sqrt(P) turns them into root-mean-square
+    per-point differences (margins in [0, 1]) whatever the point-set size P.
+    """
+
+    delta: float = 0.05  # clamp of the L1 terms (normalised units)
+    weight_object: float = 1.0
+    weight_hand: float = 1.0
+    triplet_weight: float = 0.1
+    triplets: int = 64  # random triplets per batch (0: no triplet loss)
+    margin_scale: float | None = None  # None: 1 / sqrt(P)
+    prior_weight: float = 1e-8
+
+
+@dataclass
+class OptimConf:
+    """``optim.*``: Adam with separate learning rates, step schedule (x gamma every step_epochs)."""
+
+    lr_decoder: float = 5e-4
+    lr_codes: float = 1e-3
+    step_epochs: int = 500
+    gamma: float = 0.5
+
+
+@dataclass
+class ModuleConf:
+    model: DecoderConf = field(default_factory=DecoderConf)
+    latent: LatentConf = field(default_factory=LatentConf)
+    loss: LossConf = field(default_factory=LossConf)
+    optim: OptimConf = field(default_factory=OptimConf)
+
+
+class NeuralGrasps(L.LightningModule):
+    """Auto-decoder over ``num_scenes`` grasp scenes; ``labels`` name them (``hand/index``)."""
+
+    def __init__(self, conf: dict, num_scenes: int, labels: list[str] | None = None, seed: int = 0):
+        super().__init__()
+        self.save_hyperparameters()
+        c = ModuleConf(model=DecoderConf(**conf["model"]), latent=LatentConf(**conf["latent"]),
+                       loss=LossConf(**conf["loss"]), optim=OptimConf(**conf["optim"]))
+        if c.model.latent_dim != c.latent.dim:
+            c.model.latent_dim = c.latent.dim
+        self.c = c
+        self.decoder = Decoder(c.model)
+        self.codes = nn.Embedding(num_scenes, c.latent.dim, max_norm=c.latent.max_norm)
+        with torch.no_grad():
+            g = torch.Generator().manual_seed(seed)
+            self.codes.weight.copy_(torch.randn(num_scenes, c.latent.dim, generator=g) * c.latent.sigma)
+        self.labels = labels or [str(i) for i in range(num_scenes)]
+        self.seed = seed
+        self._epoch_terms: dict[str, list[float]] = {}
+        self.last_epoch_terms: dict[str, float] = {}
+
+    def forward(self, z: torch.Tensor, xyz: torch.Tensor) -> torch.Tensor:
+        """(B, n, 2) SDF predictions for codes (B, d) at points (B, n, 3)."""
+        B, n, _ = xyz.shape
+        return self.decoder(torch.cat([z[:, None, :].expand(B, n, z.shape[1]), xyz], dim=-1))
+
+    def loss_terms(self, batch: dict) -> dict[str, torch.Tensor]:
+        c = self.c.loss
+        z = self.codes(batch["scene"])
+        pred = self(z, batch["xyz"]).float()
+        sdf = batch["sdf"]
+        terms = {"sdf_object": clamped_l1(pred[..., 0], sdf[..., 0], c.delta),
+                 "sdf_hand": clamped_l1(pred[..., 1], sdf[..., 1], c.delta)}
+        if c.triplets > 0 and len(z) >= 3:
+            g = torch.Generator().manual_seed(self.seed * 7919 + self.global_step)
+            trip = sample_triplets(len(z), c.triplets, g).to(z.device)
+            scale = c.margin_scale if c.margin_scale is not None else batch["contact"].shape[1] ** -0.5
+            terms["triplet"], _ = variable_margin_triplet(z, batch["contact"], trip, scale)
+        else:
+            terms["triplet"] = torch.zeros((), device=z.device)
+        terms["prior"] = latent_prior(z, self.c.latent.sigma)
+        terms["total"] = (c.weight_object * terms["sdf_object"] + c.weight_hand * terms["sdf_hand"]
+                          + c.triplet_weight * terms["triplet"] + c.prior_weight * terms["prior"])
+        return terms
+
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
+        terms = self.loss_terms(batch)
+        B = len(batch["scene"])
+        for k, v in terms.items():
+            self.log(f"loss/{k}", v.detach(), on_step=True, on_epoch=True, batch_size=B,
+                     prog_bar=k in ("total", "sdf_object", "sdf_hand"))
+            self._epoch_terms.setdefault(k, []).append(float(v.detach()))
+        return terms["total"]
+
+    def on_train_epoch_end(self) -> None:
+        self.last_epoch_terms = {k: sum(v) / len(v) for k, v in self._epoch_terms.items() if v}
+        self._epoch_terms = {}
+        for i, opt in enumerate(self.trainer.optimizers[0].param_groups):
+            self.log(f"lr/{'decoder' if i == 0 else 'codes'}", opt["lr"], on_epoch=True)
+
+    def configure_optimizers(self):
+        o = self.c.optim
+        opt = torch.optim.Adam([{"params": self.decoder.parameters(), "lr": o.lr_decoder},
+                                {"params": self.codes.parameters(), "lr": o.lr_codes}])
+        sched = torch.optim.lr_scheduler.StepLR(opt, step_size=max(1, o.step_epochs), gamma=o.gamma)
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
+
+    # the global RNG (dropout) travels with the checkpoint, so a resumed run takes the same next step
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["torch_rng_state"] = torch.get_rng_state()
+        checkpoint["last_epoch_terms"] = self.last_epoch_terms
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        if "torch_rng_state" in checkpoint:
+            torch.set_rng_state(checkpoint["torch_rng_state"])
+        self.last_epoch_terms = checkpoint.get("last_epoch_terms", {})
+
+    def on_train_end(self) -> None:
+        exp = getattr(self.logger, "experiment", None)
+        if exp is not None and hasattr(exp, "add_embedding"):
+            meta = [lab.split("/") for lab in self.labels]
+            exp.add_embedding(self.codes.weight.detach().float().cpu(), metadata=meta,
+                              metadata_header=["hand", "grasp"], tag="latent_codes", global_step=self.global_step)
+
+
+def module_conf_dict(conf: ModuleConf) -> dict:
+    return asdict(conf)

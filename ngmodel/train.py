@@ -1,0 +1,170 @@
+"""``ngmodel train``: fit the auto-decoder on one object of a dataset store (Hydra app logic).
+
+The run folder (``out``, Hydra's run dir) receives ``checkpoints/`` (``last.ckpt`` every
+``trainer.checkpoint_every`` epochs, ``final.ckpt``), ``.hydra/`` (the resolved config),
+``tb/`` (TensorBoard: losses by term, learning rates, the codes as a projector embedding) and
+``metrics.json`` (final losses by term, timings).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import warnings
+
+import torch
+
+from ngdata.config import ObjectConf, object_label
+from ngmodel.data import DataConf, GraspDataModule
+from ngmodel.errors import NgModelError
+from ngmodel.model import DecoderConf
+from ngmodel.module import LatentConf, LossConf, NeuralGrasps, OptimConf
+
+log = logging.getLogger(__name__)
+warnings.filterwarnings("ignore", message=r".*IterableDataset.*has `__len__` defined")
+warnings.filterwarnings("ignore", message=r".*LeafSpec.*is deprecated")
+for _name in ("lightning.pytorch.utilities.rank_zero", "lightning.pytorch.trainer.connectors.checkpoint_connector"):
+    logging.getLogger(_name).setLevel(logging.WARNING)
+
+
+@dataclass
+class TrainerConf:
+    """``trainer.*``: where and how Lightning runs."""
+
+    accelerator: str = "cpu"  # cpu | gpu | auto
+    devices: Any = 1
+    strategy: str = "auto"  # auto | ddp
+    num_nodes: int = 1
+    precision: str = "bf16-mixed"  # bf16-mixed | 32-true | 16-mixed (GPU)
+    max_epochs: int = 2000
+    checkpoint_every: int = 50  # epochs between last.ckpt saves
+    log_every_n_steps: int = 10
+    compile: bool = False  # torch.compile the decoder
+    threads: int | None = None  # CPU threads (None: all cores)
+    max_steps: int = -1  # stop after this many optimiser steps (-1: after max_epochs)
+    progress: bool = True
+
+
+@dataclass
+class TrainConf:
+    """``ngmodel train``: the whole configuration (conf/train.yaml and its groups)."""
+
+    dataset: str = "outputs/demo/dataset/dataset.zarr"  # a store folder or packed zip
+    object: ObjectConf = field(default_factory=ObjectConf)  # group object/ (the store's object of that name)
+    seed: int = 0
+    out: str = "outputs/train/${experiment}/${object_label:${object.name_or_path}}"
+    resume: str | None = None  # a checkpoint path, or "last" (the run folder's last.ckpt)
+    experiment: str = "none"  # set by the experiment/ group (for the record)
+    data: DataConf = field(default_factory=DataConf)
+    model: DecoderConf = field(default_factory=DecoderConf)
+    latent: LatentConf = field(default_factory=LatentConf)
+    loss: LossConf = field(default_factory=LossConf)
+    optim: OptimConf = field(default_factory=OptimConf)
+    trainer: TrainerConf = field(default_factory=TrainerConf)
+
+
+def module_conf(cfg: TrainConf) -> dict:
+    model = asdict(cfg.model)
+    model["latent_dim"] = cfg.latent.dim
+    return {"model": model, "latent": asdict(cfg.latent), "loss": asdict(cfg.loss), "optim": asdict(cfg.optim)}
+
+
+def resolve_resume(cfg: TrainConf) -> Path | None:
+    if not cfg.resume:
+        return None
+    path = Path(cfg.out) / "checkpoints" / "last.ckpt" if cfg.resume == "last" else Path(cfg.resume)
+    if not path.exists():
+        raise NgModelError(f"resume={cfg.resume}: no checkpoint at {path}")
+    return path
+
+
+def check_checkpoint(path: Path, conf: dict, num_scenes: int, labels: list[str], object_name: str) -> None:
+    """Refuse a checkpoint that does not match this run's latent size, scenes or object."""
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    hp = ck.get("hyper_parameters", {})
+    old = hp.get("conf", {})
+    if old.get("latent", {}).get("dim") != conf["latent"]["dim"]:
+        raise NgModelError(f"{path}: latent size {old.get('latent', {}).get('dim')} in the checkpoint, "
+                           f"latent.dim={conf['latent']['dim']} in this run")
+    if hp.get("num_scenes") != num_scenes or list(hp.get("labels") or []) != labels:
+        raise NgModelError(f"{path}: trained on {hp.get('num_scenes')} scenes, this run has {num_scenes} "
+                           f"of {object_name} (another object, split or store?)")
+    for key in ("model",):
+        if old.get(key) != conf[key]:
+            raise NgModelError(f"{path}: model settings differ from this run ({old.get(key)} vs {conf[key]})")
+
+
+def build_trainer(cfg: TrainConf, out: Path, callbacks=None):
+    import lightning as L
+    from lightning.pytorch.callbacks import ModelCheckpoint
+    from lightning.pytorch.loggers import TensorBoardLogger
+
+    t = cfg.trainer
+    ckpt = ModelCheckpoint(dirpath=out / "checkpoints", save_last=True, save_top_k=0,
+                           every_n_epochs=max(1, t.checkpoint_every), save_on_train_epoch_end=True)
+    return L.Trainer(
+        accelerator=t.accelerator, devices=t.devices, strategy=t.strategy, num_nodes=t.num_nodes,
+        precision=t.precision, max_epochs=t.max_epochs, log_every_n_steps=t.log_every_n_steps,
+        logger=TensorBoardLogger(str(out), name="tb", version=""), callbacks=[ckpt, *(callbacks or [])],
+        enable_progress_bar=t.progress, reload_dataloaders_every_n_epochs=1,
+        max_steps=t.max_steps, default_root_dir=str(out),
+        deterministic=False, enable_model_summary=False, num_sanity_val_steps=0,
+    )
+
+
+def run_train(cfg: TrainConf, callbacks=None) -> dict:
+    """Train (or resume); returns the metrics (also ``<out>/metrics.json``)."""
+    import lightning as L
+
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    if cfg.trainer.threads or cfg.trainer.accelerator == "cpu":
+        torch.set_num_threads(cfg.trainer.threads or os.cpu_count() or 1)
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    object_name = object_label(cfg.object.name_or_path)
+    dm = GraspDataModule(cfg.dataset, object_name, cfg.data, seed=cfg.seed)
+    dm.setup()  # errors about the store, the object or a hand come here, before any training
+    table = dm.table
+    conf = module_conf(cfg)
+    labels = table.labels()
+    resume = resolve_resume(cfg)
+    if resume is not None:
+        check_checkpoint(resume, conf, len(table), labels, object_name)
+    from ngdata.store import open_dataset
+
+    ds = open_dataset(cfg.dataset)
+    module = NeuralGrasps(conf, len(table), labels=labels, seed=cfg.seed)
+    module.hparams["object"] = object_name
+    module.hparams["dataset_build_key"] = ds.attrs.get("build_key")
+    module.hparams["hands"] = table.hands
+    if cfg.trainer.compile:
+        module.decoder = torch.compile(module.decoder)
+    trainer = build_trainer(cfg, out, callbacks)
+    t0 = time.time()
+    trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None)
+    seconds = time.time() - t0
+    trainer.save_checkpoint(out / "checkpoints" / "final.ckpt")
+    points = len(table) * cfg.data.samples * max(trainer.current_epoch - (0 if resume is None else 0), 1)
+    metrics = {
+        "object": object_name, "dataset": str(cfg.dataset), "experiment": cfg.experiment, "scenes": len(table),
+        "hands": table.hands, "epochs": trainer.current_epoch, "steps": trainer.global_step,
+        "seconds": seconds, "points_per_second": points / max(seconds, 1e-9),
+        "final_losses": module.last_epoch_terms, "precision": cfg.trainer.precision,
+        "checkpoint": str(out / "checkpoints" / "final.ckpt"),
+    }
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    return metrics
+
+
+def format_metrics(m: dict) -> str:
+    f = m["final_losses"]
+    terms = ", ".join(f"{k} {v:.5f}" for k, v in f.items())
+    return (f"trained {m['object']} ({m['scenes']} scenes, {len(m['hands'])} hands) for {m['epochs']} epochs "
+            f"in {m['seconds']:.0f} s ({m['points_per_second']:.0f} points/s, {m['precision']})\n"
+            f"  final losses: {terms}\n  checkpoint: {m['checkpoint']}")

@@ -1,0 +1,134 @@
+"""Training on the tiny store: a step lowers the loss, two scenes overfit, resume, configs, bad input."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import torch
+import zarr
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from ngdata.config import CONF_DIR
+from ngdata.errors import UnknownNameError
+from ngdata.store import StoreError
+from ngmodel.config import register_configs
+from ngmodel.data import DataConf, EpochBatches, load_scenes
+from ngmodel.errors import NgModelError
+from ngmodel.module import NeuralGrasps
+from ngmodel.train import module_conf, run_train
+
+
+def _cfg(overrides):
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return OmegaConf.to_object(compose("train", overrides=overrides))
+
+
+def _smoke(store, out, *extra):
+    return _cfg([f"dataset={store}", "experiment=smoke", f"out={out}", *extra])
+
+
+def test_one_step_lowers_the_loss(tiny_store):
+    cfg = _smoke(tiny_store, "unused")
+    table = load_scenes(tiny_store, "cracker_box")
+    torch.manual_seed(0)
+    module = NeuralGrasps(module_conf(cfg), len(table), seed=0)
+    opt = module.configure_optimizers()["optimizer"]
+    batch = next(iter(EpochBatches(table, DataConf(samples=512, scenes_per_batch=9), seed=0)))
+    module.train()
+    module.decoder.drop.p = 0.0
+
+    def total():
+        return module.loss_terms(batch)["total"]
+
+    before = total()
+    opt.zero_grad()
+    before.backward()
+    opt.step()
+    with torch.no_grad():
+        assert total() < before
+
+
+def test_two_scenes_overfit(tiny_store, tmp_path):
+    cfg = _smoke(tiny_store, tmp_path, "data.hands=[barrett]", "trainer.precision=32-true", "trainer.max_epochs=500",
+                 "model.layers=4", "model.width=192", "model.dropout=0", "loss.triplets=0", "data.samples=1024",
+                 "optim.lr_decoder=1e-3", "optim.lr_codes=1e-2", "trainer.checkpoint_every=1000")
+    # two of the barrett scenes: keep the train split to its first two grasps
+    store = Path(tmp_path) / "two.zarr"
+    shutil.copytree(tiny_store, store)
+    g = zarr.open_group(str(store), mode="r+", use_consolidated=False)["cracker_box/barrett"]
+    split = g["split"][...]
+    train = [i for i in range(len(split)) if split[i] == 0]
+    split[train[2:]] = 2
+    g["split"][...] = split
+    g.attrs["split_counts"] = {"train": 2, "test": int((split == 1).sum()), "unused": int((split == 2).sum())}
+    cfg.dataset = str(store)
+    zarr.consolidate_metadata(str(store))
+    m = run_train(cfg)
+    assert m["scenes"] == 2
+    assert m["final_losses"]["sdf_object"] < 0.005 and m["final_losses"]["sdf_hand"] < 0.005, m["final_losses"]
+
+
+def test_run_writes_checkpoints_metrics_and_tensorboard(tiny_store, tmp_path):
+    m = run_train(_smoke(tiny_store, tmp_path))
+    assert (tmp_path / "checkpoints" / "final.ckpt").exists() and (tmp_path / "checkpoints" / "last.ckpt").exists()
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    assert set(saved["final_losses"]) == {"sdf_object", "sdf_hand", "triplet", "prior", "total"}
+    assert saved["epochs"] == 2 and m["scenes"] == 9
+    events = list((tmp_path / "tb").rglob("events.out.tfevents*"))
+    assert events and list((tmp_path / "tb").rglob("projector_config.pbtxt"))
+
+
+def test_resume_takes_the_same_next_step(tiny_store, tmp_path):
+    """Run 3 epochs straight; run 2, then resume to 3 from last.ckpt: the same codes and weights."""
+    a = tmp_path / "a"
+    run_train(_smoke(tiny_store, a, "trainer.max_epochs=3"))
+    b = tmp_path / "b"
+    run_train(_smoke(tiny_store, b, "trainer.max_epochs=2"))
+    run_train(_smoke(tiny_store, b, "trainer.max_epochs=3", "resume=last"))
+    sa = torch.load(a / "checkpoints" / "final.ckpt", weights_only=False)["state_dict"]
+    sb = torch.load(b / "checkpoints" / "final.ckpt", weights_only=False)["state_dict"]
+    for k in sa:
+        assert torch.equal(sa[k], sb[k]), k
+
+
+@pytest.mark.parametrize("experiment", ["none", "smoke", "demo", "cpu", "paper"])
+@pytest.mark.parametrize("model", ["paper", "authors"])
+def test_every_experiment_composes_and_runs_one_step(tiny_store, tmp_path, experiment, model):
+    cfg = _cfg([f"experiment={experiment}", f"model={model}", f"dataset={tiny_store}", f"out={tmp_path}",
+                "trainer.max_steps=1", "data.samples=64", "trainer.progress=false"])
+    assert cfg.experiment == experiment and cfg.model.preset == model
+    m = run_train(cfg)
+    assert m["steps"] == 1
+
+
+def test_trainer_group_composes():
+    for t in ("cpu", "gpu", "ddp"):
+        cfg = _cfg([f"trainer={t}"])
+        assert cfg.trainer.accelerator == ("cpu" if t == "cpu" else "gpu")
+    assert _cfg(["trainer=ddp"]).trainer.strategy == "ddp"
+
+
+def test_bad_inputs_fail_before_training(tiny_store, tmp_path):
+    with pytest.raises(UnknownNameError, match="cracker_box"):
+        run_train(_smoke(tiny_store, tmp_path, "object=soup_can"))
+    with pytest.raises(UnknownNameError, match="fetch, panda, barrett"):
+        run_train(_smoke(tiny_store, tmp_path, "data.hands=[fetch,allegro]"))
+    newer = tmp_path / "newer.zarr"
+    shutil.copytree(tiny_store, newer)
+    root = zarr.open_group(str(newer), mode="r+", use_consolidated=False)
+    root.attrs["schema_version"] = "2.0.0"
+    zarr.consolidate_metadata(str(newer))
+    with pytest.raises(StoreError, match="schema version 2.0.0"):
+        run_train(_smoke(newer, tmp_path))
+    root.attrs["schema_version"] = "1.0.0"
+    g = root["cracker_box/panda"]
+    g["split"][...] = 1  # no training grasps for panda
+    zarr.consolidate_metadata(str(newer))
+    with pytest.raises(NgModelError, match="hand panda has no train grasps"):
+        run_train(_smoke(newer, tmp_path))
+    run_train(_smoke(tiny_store, tmp_path / "ok"))
+    with pytest.raises(NgModelError, match="latent size 16 in the checkpoint, latent.dim=32"):
+        run_train(_smoke(tiny_store, tmp_path / "ok", "latent.dim=32", "resume=last"))
