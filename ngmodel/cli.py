@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import sys
+from pathlib import Path
 
 from ngdata.errors import NgDataError
 
@@ -28,7 +29,30 @@ def _train_app(argv: list[str]) -> int:
     return 0
 
 
-COMMANDS = {"train": _train_app}
+def _eval_app(argv: list[str]) -> int:
+    import hydra
+    from omegaconf import DictConfig, OmegaConf
+
+    from ngdata.config import CONF_DIR
+    from ngmodel.config import register_configs
+    from ngmodel.evaluate import evaluate
+
+    register_configs()
+
+    @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="eval")
+    def main(cfg: DictConfig) -> None:
+        r = evaluate(OmegaConf.to_object(cfg))
+        t = r["test"]
+        print(f"{r['object']}: CD object {t['cd_object']:.2f} (x1e-3), Near Z {t['near_z']:.2f}, "
+              f"Near GT {t['near_gt']:.2f}, Far Z {t['far_z']:.2f}, Far GT {t['far_gt']:.2f}")
+        print(f"  report: {Path(r['report'])}")
+
+    sys.argv = ["ngmodel eval", *argv]
+    main()
+    return 0
+
+
+COMMANDS = {"train": _train_app, "eval": _eval_app}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -39,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         print("commands: " + ", ".join(COMMANDS))
         print("  train  dataset=PATH object=NAME [experiment=smoke|demo|cpu|paper] [model=paper|authors] "
               "[trainer=cpu|gpu|ddp]")
+        print("  eval   checkpoint=RUN_FOLDER_OR_CKPT [dataset=PATH] [out=DIR]")
         return 0
     if argv[0] not in COMMANDS:
         print(f"ngmodel: error: unknown command {argv[0]!r}; commands: {', '.join(COMMANDS)}", file=sys.stderr)

@@ -7,7 +7,10 @@ from hydra.core.config_store import ConfigStore
 
 def register_configs() -> None:
     from ngdata.config import register_configs as register_ngdata
+    from ngmodel.evaluate import EvalConf
     from ngmodel.train import TrainConf
 
     register_ngdata()
-    ConfigStore.instance().store(name="train_schema", node=TrainConf)
+    cs = ConfigStore.instance()
+    cs.store(name="train_schema", node=TrainConf)
+    cs.store(name="eval_schema", node=EvalConf)

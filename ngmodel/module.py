@@ -64,7 +64,8 @@ class ModuleConf:
 class NeuralGrasps(L.LightningModule):
     """Auto-decoder over ``num_scenes`` grasp scenes; ``labels`` name them (``hand/index``)."""
 
-    def __init__(self, conf: dict, num_scenes: int, labels: list[str] | None = None, seed: int = 0):
+    def __init__(self, conf: dict, num_scenes: int, labels: list[str] | None = None, seed: int = 0, **meta):
+        """``meta``: what the checkpoint should remember (object, hands, dataset, dataset_build_key)."""
         super().__init__()
         self.save_hyperparameters()
         c = ModuleConf(model=DecoderConf(**conf["model"]), latent=LatentConf(**conf["latent"]),

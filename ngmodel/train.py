@@ -139,10 +139,8 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
     from ngdata.store import open_dataset
 
     ds = open_dataset(cfg.dataset)
-    module = NeuralGrasps(conf, len(table), labels=labels, seed=cfg.seed)
-    module.hparams["object"] = object_name
-    module.hparams["dataset_build_key"] = ds.attrs.get("build_key")
-    module.hparams["hands"] = table.hands
+    module = NeuralGrasps(conf, len(table), labels=labels, seed=cfg.seed, object=object_name, hands=table.hands,
+                          dataset=str(cfg.dataset), dataset_build_key=ds.attrs.get("build_key"))
     if cfg.trainer.compile:
         module.decoder = torch.compile(module.decoder)
     trainer = build_trainer(cfg, out, callbacks)

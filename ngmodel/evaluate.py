@@ -1,0 +1,260 @@
+"""``ngmodel eval``: latent inference for held-out grasps, Chamfer and retrieval tables, figures, report.
+
+Writes into ``out``: ``report.md``, ``index.html`` (the report with its figures), ``results.json``,
+``table.csv`` and ``table.tex`` (the layout of the paper's Table 1, with the paper's values
+alongside), ``codes_test.pt`` (the inferred codes) and ``fig/*.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ngmodel.errors import NgModelError
+from ngmodel.infer import InferConf, infer_latents
+from ngmodel.metrics import chamfer_l1, chamfer_paper, retrieval
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class ChamferConf:
+    queries: int = 100000  # paper protocol: uniform in the unit ball
+    grid: int = 64  # surface protocol: marching-cubes grid per axis over [-1, 1]^3
+    surface_points: int = 20000
+    train_scenes_per_hand: int = 3  # training scenes in the train-set table (their trained codes)
+    seed: int = 0
+
+
+@dataclass
+class EvalConf:
+    """``ngmodel eval checkpoint=PATH``: everything the evaluator does."""
+
+    checkpoint: str = "outputs/train/demo/cracker_box/checkpoints/final.ckpt"  # a .ckpt or a train run folder
+    dataset: str | None = None  # default: the store the model was trained on
+    out: str | None = None  # default: <run folder>/eval
+    split: str = "test"
+    infer: InferConf = field(default_factory=InferConf)
+    chamfer: ChamferConf = field(default_factory=ChamferConf)
+    ks: list[int] = field(default_factory=lambda: [1, 3, 5, 10])
+    figures: bool = True
+    examples: int = 3  # test grasps shown in the reconstruction / contact / retrieval figures
+
+
+def resolve_checkpoint(path: str) -> Path:
+    p = Path(path)
+    if p.is_dir():
+        p = p / "checkpoints" / "final.ckpt"
+    if not p.exists():
+        raise NgModelError(f"checkpoint={path}: no checkpoint at {p}")
+    return p
+
+
+def load_model(path: Path):
+    from ngmodel.module import NeuralGrasps
+
+    module = NeuralGrasps.load_from_checkpoint(str(path), map_location="cpu")
+    module.eval()
+    return module
+
+
+def check_model_matches(module, ds, object_name: str, train_labels: list[str], path) -> None:
+    """A checkpoint trained on another object, store or split layout is refused, naming the mismatch."""
+    hp = module.hparams
+    if hp.get("object") != object_name:
+        raise NgModelError(f"{path}: trained on object {hp.get('object')!r}, not {object_name!r}")
+    key = ds.attrs.get("build_key")
+    if hp.get("dataset_build_key") not in (None, key):
+        raise NgModelError(f"{path}: trained on a store with build_key {hp.get('dataset_build_key')}, this store has "
+                           f"{key} (another dataset)")
+    if list(hp.get("labels") or []) != train_labels:
+        raise NgModelError(f"{path}: its {len(hp.get('labels') or [])} training scenes differ from the store's "
+                           f"{len(train_labels)} training scenes of {object_name}")
+
+
+@torch.no_grad()
+def predict_sdf(module, z: torch.Tensor, xyz: np.ndarray | torch.Tensor, chunk: int = 65536,
+                bf16: bool = True) -> np.ndarray:
+    """(Q, 2) predicted object / hand SDF (normalised units) of code ``z`` (d,) at points (Q, 3)."""
+    x = torch.as_tensor(np.asarray(xyz, np.float32))
+    out = []
+    for s in range(0, len(x), chunk):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+            out.append(module(z[None], x[None, s:s + chunk]).float()[0])
+    return torch.cat(out).numpy() if out else np.zeros((0, 2), np.float32)
+
+
+def uniform_ball(n: int, seed: int) -> np.ndarray:
+    from ngdata.sdf_samples import uniform_in_ball
+
+    return uniform_in_ball(n, np.random.default_rng(seed)).astype(np.float32)
+
+
+def zero_level_meshes(module, z: torch.Tensor, grid: int, bf16: bool = True):
+    """Marching-cubes meshes (trimesh, normalised units) of the object and hand zero level sets."""
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    lin = np.linspace(-1, 1, grid, dtype=np.float32)
+    pts = np.stack(np.meshgrid(lin, lin, lin, indexing="ij"), -1).reshape(-1, 3)
+    f = predict_sdf(module, z, pts, bf16=bf16).reshape(grid, grid, grid, 2)
+    meshes = []
+    step = 2.0 / (grid - 1)
+    for c in range(2):
+        vol = f[..., c]
+        if vol.min() >= 0 or vol.max() <= 0:
+            meshes.append(None)
+            continue
+        v, fc, _, _ = marching_cubes(vol, level=0.0, spacing=(step, step, step))
+        meshes.append(trimesh.Trimesh(v - 1.0, fc, process=False))
+    return meshes
+
+
+def scene_chamfers(module, z, gt_obj: np.ndarray, gt_hand: np.ndarray, queries: np.ndarray,
+                   surf_obj: np.ndarray | None, surf_hand: np.ndarray | None, scale_m: float, conf: ChamferConf,
+                   bf16: bool) -> dict:
+    """Both protocols for one scene (paper: x1e-3 normalised; surface: millimetres)."""
+    f = predict_sdf(module, z, queries, bf16=bf16)
+    r = {"cd_object": 1e3 * chamfer_paper(queries[f[:, 0] < 0], gt_obj),
+         "cd_hand": 1e3 * chamfer_paper(queries[f[:, 1] < 0], gt_hand)}
+    if surf_obj is not None:
+        meshes = zero_level_meshes(module, z, conf.grid, bf16)
+        for name, mesh, gt in (("object", meshes[0], surf_obj), ("hand", meshes[1], surf_hand)):
+            if mesh is None:
+                r[f"surface_l1_mm_{name}"] = float("inf")
+                continue
+            pts = np.asarray(mesh.sample(conf.surface_points))
+            r[f"surface_l1_mm_{name}"] = 1e3 * scale_m * chamfer_l1(pts, gt)
+    return r
+
+
+def _ground_truth_surfaces(obj_data, hand_data, i: int, n: int, seed: int, cache: dict):
+    """Object and posed-hand surface samples of scene i in normalised units (from the meshes)."""
+    from ngdata.hands import load_hand
+    from ngdata.objects import load_object, sample_surface
+
+    key = ("obj", obj_data.name)
+    if key not in cache:
+        cache[key] = load_object(obj_data.attrs["source"].removeprefix("ycb:"))
+    hkey = ("hand", hand_data.name)
+    if hkey not in cache:
+        cache[hkey] = load_hand(hand_data.name)
+    obj, hand = cache[key], cache[hkey]
+    so = obj_data.to_normalised(obj.sample_surface(n, seed=seed)[0])
+    hm = hand.mesh(hand_data.array("T_base", i), hand_data.array("q", i))
+    sh = obj_data.to_normalised(sample_surface(hm, n, seed=seed + 1)[0])
+    return so, sh
+
+
+def evaluate(conf: EvalConf) -> dict:
+    """Run the whole evaluation; returns the results (also written as results.json)."""
+    from ngdata.store import open_dataset
+    from ngmodel.data import load_scenes
+
+    t_start = time.time()
+    ckpt = resolve_checkpoint(conf.checkpoint)
+    module = load_model(ckpt)
+    hp = module.hparams
+    dataset = conf.dataset or hp.get("dataset")
+    if not dataset:
+        raise NgModelError(f"{ckpt}: the checkpoint does not record its dataset; pass dataset=PATH")
+    ds = open_dataset(dataset)
+    object_name = hp.get("object")
+    hands = list(hp.get("hands"))
+    out = Path(conf.out) if conf.out else ckpt.parent.parent / "eval"
+    (out / "fig").mkdir(parents=True, exist_ok=True)
+    train = load_scenes(ds, object_name, "train", hands)
+    check_model_matches(module, ds, object_name, train.labels(), ckpt)
+    test = load_scenes(ds, object_name, conf.split, hands)
+    obj = ds.object(object_name)
+    scale = obj.scale_m
+
+    # 1. latent inference, batched over all test scenes
+    t0 = time.time()
+    z_test, record = infer_latents(module, test.xyz, test.sdf, conf.infer)
+    t_infer = time.time() - t0
+    torch.save({"codes": z_test, "labels": test.labels()}, out / "codes_test.pt")
+    z_train = module.codes.weight.detach().float()
+
+    # 2. Chamfer, both protocols
+    queries = uniform_ball(conf.chamfer.queries, conf.chamfer.seed)
+    cache: dict = {}
+    per_scene = []
+    t0 = time.time()
+    for k in range(len(test)):
+        hname, i = test.hands[int(test.hand[k])], int(test.index[k])
+        hd = obj.hand(hname)
+        pts, _, lab = hd.cloud(i)
+        so, sh = _ground_truth_surfaces(obj, hd, i, conf.chamfer.surface_points, conf.chamfer.seed, cache)
+        r = scene_chamfers(module, z_test[k], pts[lab == 0], pts[lab > 0], queries, so, sh, scale, conf.chamfer,
+                           conf.infer.bf16)
+        per_scene.append({"hand": hname, "index": i, **r})
+    t_chamfer = time.time() - t0
+
+    # 3. retrieval: test against training grasps, all and other hands only, per hand
+    zt, zb = z_test.numpy(), z_train.numpy()
+    pt, pb = test.contact.numpy(), train.contact.numpy()
+    ht, hb = test.hand.numpy(), train.hand.numpy()
+    ret_all = retrieval(zt, zb, pt, pb, conf.ks)
+    ret_other = retrieval(zt, zb, pt, pb, conf.ks, mask=ht[:, None] != hb[None, :])
+    ret_hand = {}
+    for h, name in enumerate(hands):
+        q = ht == h
+        ret_hand[name] = retrieval(zt[q], zb, pt[q], pb, conf.ks)
+    # the same on the training set (leave-one-out: a grasp never retrieves itself)
+    ret_train = retrieval(zb, zb, pb, pb, conf.ks, mask=~np.eye(len(zb), dtype=bool))
+
+    # 4. Chamfer on a few training scenes with their trained codes (the paper's appendix table)
+    train_scene = []
+    for h, hname in enumerate(hands):
+        picks = np.flatnonzero(hb == h)[: conf.chamfer.train_scenes_per_hand]
+        for k in picks:
+            i = int(train.index[k])
+            pts, _, lab = obj.hand(hname).cloud(i)
+            r = scene_chamfers(module, z_train[k], pts[lab == 0], pts[lab > 0], queries, None, None, scale,
+                               conf.chamfer, conf.infer.bf16)
+            train_scene.append({"hand": hname, "index": i, **r})
+
+    def table_row(scenes: list[dict], ret: dict) -> dict:
+        row = {"cd_object": float(np.mean([s["cd_object"] for s in scenes]))}
+        for name in hands:
+            vals = [s["cd_hand"] for s in scenes if s["hand"] == name]
+            row[f"cd_{name}"] = float(np.mean(vals)) if vals else float("nan")
+        row.update({k: ret[1][k] for k in ("near_z", "near_gt", "far_z", "far_gt")})
+        return row
+
+    from ngmodel.paper import paper_row
+
+    results = {
+        "object": object_name, "checkpoint": str(ckpt), "dataset": str(dataset), "split": conf.split,
+        "test_scenes": len(test), "train_scenes": len(train), "hands": hands, "scale_m": scale,
+        "test": table_row(per_scene, ret_all), "train": table_row(train_scene, ret_train),
+        "paper": paper_row(object_name),
+        "surface_l1_mm": {
+            "object": float(np.mean([s["surface_l1_mm_object"] for s in per_scene])),
+            **{name: float(np.mean([s["surface_l1_mm_hand"] for s in per_scene if s["hand"] == name]))
+               for name in hands}},
+        "retrieval": {"all": ret_all, "other_hands": ret_other, "per_hand": ret_hand, "train": ret_train},
+        "per_scene": per_scene, "inference": {**record["final"], "seconds": t_infer, "scenes": len(test),
+                                              "iterations": conf.infer.iterations},
+        "seconds": {"inference": t_infer, "chamfer": t_chamfer},
+        "config": asdict(conf),
+    }
+    if conf.figures:
+        from ngmodel.report_figures import make_figures
+
+        results["figures"] = make_figures(out / "fig", module, ds, obj, train, test, z_train, z_test, results, conf,
+                                          cache)
+    results["seconds"]["total"] = time.time() - t_start
+    from ngmodel.report import write_report
+
+    results["report"] = str(out / "index.html")
+    (out / "results.json").write_text(json.dumps(results, indent=2, default=float))
+    write_report(out, results)
+    return results

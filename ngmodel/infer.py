@@ -1,0 +1,118 @@
+"""Latent inference for unseen grasps: MAP optimisation of z with the decoder frozen.
+
+:func:`infer_latents` optimises the codes of T scenes at once (batched), with the training loss's
+clamp and prior: each iteration draws ``samples`` SDF samples per scene (half inside, half outside
+when the input is ordered that way), Adam at ``lr``, x0.1 after half the iterations (the authors'
+schedule: lr 5e-3, 800 iterations, 8,000 samples). Targets may be NaN (unknown, e.g. the hand SDF
+of a sample made from an object point) and are then ignored.
+
+:func:`sdf_samples_from_cloud`: SDF samples from a labelled point cloud with normals, DeepSDF's way
+(points stepped along the normal by +-eps have SDF +-eps to their own surface).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import torch
+
+from ngmodel.module import NeuralGrasps
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class InferConf:
+    """``infer.*``"""
+
+    iterations: int = 800
+    lr: float = 5e-3
+    samples: int = 8000  # per scene per iteration
+    decay_at: float = 0.5  # lr x0.1 after this fraction of the iterations
+    bf16: bool = True  # autocast the decoder (CPU AMX / GPU)
+    seed: int = 0
+
+
+def _masked_clamped_l1(pred, target, delta):
+    from ngmodel.losses import clamped_l1
+
+    ok = ~torch.isnan(target)
+    if ok.all():
+        return clamped_l1(pred, target, delta)
+    return clamped_l1(pred[ok], target[ok], delta) if ok.any() else pred.sum() * 0
+
+
+def infer_latents(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, conf: InferConf | None = None,
+                  balanced: bool = True) -> tuple[torch.Tensor, dict]:
+    """Codes (T, d) for scenes with SDF samples ``xyz`` (T, N, 3) and ``sdf`` (T, N, 2).
+
+    Returns the codes and a record (final loss terms, losses every 50 iterations).
+    """
+    c = conf or InferConf()
+    module.eval()
+    for p in module.decoder.parameters():
+        p.requires_grad_(False)
+    T, N, _ = xyz.shape
+    g = torch.Generator().manual_seed(c.seed)
+    sigma = module.c.latent.sigma
+    z = torch.nn.Parameter(torch.randn(T, module.c.latent.dim, generator=g) * sigma)
+    opt = torch.optim.Adam([z], lr=c.lr)
+    decay = max(1, int(c.iterations * c.decay_at))
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=decay, gamma=0.1)
+    lossc = module.c.loss
+    n = min(c.samples, N)
+    history = []
+    terms = {}
+    for it in range(c.iterations):
+        if balanced and N % 2 == 0:
+            half = N // 2
+            k = n // 2
+            pick = torch.cat([torch.randint(half, (T, k), generator=g), half + torch.randint(half, (T, k), generator=g)], 1)
+        else:
+            pick = torch.randint(N, (T, n), generator=g)
+        x = torch.gather(xyz, 1, pick[..., None].expand(-1, -1, 3))
+        y = torch.gather(sdf, 1, pick[..., None].expand(-1, -1, 2))
+        with torch.autocast("cpu" if x.device.type == "cpu" else "cuda", dtype=torch.bfloat16, enabled=c.bf16):
+            pred = module(z, x).float()
+        lo = _masked_clamped_l1(pred[..., 0], y[..., 0], lossc.delta)
+        lh = _masked_clamped_l1(pred[..., 1], y[..., 1], lossc.delta)
+        prior = z.pow(2).sum(1).mean() / sigma**2
+        loss = lossc.weight_object * lo + lossc.weight_hand * lh + lossc.prior_weight * prior
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        if it % 50 == 0 or it == c.iterations - 1:
+            history.append({"iteration": it, "sdf_object": lo.item(), "sdf_hand": lh.item(), "total": loss.item()})
+        terms = {"sdf_object": lo.item(), "sdf_hand": lh.item(), "prior": prior.item(), "total": loss.item()}
+    for p in module.decoder.parameters():
+        p.requires_grad_(True)
+    return z.detach(), {"final": terms, "history": history}
+
+
+def sdf_samples_from_cloud(points: torch.Tensor, normals: torch.Tensor, labels: torch.Tensor,
+                           eps: tuple[float, ...] = (0.005, 0.02), generator: torch.Generator | None = None
+                           ) -> tuple[torch.Tensor, torch.Tensor]:
+    """SDF samples (M, 3), (M, 2) from a cloud (normalised units) of object (label 0) and hand (> 0).
+
+    Each point gives itself (SDF 0) and ``p +- e n`` for each ``e`` in ``eps`` (SDF ``+-e``) for
+    the surface it belongs to; the other surface's value is unknown (NaN). The samples are
+    returned unordered (use ``balanced=False`` in :func:`infer_latents`).
+    """
+    if len(points) < 10:
+        from ngmodel.errors import NgModelError
+
+        raise NgModelError(f"point cloud has {len(points)} points; at least 10 are needed to infer a latent code")
+    xs, vs = [points], [torch.zeros(len(points))]
+    for e in eps:
+        for s in (1.0, -1.0):
+            xs.append(points + s * e * normals)
+            vs.append(torch.full((len(points),), s * e))
+    x = torch.cat(xs)
+    v = torch.cat(vs)
+    lab = labels.repeat(1 + 2 * len(eps))
+    sdf = torch.full((len(x), 2), float("nan"))
+    sdf[lab == 0, 0] = v[lab == 0]
+    sdf[lab > 0, 1] = v[lab > 0]
+    return x, sdf

@@ -1,0 +1,79 @@
+"""Evaluation metrics (pure functions on arrays; units in the names).
+
+- :func:`chamfer_paper`: the paper's Chamfer distance (DeepSDF convention): mean squared
+  nearest-neighbour distance from A to B plus from B to A, in the clouds' units (normalised).
+- :func:`chamfer_l1`: mean nearest-neighbour distance, averaged over both directions, in the clouds'
+  units (multiply by the scale for metres; the surface protocol reports millimetres).
+- :func:`retrieval`: Near Z / Near GT / Far Z / Far GT at K = 1, 3, 5, 10 and the rank
+  correlation between latent and contact-map distances.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def _nn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return cKDTree(b).query(a, k=1, workers=-1)[0]
+
+
+def chamfer_paper(a: np.ndarray, b: np.ndarray) -> float:
+    """mean_a min_b |a - b|^2 + mean_b min_a |a - b|^2 (inf when a cloud is empty)."""
+    if len(a) == 0 or len(b) == 0:
+        return float("inf")
+    return float(np.mean(_nn(a, b) ** 2) + np.mean(_nn(b, a) ** 2))
+
+
+def chamfer_l1(a: np.ndarray, b: np.ndarray) -> float:
+    """(mean_a min_b |a - b| + mean_b min_a |a - b|) / 2 (inf when a cloud is empty)."""
+    if len(a) == 0 or len(b) == 0:
+        return float("inf")
+    return float(0.5 * (np.mean(_nn(a, b)) + np.mean(_nn(b, a))))
+
+
+def l1_distances(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(len(a), len(b)) L1 distances between rows."""
+    return np.abs(a[:, None, :] - b[None, :, :]).sum(-1)
+
+
+def spearman(x: np.ndarray, y: np.ndarray) -> float:
+    from scipy.stats import spearmanr
+
+    r = spearmanr(np.ravel(x), np.ravel(y)).statistic
+    return float(r)
+
+
+def retrieval(z_query: np.ndarray, z_bank: np.ndarray, phi_query: np.ndarray, phi_bank: np.ndarray,
+              ks=(1, 3, 5, 10), mask: np.ndarray | None = None) -> dict:
+    """Grasp retrieval scores of queries against a bank (e.g. test against training grasps).
+
+    Distances are L1, latent and contact map separately; contact-map distances are normalised to
+    [0, 1] by their maximum over the whole (query x bank) matrix, and similarity = 1 - that. For each
+    query: Near Z@K = mean similarity of the K bank grasps nearest in latent space, Near GT@K = of the
+    K nearest in contact-map space (the oracle), Far Z@K / Far GT@K = of the K farthest. ``mask``
+    (Q, B) bool restricts each query's candidates (e.g. other hands only). Returns means over the
+    queries, plus ``spearman``: the rank correlation of latent vs contact-map distances.
+    """
+    dz = l1_distances(z_query, z_bank)
+    dphi = l1_distances(phi_query, phi_bank)
+    sim = 1.0 - dphi / max(dphi.max(), 1e-12)
+    m = np.ones_like(dz, bool) if mask is None else np.asarray(mask, bool)
+    out: dict = {}
+    for k in ks:
+        rows = {"near_z": [], "near_gt": [], "far_z": [], "far_gt": []}
+        for q in range(len(dz)):
+            cand = np.flatnonzero(m[q])
+            if len(cand) == 0:
+                continue
+            kk = min(k, len(cand))
+            oz = cand[np.argsort(dz[q, cand], kind="stable")]
+            og = cand[np.argsort(dphi[q, cand], kind="stable")]
+            rows["near_z"].append(sim[q, oz[:kk]].mean())
+            rows["near_gt"].append(sim[q, og[:kk]].mean())
+            rows["far_z"].append(sim[q, oz[-kk:]].mean())
+            rows["far_gt"].append(sim[q, og[-kk:]].mean())
+        out[k] = {name: float(np.mean(v)) if v else float("nan") for name, v in rows.items()}
+    sel = m.ravel()
+    out["spearman"] = spearman(dz.ravel()[sel], dphi.ravel()[sel]) if sel.sum() > 2 else float("nan")
+    return out

@@ -1,0 +1,130 @@
+"""The evaluation report: Markdown, HTML, CSV and LaTeX tables in the layout of the paper's Table 1."""
+
+from __future__ import annotations
+
+import csv
+import html
+from pathlib import Path
+
+COLUMNS = ["cd_object", "cd_fetch", "cd_barrett", "cd_human", "cd_allegro", "cd_panda", "near_z", "near_gt",
+           "far_z", "far_gt"]
+HEADERS = ["CD obj", "Fetch", "Barrett", "Human", "Allegro", "Panda", "Near Z", "Near GT", "Far Z", "Far GT"]
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    v = float(v)
+    return "-" if v != v else f"{v:.2f}"
+
+
+def table_rows(results: dict) -> list[tuple[str, dict]]:
+    rows = [(f"{results['object']} (ours, test)", results["test"])]
+    if results.get("paper"):
+        rows.append((f"{results['object']} (paper)", results["paper"]))
+    rows.append((f"{results['object']} (ours, train)", results["train"]))
+    return rows
+
+
+def write_tables(out: Path, rows: list[tuple[str, dict]]) -> None:
+    with open(out / "table.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["row", *COLUMNS])
+        for name, r in rows:
+            w.writerow([name, *[r.get(c) for c in COLUMNS]])
+    lines = [r"\begin{tabular}{l" + "r" * len(COLUMNS) + "}", r"\toprule",
+             "object & " + " & ".join(HEADERS) + r" \\", r"\midrule"]
+    for name, r in rows:
+        lines.append(name.replace("_", r"\_") + " & " + " & ".join(_fmt(r.get(c)) for c in COLUMNS) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    (out / "table.tex").write_text("\n".join(lines) + "\n")
+
+
+def markdown(results: dict) -> str:
+    rows = table_rows(results)
+    md = [f"# Evaluation: {results['object']}", "",
+          f"Checkpoint `{results['checkpoint']}`, store `{results['dataset']}`: {results['test_scenes']} "
+          f"{results['split']} grasps, {results['train_scenes']} training grasps, hands {', '.join(results['hands'])}.",
+          "", "## Table 1 layout", "",
+          "Chamfer distances: the paper's protocol (x1e-3, normalised units: 100,000 uniform queries in the unit "
+          "sphere, predicted inside points against the ground-truth clouds, mean squared nearest-neighbour distance "
+          "each way, summed). Retrieval: contact-map similarity of the training grasp nearest (Near Z) / farthest "
+          "(Far Z) in latent space, and of the nearest / farthest by contact map (the oracle, GT).", "",
+          "| row | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
+    for name, r in rows:
+        md.append(f"| {name} | " + " | ".join(_fmt(r.get(c)) for c in COLUMNS) + " |")
+    s = results["surface_l1_mm"]
+    md += ["", "## Surface protocol (millimetres)", "",
+           "Points on the marching-cubes zero level sets against the true object and posed hand surfaces: mean "
+           "nearest-neighbour distance, averaged over both directions.", "",
+           "| object | " + " | ".join(results["hands"]) + " |", "|---" * (len(results["hands"]) + 1) + "|",
+           f"| {_fmt(s['object'])} | " + " | ".join(_fmt(s[h]) for h in results["hands"]) + " |", "",
+           "## Retrieval at K", "", "| set | K | Near Z | Near GT | Far Z | Far GT |", "|---|---|---|---|---|---|"]
+    for label, key in (("test vs train, all hands", "all"), ("test vs train, other hands only", "other_hands"),
+                       ("train vs train (leave one out)", "train")):
+        ret = results["retrieval"][key]
+        for k in [k for k in ret if k != "spearman"]:
+            v = ret[k]
+            md.append(f"| {label} | {k} | {_fmt(v['near_z'])} | {_fmt(v['near_gt'])} | {_fmt(v['far_z'])} | "
+                      f"{_fmt(v['far_gt'])} |")
+    md += ["", "Per hand (test queries, K = 1):", "", "| hand | Near Z | Near GT | Far Z | Far GT |", "|---|---|---|---|---|"]
+    for h, ret in results["retrieval"]["per_hand"].items():
+        v = ret[1] if 1 in ret else ret["1"]
+        md.append(f"| {h} | {_fmt(v['near_z'])} | {_fmt(v['near_gt'])} | {_fmt(v['far_z'])} | {_fmt(v['far_gt'])} |")
+    md += ["", f"Rank correlation (Spearman) of latent vs contact-map distances, test vs train: "
+               f"{results['retrieval']['all']['spearman']:.3f}.", "",
+           f"Latent inference: {results['inference']['scenes']} scenes at once, "
+           f"{results['inference']['iterations']} iterations, {results['inference']['seconds']:.1f} s; final "
+           f"clamped L1 object {results['inference']['sdf_object']:.4f}, hand {results['inference']['sdf_hand']:.4f}."]
+    figs = results.get("figures", {})
+    captions = {"tsne": "Latent codes (t-SNE)", "contact_maps": "Contact maps: ground truth vs predicted",
+                "reconstructions": "Ground truth (left of each pair) vs reconstruction from the inferred code",
+                "retrieval": "Retrieval: query, nearest and farthest training grasp in latent space"}
+    if figs:
+        md += ["", "## Figures", ""]
+        for k, p in figs.items():
+            md += [f"### {captions.get(k, k)}", "", f"![{k}]({p})", ""]
+    return "\n".join(md) + "\n"
+
+
+def write_report(out: Path, results: dict) -> Path:
+    out = Path(out)
+    write_tables(out, table_rows(results))
+    md = markdown(results)
+    (out / "report.md").write_text(md)
+    (out / "index.html").write_text(to_html(md, f"NeuralGrasps evaluation: {results['object']}"))
+    return out / "report.md"
+
+
+def to_html(md: str, title: str) -> str:
+    """A small Markdown-to-HTML for the report's own subset (headings, tables, images, paragraphs)."""
+    body, table = [], []
+
+    def flush():
+        if table:
+            rows = [r for r in table if not set(r.replace("|", "").strip()) <= {"-"}]
+            cells = [[html.escape(c.strip()) for c in r.strip().strip("|").split("|")] for r in rows]
+            body.append("<table><tr>" + "".join(f"<th>{c}</th>" for c in cells[0]) + "</tr>"
+                        + "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in cells[1:])
+                        + "</table>")
+            table.clear()
+
+    for line in md.splitlines():
+        if line.startswith("|"):
+            table.append(line)
+            continue
+        flush()
+        if line.startswith("#"):
+            level = len(line) - len(line.lstrip("#"))
+            body.append(f"<h{level}>{html.escape(line.lstrip('#').strip())}</h{level}>")
+        elif line.startswith("!["):
+            src = line[line.index("(") + 1:line.rindex(")")]
+            body.append(f'<p><img src="{html.escape(src)}" style="max-width:100%"></p>')
+        elif line.strip():
+            body.append(f"<p>{html.escape(line)}</p>")
+    flush()
+    style = ("body{font-family:sans-serif;max-width:1100px;margin:2em auto;padding:0 1em}"
+             "table{border-collapse:collapse;margin:1em 0}td,th{border:1px solid #ccc;padding:3px 8px;text-align:right}"
+             "td:first-child,th:first-child{text-align:left}")
+    return (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+            f"<style>{style}</style></head><body>{''.join(body)}</body></html>")
