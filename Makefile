@@ -12,8 +12,14 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
 	touch $(STAMP)
 
+# The demo: pictures of the objects and hands, a small dataset (the cracker box, five hands, 10 grasps
+# each), a short training and the evaluation report (outputs/demo/eval/index.html).
 demo: $(STAMP)
-	$(BIN)/ngdata demo out=outputs/demo
+	$(BIN)/ngdata demo out=outputs/demo grasp_n=0
+	$(BIN)/ngdata build preset=demo
+	$(BIN)/ngmodel train experiment=demo out=outputs/demo/train
+	$(BIN)/ngmodel eval checkpoint=outputs/demo/train out=outputs/demo/eval infer.iterations=300 chamfer.queries=50000
+	@echo "demo report: outputs/demo/eval/index.html (dataset card: outputs/demo/dataset/dataset.zarr/README.md)"
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
@@ -24,6 +30,8 @@ test-slow: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python bench/geometry.py --out bench/results/geometry.json
 	$(BIN)/python bench/sampler.py --out bench/results
+	$(BIN)/python bench/build.py --out bench/results/build.json
+	$(BIN)/python bench/train.py --out bench/results/train.json
 
 lint: $(STAMP)
 	$(BIN)/ruff check ngdata ngmodel tests bench

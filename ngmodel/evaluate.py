@@ -67,8 +67,9 @@ def load_model(path: Path):
 def check_model_matches(module, ds, object_name: str, train_labels: list[str], path) -> None:
     """A checkpoint trained on another object, store or split layout is refused, naming the mismatch."""
     hp = module.hparams
-    if hp.get("object") != object_name:
-        raise NgModelError(f"{path}: trained on object {hp.get('object')!r}, not {object_name!r}")
+    if hp.get("object") != object_name or object_name not in ds.objects:
+        raise NgModelError(f"{path}: trained on object {hp.get('object')!r}; the store {ds.path} holds "
+                           f"{', '.join(ds.objects)}")
     key = ds.attrs.get("build_key")
     if hp.get("dataset_build_key") not in (None, key):
         raise NgModelError(f"{path}: trained on a store with build_key {hp.get('dataset_build_key')}, this store has "
@@ -169,6 +170,8 @@ def evaluate(conf: EvalConf) -> dict:
     hands = list(hp.get("hands"))
     out = Path(conf.out) if conf.out else ckpt.parent.parent / "eval"
     (out / "fig").mkdir(parents=True, exist_ok=True)
+    if object_name not in ds.objects:
+        check_model_matches(module, ds, object_name, [], ckpt)
     train = load_scenes(ds, object_name, "train", hands)
     check_model_matches(module, ds, object_name, train.labels(), ckpt)
     test = load_scenes(ds, object_name, conf.split, hands)

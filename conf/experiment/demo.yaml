@@ -6,10 +6,10 @@ model:
   layers: 8
   width: 256
 data:
-  samples: 4096
+  samples: 2048
   scenes_per_batch: 8
 optim:
-  step_epochs: 150
+  step_epochs: 100
 trainer:
-  max_epochs: 300
+  max_epochs: 150
   checkpoint_every: 50

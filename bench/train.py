@@ -1,0 +1,128 @@
+"""Training-speed benchmark of the ``paper`` decoder (12 x 512, BatchNorm, dropout) on this CPU.
+
+Measures, in one run: this machine's bf16 and fp32 matrix-multiply peak (a 4096^3 matmul), then
+training points per second (forward + backward + Adam on codes and decoder) for several variants,
+their achieved FLOP/s (3 x the forward multiply-adds: forward, input and weight gradients) as a
+fraction of the bf16 peak, and each variant's peak memory (a child process per variant, ru_maxrss).
+A profile of the best variant (top operators by self CPU time) goes into the JSON.
+
+    python bench/train.py --out bench/results/train.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import resource
+import time
+
+VARIANTS = {
+    # name: (precision, compile, points per step)
+    "fp32 naive (16 x 2048 points/step)": ("fp32", False, 32768),
+    "bf16 autocast (16 x 2048)": ("bf16", False, 32768),
+    "bf16 autocast, compiled (16 x 2048)": ("bf16", True, 32768),
+    "bf16 autocast, compiled (16 x 4096)": ("bf16", True, 65536),
+}
+
+
+def matmul_peak(dtype_name: str, n: int = 4096, reps: int = 6) -> float:
+    import torch
+
+    dtype = {"bf16": torch.bfloat16, "fp32": torch.float32}[dtype_name]
+    a, b = torch.randn(n, n, dtype=dtype), torch.randn(n, n, dtype=dtype)
+    a @ b
+    t = time.perf_counter()
+    for _ in range(reps):
+        a @ b
+    return 2 * n**3 * reps / (time.perf_counter() - t)
+
+
+def _variant(name: str, precision: str, compile_: bool, points: int, steps: int, q) -> None:
+    import torch
+
+    from ngmodel.model import Decoder, decoder_conf
+
+    torch.manual_seed(0)
+    scenes = 16
+    per = points // scenes
+    dec = Decoder(decoder_conf("paper"))
+    codes = torch.nn.Embedding(250, 128)
+    opt = torch.optim.Adam([{"params": dec.parameters(), "lr": 5e-4}, {"params": codes.parameters(), "lr": 1e-3}])
+    fwd = torch.compile(dec) if compile_ else dec
+    xyz = torch.rand(scenes, per, 3) * 2 - 1
+    target = torch.rand(scenes, per, 2) * 0.1 - 0.05
+    idx = torch.arange(scenes)
+
+    def step():
+        z = codes(idx)
+        x = torch.cat([z[:, None].expand(scenes, per, 128), xyz], -1)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+            pred = fwd(x)
+        loss = (pred.float().clamp(-0.05, 0.05) - target).abs().mean()
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    for _ in range(3):
+        step()
+    t = time.perf_counter()
+    for _ in range(steps):
+        step()
+    dt = time.perf_counter() - t
+    pps = points * steps / dt
+    flops = 3 * dec.flops_per_point() * pps
+    profile = None
+    if q is not None and name.endswith("(16 x 4096)"):
+        from torch.profiler import ProfilerActivity, profile as prof
+
+        with prof(activities=[ProfilerActivity.CPU]) as p:
+            for _ in range(2):
+                step()
+        rows = sorted(p.key_averages(), key=lambda e: -e.self_cpu_time_total)[:12]
+        total = sum(e.self_cpu_time_total for e in p.key_averages())
+        profile = [{"op": e.key, "self_share": e.self_cpu_time_total / total} for e in rows]
+    q.put({"variant": name, "points_per_step": points, "steps": steps, "seconds": dt, "points_per_second": pps,
+           "flops_per_second": flops, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+           "profile": profile})
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", default="bench/results/train.json")
+    ap.add_argument("--steps", type=int, default=8)
+    args = ap.parse_args()
+    import torch
+
+    threads = torch.get_num_threads()
+    peak_bf16, peak_fp32 = matmul_peak("bf16"), matmul_peak("fp32")
+    print(f"matmul peak ({threads} threads): bf16 {peak_bf16 / 1e9:.0f} GFLOP/s, fp32 {peak_fp32 / 1e9:.0f} GFLOP/s")
+    ctx = mp.get_context("spawn")
+    rows = []
+    for name, (precision, comp, points) in VARIANTS.items():
+        q = ctx.Queue()
+        p = ctx.Process(target=_variant, args=(name, precision, comp, points, args.steps, q))
+        p.start()
+        r = q.get()
+        p.join()
+        r["fraction_of_bf16_peak"] = r["flops_per_second"] / peak_bf16
+        rows.append(r)
+        print(f"{name:<40} {r['points_per_second']:>9.0f} points/s  {r['flops_per_second'] / 1e9:>6.0f} GFLOP/s  "
+              f"{100 * r['fraction_of_bf16_peak']:>5.1f} % of bf16 peak  peak RSS {r['peak_rss_mib']:.0f} MiB")
+    best = max(rows, key=lambda r: r["points_per_second"])
+    if best.get("profile"):
+        print("profile of", best["variant"], ":", ", ".join(f"{p['op']} {100 * p['self_share']:.0f}%"
+                                                           for p in best["profile"][:6]))
+    out = {"threads": threads, "matmul_peak_bf16_flops": peak_bf16, "matmul_peak_fp32_flops": peak_fp32,
+           "decoder": "paper (12 x 512, BatchNorm, dropout 0.2), latent 128",
+           "flops_per_point_forward": None, "variants": rows}
+    from ngmodel.model import Decoder, decoder_conf
+
+    out["flops_per_point_forward"] = Decoder(decoder_conf("paper")).flops_per_point()
+    with open(args.out, "w") as f:
+        json.dump(out, f, indent=2)
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

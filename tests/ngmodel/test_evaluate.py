@@ -1,0 +1,71 @@
+"""A report from smoke outputs; a checkpoint that does not match the store is a clear error."""
+
+import json
+
+import pytest
+import torch
+
+from ngmodel.errors import NgModelError
+from ngmodel.evaluate import ChamferConf, EvalConf, evaluate
+from ngmodel.infer import InferConf, infer_latents
+from tests.ngmodel.test_train import _smoke
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tiny_store, tmp_path_factory):
+    from ngmodel.train import run_train
+
+    out = tmp_path_factory.mktemp("smoke_run")
+    run_train(_smoke(tiny_store, out, "trainer.max_epochs=30"))
+    return out
+
+
+def _conf(run, **kw):
+    return EvalConf(checkpoint=str(run), infer=InferConf(iterations=30), chamfer=ChamferConf(queries=5000, grid=24,
+                    surface_points=2000, train_scenes_per_hand=1), **kw)
+
+
+def test_report_from_smoke_outputs(smoke_run, tmp_path):
+    r = evaluate(_conf(smoke_run, out=str(tmp_path)))
+    for name in ("report.md", "index.html", "results.json", "table.csv", "table.tex", "codes_test.pt"):
+        assert (tmp_path / name).exists(), name
+    assert set(r["figures"]) == {"tsne", "contact_maps", "reconstructions", "retrieval"}
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["test_scenes"] == 3 and saved["paper"]["cd_object"] == 1.33
+    t = saved["test"]
+    assert 0 <= t["far_gt"] <= t["near_gt"] <= 1 and t["cd_object"] > 0
+    md = (tmp_path / "report.md").read_text()
+    assert "| cracker_box (paper) | 1.33 |" in md and "fig/tsne.png" in md
+    assert "\\begin{tabular}" in (tmp_path / "table.tex").read_text()
+
+
+def test_inference_lowers_the_sdf_loss(smoke_run, tiny_store):
+    from ngmodel.data import load_scenes
+    from ngmodel.evaluate import load_model
+
+    module = load_model(smoke_run / "checkpoints" / "final.ckpt")
+    test = load_scenes(tiny_store, "cracker_box", "test")
+    _, rec = infer_latents(module, test.xyz, test.sdf, InferConf(iterations=60, samples=1000))
+    h = rec["history"]
+    assert h[-1]["sdf_object"] + h[-1]["sdf_hand"] < h[0]["sdf_object"] + h[0]["sdf_hand"]
+
+
+def test_a_checkpoint_of_another_store_is_refused(smoke_run, tmp_path, tiny_store):
+    import shutil
+
+    import zarr
+
+    other = tmp_path / "other.zarr"
+    shutil.copytree(tiny_store, other)
+    root = zarr.open_group(str(other), mode="r+", use_consolidated=False)
+    root.attrs["build_key"] = "0123456789abcdef"
+    zarr.consolidate_metadata(str(other))
+    with pytest.raises(NgModelError, match="another dataset"):
+        evaluate(_conf(smoke_run, dataset=str(other), out=str(tmp_path / "e")))
+    ck = torch.load(smoke_run / "checkpoints" / "final.ckpt", weights_only=False)
+    ck["hyper_parameters"]["object"] = "soup_can"
+    torch.save(ck, tmp_path / "bad.ckpt")
+    with pytest.raises(NgModelError, match="trained on object 'soup_can'"):
+        evaluate(_conf(tmp_path / "bad.ckpt", out=str(tmp_path / "e2")))
+    with pytest.raises(NgModelError, match="no checkpoint"):
+        evaluate(_conf(tmp_path / "missing"))

@@ -1,0 +1,53 @@
+import numpy as np
+import pytest
+import torch
+
+from ngmodel.infer import sdf_samples_from_cloud
+from ngmodel.metrics import chamfer_l1, chamfer_paper, retrieval
+
+
+def test_chamfer_of_identical_clouds_is_zero_and_of_an_offset_its_square():
+    rng = np.random.default_rng(0)
+    a = rng.random((500, 3))
+    assert chamfer_paper(a, a) == 0 and chamfer_l1(a, a) == 0
+    # two far-apart points shifted by 0.1 along x: every nearest neighbour is the shifted copy
+    p = np.array([[0.0, 0, 0], [5.0, 0, 0]])
+    q = p + [0.1, 0, 0]
+    assert chamfer_paper(p, q) == pytest.approx(2 * 0.01)
+    assert chamfer_l1(p, q) == pytest.approx(0.1)
+    assert chamfer_paper(p, np.zeros((0, 3))) == float("inf")
+
+
+def test_retrieval_on_a_hand_built_case():
+    # bank: 3 grasps; contact maps at L1 distances 1, 2, 4 from the query's
+    phi_bank = np.array([[1.0, 0, 0, 0], [1.0, 1.0, 0, 0], [1.0, 1.0, 1.0, 1.0]])
+    phi_q = np.array([[0.0, 0, 0, 0]])
+    # latent: nearest is bank 1, farthest bank 0 (latent and contact disagree)
+    z_bank = np.array([[3.0], [0.5], [2.0]])
+    z_q = np.array([[0.0]])
+    r = retrieval(z_q, z_bank, phi_q, phi_bank, ks=(1, 2))
+    # similarity = 1 - d / max d = 1 - [1, 2, 4] / 4 = [0.75, 0.5, 0]
+    assert r[1]["near_gt"] == pytest.approx(0.75) and r[1]["far_gt"] == pytest.approx(0.0)
+    assert r[1]["near_z"] == pytest.approx(0.5) and r[1]["far_z"] == pytest.approx(0.75)
+    assert r[2]["near_z"] == pytest.approx((0.5 + 0.0) / 2)
+    # other hands only: a mask that hides bank 1
+    r = retrieval(z_q, z_bank, phi_q, phi_bank, ks=(1,), mask=np.array([[True, False, True]]))
+    assert r[1]["near_z"] == pytest.approx(0.0)
+    # perfect agreement gives rank correlation 1
+    r = retrieval(z_q, np.array([[1.0], [2.0], [4.0]]), phi_q, phi_bank)
+    assert r["spearman"] == pytest.approx(1.0)
+
+
+def test_sdf_samples_from_a_cloud_step_along_normals():
+    pts = torch.tensor([[0.0, 0, 0]] * 10 + [[1.0, 0, 0]] * 10)
+    nrm = torch.tensor([[0.0, 0, 1]] * 20)
+    lab = torch.tensor([0] * 10 + [2] * 10)
+    x, sdf = sdf_samples_from_cloud(pts, nrm, lab, eps=(0.01,))
+    assert x.shape == (60, 3)
+    obj = ~torch.isnan(sdf[:, 0])
+    assert torch.allclose(sdf[obj, 0], x[obj, 2])  # SDF = height above the surface along the normal
+    assert torch.isnan(sdf[obj, 1]).all() and (~torch.isnan(sdf[~obj, 1])).all()
+    from ngmodel.errors import NgModelError
+
+    with pytest.raises(NgModelError, match="3 points"):
+        sdf_samples_from_cloud(pts[:3], nrm[:3], lab[:3])
