@@ -18,7 +18,7 @@ demo: $(STAMP)
 	$(BIN)/ngdata demo out=outputs/demo grasp_n=0
 	$(BIN)/ngdata build preset=demo
 	$(BIN)/ngmodel train experiment=demo out=outputs/demo/train
-	$(BIN)/ngmodel eval checkpoint=outputs/demo/train out=outputs/demo/eval infer.iterations=300 chamfer.queries=50000
+	$(BIN)/ngmodel eval checkpoint=outputs/demo/train out=outputs/demo/eval infer.iterations=300 infer.samples=2000 chamfer.queries=50000
 	@echo "demo report: outputs/demo/eval/index.html (dataset card: outputs/demo/dataset/dataset.zarr/README.md)"
 
 test: $(STAMP)

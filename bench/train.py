@@ -74,7 +74,8 @@ def _variant(name: str, precision: str, compile_: bool, points: int, steps: int,
     flops = 3 * dec.flops_per_point() * pps
     profile = None
     if q is not None and name.endswith("(16 x 4096)"):
-        from torch.profiler import ProfilerActivity, profile as prof
+        from torch.profiler import ProfilerActivity
+        from torch.profiler import profile as prof
 
         with prof(activities=[ProfilerActivity.CPU]) as p:
             for _ in range(2):

@@ -94,8 +94,8 @@ class BuildPlan:
     build: BuildRun = field(default_factory=BuildRun)
 
     def check(self) -> None:
-        from ngdata.hands import list_hands
         from ngdata.errors import UnknownNameError
+        from ngdata.hands import list_hands
 
         known = list_hands()
         for h in self.hands:

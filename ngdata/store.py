@@ -22,7 +22,6 @@ This module is the store's only reader and writer: :func:`open_dataset` (typed a
 from __future__ import annotations
 
 import hashlib
-import json
 import logging
 import warnings
 import zipfile

@@ -48,7 +48,7 @@ class SceneTable:
         return len(self.hand)
 
     def labels(self) -> list[str]:
-        return [f"{self.hands[h]}/{i}" for h, i in zip(self.hand.tolist(), self.index.tolist())]
+        return [f"{self.hands[h]}/{i}" for h, i in zip(self.hand.tolist(), self.index.tolist(), strict=True)]
 
 
 def load_scenes(dataset, object_name: str, split: str = "train", hands: list[str] | None = None) -> SceneTable:

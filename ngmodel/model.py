@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-import numpy as np
 import torch
 from torch import nn
 
@@ -33,31 +32,6 @@ class DecoderConf:
     dropout_layers: int = 12  # dropout after the first this-many hidden layers
     skip: list[int] = field(default_factory=list)  # hidden layers that get [z, xyz] concatenated to their input
     latent_dim: int = 128
-
-
-class FastDropout(nn.Module):
-    """Dropout whose masks come from NumPy's PCG64 random bytes (keep if byte >= round(256 p)).
-
-    PyTorch's CPU ``bernoulli_`` took 35 % of a training step of the paper decoder (profiled in
-    bench/train.py); random bytes and a table lookup are cheaper. ``p`` is rounded
-    to a multiple of 1/256 (0.2 -> 51/256 = 0.199). The generator's state travels with
-    checkpoints (see ``NeuralGrasps.on_save_checkpoint``).
-    """
-
-    def __init__(self, p: float, seed: int = 0):
-        super().__init__()
-        self.threshold = int(round(256 * p))
-        self.p = self.threshold / 256
-        self.rng = np.random.default_rng(seed)
-
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        if not self.training or self.threshold == 0:
-            return x
-        raw = bytearray(self.rng.bytes(x.numel()))  # writable buffer for torch.frombuffer
-        byte = torch.frombuffer(raw, dtype=torch.uint8).view(x.shape).to(x.device)
-        # one table lookup gives the scaled mask (0 or 1 / (1 - p)) straight from the byte
-        lut = torch.where(torch.arange(256, device=x.device) >= self.threshold, 1.0 / (1.0 - self.p), 0.0).to(x.dtype)
-        return x * torch.take(lut, byte.long())
 
 
 class Decoder(nn.Module):
@@ -87,13 +61,13 @@ class Decoder(nn.Module):
         with torch.no_grad():
             self.head.weight.mul_(0.01)
             self.head.bias.zero_()
-        self.drop = FastDropout(conf.dropout, seed=int(torch.initial_seed()) % 2**63) if conf.dropout > 0 else nn.Identity()
+        self.drop = nn.Dropout(conf.dropout) if conf.dropout > 0 else nn.Identity()
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         shape = x.shape[:-1]
         x = x.reshape(-1, x.shape[-1])
         inp = x
-        for k, (lin, norm) in enumerate(zip(self.linears, self.norms)):
+        for k, (lin, norm) in enumerate(zip(self.linears, self.norms, strict=True)):
             if k in self.conf.skip and k > 0:
                 x = torch.cat([x, inp], dim=1)
             x = torch.relu(norm(lin(x)))

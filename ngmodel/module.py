@@ -132,17 +132,13 @@ class NeuralGrasps(L.LightningModule):
     # the global RNG (dropout) travels with the checkpoint, so a resumed run takes the same next step
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["torch_rng_state"] = torch.get_rng_state()
-        drop = getattr(self.decoder, "drop", None)
-        if hasattr(drop, "rng"):
-            checkpoint["dropout_rng_state"] = drop.rng.bit_generator.state
+
         checkpoint["last_epoch_terms"] = self.last_epoch_terms
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         if "torch_rng_state" in checkpoint:
             torch.set_rng_state(checkpoint["torch_rng_state"])
-        drop = getattr(self.decoder, "drop", None)
-        if hasattr(drop, "rng") and "dropout_rng_state" in checkpoint:
-            drop.rng.bit_generator.state = checkpoint["dropout_rng_state"]
+
         self.last_epoch_terms = checkpoint.get("last_epoch_terms", {})
 
     def on_train_end(self) -> None:

@@ -12,11 +12,10 @@ import json
 import logging
 import os
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
-
-import warnings
 
 import torch
 

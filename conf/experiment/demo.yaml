@@ -9,7 +9,7 @@ data:
   samples: 2048
   scenes_per_batch: 8
 optim:
-  step_epochs: 100
+  step_epochs: 60
 trainer:
-  max_epochs: 150
+  max_epochs: 100
   checkpoint_every: 50

@@ -25,16 +25,3 @@ def test_bad_preset_is_named():
     with pytest.raises(ValueError, match="model.preset='huge'"):
         decoder_conf("huge")
 
-
-def test_fast_dropout_keeps_the_right_share_and_scales():
-    from ngmodel.model import FastDropout
-
-    d = FastDropout(0.2, seed=0)
-    x = torch.ones(200, 500)
-    y = d(x)
-    kept = (y > 0).float().mean().item()
-    assert abs(kept - (1 - 51 / 256)) < 0.01
-    assert torch.allclose(y[y > 0], torch.tensor(1 / (1 - 51 / 256)))  # expectation preserved
-    assert torch.equal(FastDropout(0.2, seed=0)(x), y)  # seeded
-    d.eval()
-    assert torch.equal(d(x), x)

@@ -38,7 +38,7 @@ def test_one_step_lowers_the_loss(tiny_store):
     opt = module.configure_optimizers()["optimizer"]
     batch = next(iter(EpochBatches(table, DataConf(samples=512, scenes_per_batch=9), seed=0)))
     module.train()
-    module.decoder.drop.threshold = 0  # no dropout: compare the same function before and after the step
+    module.decoder.drop.p = 0.0  # no dropout: compare the same function before and after the step
 
     def total():
         return module.loss_terms(batch)["total"]
