@@ -89,7 +89,7 @@ def sample_scene_sdf(object_surface: np.ndarray, hand_surface: np.ndarray, sdf_o
         return src + rng.normal(size=(m, 3)) * sig
 
     for kind, need in want.items():
-        batch = max(4 * need, 1024)
+        batch = max(int(2.5 * need), 1024)  # near: about half come out inside; uniform: resized below
         for _ in range(200):
             if all(have[(kind, ins)] >= need for ins in (True, False)):
                 break
@@ -101,7 +101,10 @@ def sample_scene_sdf(object_surface: np.ndarray, hand_surface: np.ndarray, sdf_o
                 if have[(kind, ins)] < need and m.any():
                     pools[(kind, ins)].append((q[m], d[m]))
                     have[(kind, ins)] += int(m.sum())
-            batch = min(batch * 2, 2_000_000)
+            # next batch: enough for the scarcer side at the rate just seen (+20 %), at least 1024
+            rates = [max(float(np.mean(inside == ins)), 1e-3) for ins in (True, False)]
+            short = [max(need - have[(kind, ins)], 0) / r for ins, r in zip((True, False), rates, strict=True)]
+            batch = int(min(max(1.2 * max(short), 1024), 2_000_000))
         else:
             raise RuntimeError(f"could not balance {kind} SDF samples inside/outside after 200 rounds")
     xyz, sdf = [], []

@@ -49,8 +49,16 @@ def fibonacci_directions(n: int) -> np.ndarray:
 
 def voxel_downsample(points: np.ndarray, spacing: float) -> np.ndarray:
     """Indices of one point per occupied voxel of size ``spacing`` (the first in input order)."""
+    if len(points) == 0:
+        return np.zeros(0, np.int64)
     keys = np.floor(points / spacing).astype(np.int64)
-    _, first = np.unique(keys, axis=0, return_index=True)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    if np.prod(span.astype(float)) < 2**62:  # one integer per voxel: a 1-D unique (much faster)
+        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
+        _, first = np.unique(flat, return_index=True)
+    else:
+        _, first = np.unique(keys, axis=0, return_index=True)
     return np.sort(first)
 
 

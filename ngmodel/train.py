@@ -105,7 +105,7 @@ def build_trainer(cfg: TrainConf, out: Path, callbacks=None):
     from lightning.pytorch.loggers import TensorBoardLogger
 
     t = cfg.trainer
-    ckpt = ModelCheckpoint(dirpath=out / "checkpoints", save_last=True, save_top_k=0,
+    ckpt = ModelCheckpoint(dirpath=out / "checkpoints", save_last=True, save_top_k=1,  # the latest epoch file + last.ckpt
                            every_n_epochs=max(1, t.checkpoint_every), save_on_train_epoch_end=True)
     return L.Trainer(
         accelerator=t.accelerator, devices=t.devices, strategy=t.strategy, num_nodes=t.num_nodes,

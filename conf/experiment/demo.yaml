@@ -13,3 +13,4 @@ optim:
 trainer:
   max_epochs: 100
   checkpoint_every: 50
+  log_every_n_steps: 5
