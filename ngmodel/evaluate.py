@@ -224,11 +224,20 @@ def evaluate(conf: EvalConf) -> dict:
                                conf.chamfer, conf.infer.bf16)
             train_scene.append({"hand": hname, "index": i, **r})
 
+    def finite_mean(vals: list[float]) -> float:
+        ok = [v for v in vals if np.isfinite(v)]
+        return float(np.mean(ok)) if ok else float("nan")
+
     def table_row(scenes: list[dict], ret: dict) -> dict:
-        row = {"cd_object": float(np.mean([s["cd_object"] for s in scenes]))}
+        """Means over scenes; a scene whose prediction has no inside point (Chamfer undefined) is
+        left out of the mean and counted under ``empty``."""
+        row = {"cd_object": finite_mean([s["cd_object"] for s in scenes])}
+        empty = {"object": int(sum(not np.isfinite(s["cd_object"]) for s in scenes))}
         for name in hands:
             vals = [s["cd_hand"] for s in scenes if s["hand"] == name]
-            row[f"cd_{name}"] = float(np.mean(vals)) if vals else float("nan")
+            row[f"cd_{name}"] = finite_mean(vals)
+            empty[name] = int(sum(not np.isfinite(v) for v in vals))
+        row["empty"] = empty
         row.update({k: ret[1][k] for k in ("near_z", "near_gt", "far_z", "far_gt")})
         return row
 
@@ -240,8 +249,8 @@ def evaluate(conf: EvalConf) -> dict:
         "test": table_row(per_scene, ret_all), "train": table_row(train_scene, ret_train),
         "paper": paper_row(object_name),
         "surface_l1_mm": {
-            "object": float(np.mean([s["surface_l1_mm_object"] for s in per_scene])),
-            **{name: float(np.mean([s["surface_l1_mm_hand"] for s in per_scene if s["hand"] == name]))
+            "object": finite_mean([s["surface_l1_mm_object"] for s in per_scene]),
+            **{name: finite_mean([s["surface_l1_mm_hand"] for s in per_scene if s["hand"] == name])
                for name in hands}},
         "retrieval": {"all": ret_all, "other_hands": ret_other, "per_hand": ret_hand, "train": ret_train},
         "per_scene": per_scene, "inference": {**record["final"], "seconds": t_infer, "scenes": len(test),

@@ -53,6 +53,12 @@ def markdown(results: dict) -> str:
           "| row | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
     for name, r in rows:
         md.append(f"| {name} | " + " | ".join(_fmt(r.get(c)) for c in COLUMNS) + " |")
+    for label, key in (("test", "test"), ("train", "train")):
+        empty = {k: v for k, v in results[key].get("empty", {}).items() if v}
+        if empty:
+            md += ["", f"Chamfer undefined ({label}): the prediction had no inside point for "
+                   + ", ".join(f"{k} in {v} scene(s)" for k, v in empty.items())
+                   + "; those scenes are left out of the means above (a dash: all scenes)."]
     s = results["surface_l1_mm"]
     md += ["", "## Surface protocol (millimetres)", "",
            "Points on the marching-cubes zero level sets against the true object and posed hand surfaces: mean "
