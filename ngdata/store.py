@@ -345,6 +345,7 @@ def _validate_object(ds: Dataset, oname: str, mesh_check: bool, mesh_samples: in
         out.append(f"{oname}/object_points: shape {pts.shape} and object_normals {nrm.shape} disagree")
     if not np.isfinite(pts).all():
         out.append(f"{oname}/object_points: non-finite values")
+    mesh_cache: dict = {}  # the object mesh, loaded (and repaired) once for all its hands
     for hname in obj.hands:
         if hname not in obj.group:
             out.append(f"{oname}/{hname}: group missing")
@@ -394,18 +395,21 @@ def _validate_object(ds: Dataset, oname: str, mesh_check: bool, mesh_samples: in
                 out.append(f"{pre}/cloud_count: scene {i} has {n} points")
                 break
         if mesh_check and not out and G:
-            out += _mesh_sign_check(obj, h, mesh_samples)
+            out += _mesh_sign_check(obj, h, mesh_samples, mesh_cache)
     return out
 
 
-def _mesh_sign_check(obj: ObjectData, h: HandData, n: int) -> list[str]:
-    """Recompute the SDF of a sample of stored queries from the meshes and compare signs."""
+def _mesh_sign_check(obj: ObjectData, h: HandData, n: int, cache: dict) -> list[str]:
+    """Recompute the SDF of a sample of stored queries from the meshes and compare signs
+    (``cache`` keeps the object mesh between the hands of one object)."""
     from ngdata.hands import load_hand
     from ngdata.objects import load_object
     from ngdata.sdf import SignedDistance
 
     try:
-        mesh = load_object(obj.attrs["source"].removeprefix("ycb:"), unit=obj.attrs.get("unit"))
+        if "object" not in cache:
+            cache["object"] = load_object(obj.attrs["source"].removeprefix("ycb:"), unit=obj.attrs.get("unit"))
+        mesh = cache["object"]
         hand = load_hand(h.name)
     except NgDataError as exc:
         log.warning("%s/%s: mesh sign check skipped (%s)", obj.name, h.name, exc)

@@ -147,7 +147,10 @@ def _ground_truth_surfaces(obj_data, hand_data, i: int, n: int, seed: int, cache
     if hkey not in cache:
         cache[hkey] = load_hand(hand_data.name)
     obj, hand = cache[key], cache[hkey]
-    so = obj_data.to_normalised(obj.sample_surface(n, seed=seed)[0])
+    skey = ("obj_surface", obj_data.name, n, seed)
+    if skey not in cache:  # the same for every scene of the object
+        cache[skey] = obj_data.to_normalised(obj.sample_surface(n, seed=seed)[0])
+    so = cache[skey]
     hm = hand.mesh(hand_data.array("T_base", i), hand_data.array("q", i))
     sh = obj_data.to_normalised(sample_surface(hm, n, seed=seed + 1)[0])
     return so, sh

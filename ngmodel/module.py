@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import lightning as L
 import torch
@@ -148,6 +148,3 @@ class NeuralGrasps(L.LightningModule):
             exp.add_embedding(self.codes.weight.detach().float().cpu(), metadata=meta,
                               metadata_header=["hand", "grasp"], tag="latent_codes", global_step=self.global_step)
 
-
-def module_conf_dict(conf: ModuleConf) -> dict:
-    return asdict(conf)

@@ -83,8 +83,9 @@ def resolve_resume(cfg: TrainConf) -> Path | None:
     return path
 
 
-def check_checkpoint(path: Path, conf: dict, num_scenes: int, labels: list[str], object_name: str) -> None:
-    """Refuse a checkpoint that does not match this run's latent size, scenes or object."""
+def check_checkpoint(path: Path, conf: dict, num_scenes: int, labels: list[str], object_name: str) -> int:
+    """Refuse a checkpoint that does not match this run's latent size, scenes or object; returns
+    the epoch it was saved at."""
     ck = torch.load(path, map_location="cpu", weights_only=False)
     hp = ck.get("hyper_parameters", {})
     old = hp.get("conf", {})
@@ -97,6 +98,7 @@ def check_checkpoint(path: Path, conf: dict, num_scenes: int, labels: list[str],
     for key in ("model",):
         if old.get(key) != conf[key]:
             raise NgModelError(f"{path}: model settings differ from this run ({old.get(key)} vs {conf[key]})")
+    return int(ck.get("epoch", 0))
 
 
 def build_trainer(cfg: TrainConf, out: Path, callbacks=None):
@@ -133,8 +135,7 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
     conf = module_conf(cfg)
     labels = table.labels()
     resume = resolve_resume(cfg)
-    if resume is not None:
-        check_checkpoint(resume, conf, len(table), labels, object_name)
+    start_epoch = 0 if resume is None else check_checkpoint(resume, conf, len(table), labels, object_name)
     from ngdata.store import open_dataset
 
     ds = open_dataset(cfg.dataset)
@@ -147,7 +148,7 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
     trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None)
     seconds = time.time() - t0
     trainer.save_checkpoint(out / "checkpoints" / "final.ckpt")
-    points = len(table) * cfg.data.samples * max(trainer.current_epoch - (0 if resume is None else 0), 1)
+    points = len(table) * cfg.data.samples * max(trainer.current_epoch - start_epoch, 1)  # this call's epochs
     metrics = {
         "object": object_name, "dataset": str(cfg.dataset), "experiment": cfg.experiment, "scenes": len(table),
         "hands": table.hands, "epochs": trainer.current_epoch, "steps": trainer.global_step,
