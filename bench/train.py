@@ -4,7 +4,8 @@ Measures, in one run: this machine's bf16 and fp32 matrix-multiply peak (a 4096^
 training points per second (forward + backward + Adam on codes and decoder) for several variants,
 their achieved FLOP/s (3 x the forward multiply-adds: forward, input and weight gradients) as a
 fraction of the bf16 peak, and each variant's peak memory (a child process per variant, ru_maxrss).
-A profile of the best variant (top operators by self CPU time) goes into the JSON.
+Variants: torch's dropout vs ``ngmodel.speed.FastDropout``, glibc's default allocator vs
+``ngmodel.speed.tune_allocator``. A profile of the best variant (top operators by self CPU time) goes into the JSON.
 
     python bench/train.py --out bench/results/train.json
 """
@@ -18,11 +19,13 @@ import resource
 import time
 
 VARIANTS = {
-    # name: (precision, compile, points per step)
-    "fp32 naive (16 x 2048 points/step)": ("fp32", False, 32768),
-    "bf16 autocast (16 x 2048)": ("bf16", False, 32768),
-    "bf16 autocast, compiled (16 x 2048)": ("bf16", True, 32768),
-    "bf16 autocast, compiled (16 x 4096)": ("bf16", True, 65536),
+    # name: (precision, compile, dropout impl, tuned allocator, points per step)
+    "fp32 naive (16 x 2048 points/step)": ("fp32", False, "torch", False, 32768),
+    "bf16 autocast (16 x 2048)": ("bf16", False, "torch", False, 32768),
+    "bf16 autocast, compiled (16 x 2048)": ("bf16", True, "torch", False, 32768),
+    "bf16, fast dropout (16 x 2048)": ("bf16", False, "fast", False, 32768),
+    "bf16, fast dropout, allocator (16 x 2048)": ("bf16", False, "fast", True, 32768),
+    "bf16, fast dropout, allocator (16 x 4096)": ("bf16", False, "fast", True, 65536),
 }
 
 
@@ -38,15 +41,19 @@ def matmul_peak(dtype_name: str, n: int = 4096, reps: int = 6) -> float:
     return 2 * n**3 * reps / (time.perf_counter() - t)
 
 
-def _variant(name: str, precision: str, compile_: bool, points: int, steps: int, q) -> None:
+def _variant(name: str, precision: str, compile_: bool, dropout: str, alloc: bool, points: int, steps: int,
+             q) -> None:
     import torch
 
     from ngmodel.model import Decoder, decoder_conf
+    from ngmodel.speed import tune_allocator
 
+    if alloc:
+        tune_allocator()
     torch.manual_seed(0)
     scenes = 16
     per = points // scenes
-    dec = Decoder(decoder_conf("paper"))
+    dec = Decoder(decoder_conf("paper", dropout_impl=dropout))
     codes = torch.nn.Embedding(250, 128)
     opt = torch.optim.Adam([{"params": dec.parameters(), "lr": 5e-4}, {"params": codes.parameters(), "lr": 1e-3}])
     fwd = torch.compile(dec) if compile_ else dec
@@ -100,15 +107,15 @@ def main() -> None:
     print(f"matmul peak ({threads} threads): bf16 {peak_bf16 / 1e9:.0f} GFLOP/s, fp32 {peak_fp32 / 1e9:.0f} GFLOP/s")
     ctx = mp.get_context("spawn")
     rows = []
-    for name, (precision, comp, points) in VARIANTS.items():
+    for name, (precision, comp, dropout, alloc, points) in VARIANTS.items():
         q = ctx.Queue()
-        p = ctx.Process(target=_variant, args=(name, precision, comp, points, args.steps, q))
+        p = ctx.Process(target=_variant, args=(name, precision, comp, dropout, alloc, points, args.steps, q))
         p.start()
         r = q.get()
         p.join()
         r["fraction_of_bf16_peak"] = r["flops_per_second"] / peak_bf16
         rows.append(r)
-        print(f"{name:<40} {r['points_per_second']:>9.0f} points/s  {r['flops_per_second'] / 1e9:>6.0f} GFLOP/s  "
+        print(f"{name:<44} {r['points_per_second']:>9.0f} points/s  {r['flops_per_second'] / 1e9:>6.0f} GFLOP/s  "
               f"{100 * r['fraction_of_bf16_peak']:>5.1f} % of bf16 peak  peak RSS {r['peak_rss_mib']:.0f} MiB")
     best = max(rows, key=lambda r: r["points_per_second"])
     if best.get("profile"):

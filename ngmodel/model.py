@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
+from ngmodel.speed import FastDropout
+
 PRESETS = {
     "paper": {"layers": 12, "width": 512, "norm": "batch", "dropout": 0.2, "dropout_layers": 12, "skip": []},
     "authors": {"layers": 9, "width": 512, "norm": "weight", "dropout": 0.2, "dropout_layers": 8, "skip": [4]},
@@ -32,6 +34,7 @@ class DecoderConf:
     dropout_layers: int = 12  # dropout after the first this-many hidden layers
     skip: list[int] = field(default_factory=list)  # hidden layers that get [z, xyz] concatenated to their input
     latent_dim: int = 128
+    dropout_impl: str = "fast"  # fast (ngmodel.speed.FastDropout, ~50x cheaper masks) | torch (nn.Dropout)
 
 
 class Decoder(nn.Module):
@@ -61,7 +64,14 @@ class Decoder(nn.Module):
         with torch.no_grad():
             self.head.weight.mul_(0.01)
             self.head.bias.zero_()
-        self.drop = nn.Dropout(conf.dropout) if conf.dropout > 0 else nn.Identity()
+        if conf.dropout_impl not in ("fast", "torch"):
+            raise ValueError(f"model.dropout_impl={conf.dropout_impl!r}: use fast or torch")
+        if conf.dropout <= 0:
+            self.drop = nn.Identity()
+        elif conf.dropout_impl == "fast":
+            self.drop = FastDropout(conf.dropout)
+        else:
+            self.drop = nn.Dropout(conf.dropout)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         shape = x.shape[:-1]

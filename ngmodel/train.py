@@ -24,6 +24,7 @@ from ngmodel.data import DataConf, GraspDataModule
 from ngmodel.errors import NgModelError
 from ngmodel.model import DecoderConf
 from ngmodel.module import LatentConf, LossConf, NeuralGrasps, OptimConf
+from ngmodel.speed import tune_allocator
 
 log = logging.getLogger(__name__)
 warnings.filterwarnings("ignore", message=r".*IterableDataset.*has `__len__` defined")
@@ -127,6 +128,8 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     if cfg.trainer.threads or cfg.trainer.accelerator == "cpu":
         torch.set_num_threads(cfg.trainer.threads or os.cpu_count() or 1)
+    if cfg.trainer.accelerator == "cpu":
+        tune_allocator()  # activation-sized buffers reused instead of page-faulted in per op
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     object_name = object_label(cfg.object.name_or_path)
     dm = GraspDataModule(cfg.dataset, object_name, cfg.data, seed=cfg.seed)

@@ -7,3 +7,4 @@ norm: weight
 dropout: 0.2
 dropout_layers: 8
 skip: [4]
+dropout_impl: fast  # fast: numpy SFC64 mask bytes (ngmodel/speed.py) | torch: nn.Dropout

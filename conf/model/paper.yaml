@@ -6,3 +6,4 @@ norm: batch
 dropout: 0.2
 dropout_layers: 12
 skip: []
+dropout_impl: fast  # fast: numpy SFC64 mask bytes (ngmodel/speed.py) | torch: nn.Dropout
