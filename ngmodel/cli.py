@@ -52,7 +52,49 @@ def _eval_app(argv: list[str]) -> int:
     return 0
 
 
-COMMANDS = {"train": _train_app, "eval": _eval_app}
+def _downstream_app(name: str):
+    def app(argv: list[str]) -> int:
+        import hydra
+        from omegaconf import DictConfig, OmegaConf
+
+        from ngdata.config import CONF_DIR
+        from ngmodel.config import register_configs
+        from ngmodel.downstream import run_pose, run_transfer
+
+        register_configs()
+
+        @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name=name)
+        def main(cfg: DictConfig) -> None:
+            conf = OmegaConf.to_object(cfg)
+            if name == "pose":
+                s = run_pose(conf)["summary"]
+                print(f"pick success over {s['trials']} trials: baseline {s['success_baseline']:.3f}, with contact "
+                      f"{s['success_contact']:.3f}, true pose {s['success_true_pose']:.3f}")
+                if "baseline" in s:
+                    print(f"  ADD-S median (mm): baseline {s['baseline']['adds_mm_median']:.1f}, with contact "
+                          f"{s.get('contact', {}).get('adds_mm_median', float('nan')):.1f}")
+                return
+            r = run_transfer(conf)
+            if "ranked" in r:
+                print(f"{r['query']} -> {r['target']}:")
+                for g in r["ranked"]:
+                    print(f"  #{g['rank']} {r['target']} grasp {g['index']}  latent L1 {g['latent_l1']:.3f}  "
+                          f"sim_success {g['sim_success']}")
+                return
+            h = r.get("headline") or {}
+            print(f"transfer over {r['test_grasps']} test grasps; human -> fetch similarity "
+                  f"{h.get('similarity', float('nan')):.3f} (oracle {h.get('oracle_similarity', float('nan')):.3f}), "
+                  f"execution {h.get('execution_success', float('nan')):.2f}")
+
+        sys.argv = [f"ngmodel {name}", *argv]
+        main()
+        return 0
+
+    return app
+
+
+COMMANDS = {"train": _train_app, "eval": _eval_app, "transfer": _downstream_app("transfer"),
+            "pose": _downstream_app("pose")}
 
 
 def main(argv: list[str] | None = None) -> int:

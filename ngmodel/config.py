@@ -7,6 +7,7 @@ from hydra.core.config_store import ConfigStore
 
 def register_configs() -> None:
     from ngdata.config import register_configs as register_ngdata
+    from ngmodel.downstream import PoseRunConf, TransferConf
     from ngmodel.evaluate import EvalConf
     from ngmodel.train import TrainConf
 
@@ -14,3 +15,5 @@ def register_configs() -> None:
     cs = ConfigStore.instance()
     cs.store(name="train_schema", node=TrainConf)
     cs.store(name="eval_schema", node=EvalConf)
+    cs.store(name="transfer_schema", node=TransferConf)
+    cs.store(name="pose_schema", node=PoseRunConf)

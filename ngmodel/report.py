@@ -98,7 +98,7 @@ def write_report(out: Path, results: dict) -> Path:
     write_tables(out, table_rows(results))
     md = markdown(results)
     (out / "report.md").write_text(md)
-    (out / "index.html").write_text(to_html(md, f"NeuralGrasps evaluation: {results['object']}"))
+    refresh_index(out)  # keeps the downstream sections (transfer, pose) of an earlier run
     return out / "report.md"
 
 
@@ -134,3 +134,61 @@ def to_html(md: str, title: str) -> str:
              "td:first-child,th:first-child{text-align:left}")
     return (f"<!doctype html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
             f"<style>{style}</style></head><body>{''.join(body)}</body></html>")
+
+
+def transfer_markdown(results: dict) -> str:
+    hands = results["hands"]
+    md = ["## Grasp transfer", "",
+          f"Every test grasp ({results['test_grasps']}) as a demonstration, transferred to each hand by its nearest "
+          "training grasp in latent space. Cell: contact-map similarity of the transferred grasp to the "
+          "demonstration / the oracle's (best training grasp of that hand by contact map)"
+          + (" / pick success of executing it." if any("execution_success" in c for c in results["matrix"].values())
+             else "."), "",
+          "| source \\ target | " + " | ".join(hands) + " |", "|---" * (len(hands) + 1) + "|"]
+    for s in hands:
+        cells = []
+        for t in hands:
+            c = results["matrix"][f"{s}->{t}"]
+            v = f"{c['similarity']:.2f} / {c['oracle_similarity']:.2f}"
+            if "execution_success" in c:
+                v += f" / {c['execution_success']:.2f}"
+            cells.append(v)
+        md.append(f"| {s} | " + " | ".join(cells) + " |")
+    h = results.get("headline")
+    if h:
+        md += ["", f"Headline, human -> Fetch: similarity {h['similarity']:.3f} = {h['ratio_to_oracle']:.2f} x the "
+               f"oracle's {h['oracle_similarity']:.3f}"
+               + (f"; execution success {h['execution_success']:.2f}." if "execution_success" in h else ".")]
+    if results.get("figure"):
+        md += ["", "![transfer](fig/transfer.png)"]
+    return "\n".join(md) + "\n"
+
+
+def pose_markdown(results: dict) -> str:
+    s = results["summary"]
+    md = ["## 6D pose with grasp contact and the pick test", "",
+          f"{s['trials']} seeded table-top poses of {results['object']}, one noisy single-view cloud each; the Fetch "
+          f"training grasp nearest to the gripper is executed through each estimate (and through the true pose).", "",
+          "| | baseline | with contact | true pose |", "|---|---|---|---|",
+          f"| pick success | {s['success_baseline']:.3f} | {s['success_contact']:.3f} | {s['success_true_pose']:.3f} |"]
+    if "baseline" in s:
+        for m, label in (("rotation_deg_median", "rotation error, median (deg)"),
+                         ("translation_mm_median", "translation error, median (mm)"),
+                         ("adds_mm_median", "ADD-S, median (mm)"), ("adds_below_10mm", "ADD-S < 10 mm"),
+                         ("adds_below_20mm", "ADD-S < 20 mm")):
+            c = s.get("contact", {}).get(m)
+            md.append(f"| {label} | {_fmt(s['baseline'][m])} | {_fmt(c)} | |")
+    md += ["", f"Paper (real Fetch, 7 objects x 5 trials): baseline 0.628, with contact 0.857. "
+           f"Trials with a reachable grasp: {s['with_grasp']} of {s['trials']}; {s['seconds_per_trial']:.1f} s of "
+           "pose estimation per trial."]
+    if results.get("figure"):
+        md += ["", "![pose](fig/pose.png)"]
+    return "\n".join(md) + "\n"
+
+
+def refresh_index(folder: Path) -> Path:
+    """Rewrite ``index.html`` from report.md plus the downstream sections present (transfer, pose)."""
+    folder = Path(folder)
+    parts = [p.read_text() for p in (folder / "report.md", folder / "transfer.md", folder / "pose.md") if p.exists()]
+    (folder / "index.html").write_text(to_html("\n".join(parts), "NeuralGrasps evaluation"))
+    return folder / "index.html"

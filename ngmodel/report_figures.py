@@ -143,3 +143,72 @@ def make_figures(folder: Path, module, ds, obj, train, test, z_train, z_test, re
         except Exception as exc:  # noqa: BLE001 - a figure must not lose the numbers
             log.warning("figure %s not made: %s", name, exc)
     return out
+
+
+def _tile(obj_mesh, hand, T_base, q, label: str, size: int = 200) -> np.ndarray:
+    from PIL import Image, ImageDraw
+
+    from ngdata.sheet import grasp_view
+
+    im = Image.fromarray(grasp_view(obj_mesh, hand, T_base, q, size))
+    ImageDraw.Draw(im).text((4, 4), label, fill=(0, 0, 0))
+    return np.asarray(im)
+
+
+def transfer_figure(path: Path, obj, test, train, dz: np.ndarray, picks, target: str) -> Path:
+    """Each row: a demonstration (test grasp) and its top-1 transfer to every hand."""
+    from ngdata.hands import load_hand
+    from ngdata.render import save_png
+    from ngmodel.downstream import _object_mesh
+
+    om = _object_mesh(obj)
+    hands = {h: load_hand(h) for h in train.hands}
+    rows = []
+    for k in picks:
+        sh, si = test.hands[int(test.hand[k])], int(test.index[k])
+        sd = obj.hand(sh)
+        tiles = [_tile(om, hands[sh], sd.array("T_base", si), sd.array("q", si), f"demo {sh}/{si}")]
+        for t, th in enumerate(train.hands):
+            cand = np.flatnonzero(train.hand.numpy() == t)
+            j = int(train.index[cand[np.argmin(dz[k, cand])]])
+            td = obj.hand(th)
+            tiles.append(_tile(om, hands[th], td.array("T_base", j), td.array("q", j), f"-> {th}/{j}"))
+        rows.append(np.concatenate(tiles, axis=1))
+    return save_png(np.concatenate(rows, axis=0), path)
+
+
+def query_figure(path: Path, obj, conf, ranked: list[dict]) -> Path:
+    """The ranked target-hand grasps of one transfer query."""
+    from ngdata.hands import load_hand
+    from ngdata.render import save_png
+    from ngmodel.downstream import _object_mesh
+
+    om = _object_mesh(obj)
+    hand = load_hand(conf.target)
+    tiles = [_tile(om, hand, np.array(r["T_base"]), np.array(r["q"]),
+                   f"#{r['rank']} {conf.target}/{r['index']} d={r['latent_l1']:.2f}") for r in ranked]
+    return save_png(np.concatenate(tiles, axis=1), path)
+
+
+def pose_figure(path: Path, object_points_m: np.ndarray, scenes) -> Path:
+    """Per scene: the observed cloud (black) with the object's points under the true (grey), baseline
+    (blue) and with-contact (green) poses, seen from above and from the side."""
+    plt = _plt()
+    n = max(len(scenes), 1)
+    fig, axes = plt.subplots(n, 2, figsize=(8, 3.6 * n), squeeze=False)
+    for row, (k, obs, T_true, T_base, T_contact) in enumerate(scenes):
+        for col, (a, b, name) in enumerate(((0, 1, "top (x, y)"), (0, 2, "side (x, z)"))):
+            ax = axes[row, col]
+            for T, colour, label in ((T_true, "0.75", "true"), (T_base, "tab:blue", "baseline"),
+                                     (T_contact, "tab:green", "with contact")):
+                p = object_points_m @ T[:3, :3].T + T[:3, 3]
+                ax.scatter(p[:, a], p[:, b], s=1, c=colour, label=label, alpha=0.6)
+            ax.scatter(obs[:, a], obs[:, b], s=1, c="k", label="observed")
+            ax.set_aspect("equal")
+            ax.set_title(f"trial {k}: {name}", fontsize=9)
+            if row == 0 and col == 0:
+                ax.legend(fontsize=7, markerscale=5)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

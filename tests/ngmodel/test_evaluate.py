@@ -8,16 +8,6 @@ import torch
 from ngmodel.errors import NgModelError
 from ngmodel.evaluate import ChamferConf, EvalConf, evaluate
 from ngmodel.infer import InferConf, infer_latents
-from tests.ngmodel.test_train import _smoke
-
-
-@pytest.fixture(scope="module")
-def smoke_run(tiny_store, tmp_path_factory):
-    from ngmodel.train import run_train
-
-    out = tmp_path_factory.mktemp("smoke_run")
-    run_train(_smoke(tiny_store, out, "trainer.max_epochs=30"))
-    return out
 
 
 def _conf(run, **kw):

@@ -1,0 +1,246 @@
+"""Grasp execution in PyBullet: a free-floating hand picks an object up from a table.
+
+The Table 2 analog of the paper (its real Fetch robot) in simulation. World frame: table top at
+z = 0, +z up, metres. The object is a dynamic body resting at its true pose; the hand's base is
+moved by a fixed constraint with bounded force (a "free-floating" hand, no arm):
+
+1. the hand appears at the *standoff* pose, the grasp pose backed off along the palm's approach
+   axis by ``standoff_m``, fingers opened along the closing synergy;
+2. it approaches the grasp pose in ``waypoints`` straight-line steps;
+3. the fingers close (position control with bounded force) to the grasp configuration plus a
+   squeeze, as in the physics check of the sampler (:mod:`ngdata.physics`);
+4. the hand lifts by ``lift_m`` and holds for ``hold_s``.
+
+``success``: at the end the object is at least ``success_lift_fraction * lift_m`` above where it
+rested, touches the hand and no longer touches the table.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ngdata.physics import URDF_VERSION, _pose7, hand_urdf, write_pieces_obj
+from ngdata.watertight import convex_pieces
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PickSettings:
+    """Settings of the pick test (``pick.*``)."""
+
+    standoff_m: float = 0.10
+    waypoints: int = 10
+    waypoint_s: float = 0.08  # per waypoint of the approach
+    settle_s: float = 0.3  # the object settles on the table before the hand moves
+    close_s: float = 0.8
+    lift_m: float = 0.10
+    lift_s: float = 1.0
+    hold_s: float = 2.0
+    success_lift_fraction: float = 0.5
+    open_rad: float = 0.6  # revolute joints open this far against the synergy before the approach
+    open_m: float = 0.05  # prismatic joints likewise (clipped to the joint limits)
+    squeeze_rad: float = 0.25
+    squeeze_m: float = 0.01
+    max_torque_nm: float = 3.0
+    max_force_n: float = 60.0
+    base_force_n: float = 400.0  # the constraint that carries the hand
+    friction: float = 0.8
+    spinning_friction: float = 0.004
+    table_friction: float = 0.5
+    timestep_s: float = 1.0 / 240.0
+    gravity: float = 9.81
+    object_cells: list[int] = field(default_factory=lambda: [3, 3, 3])
+    collision_margin_m: float = 0.0002
+
+
+@dataclass
+class PickResult:
+    success: bool
+    lift_m: float  # how far the object rose from where it rested
+    touches_hand: bool
+    touches_table: bool
+    reason: str  # "held", "dropped", "not lifted", "pushed off" ...
+
+
+def standoff_pose(T_base: np.ndarray, approach_axis_base: np.ndarray, standoff_m: float) -> np.ndarray:
+    """The base pose ``standoff_m`` back along the approach axis (expressed in ``T_base``'s frame)."""
+    T = np.array(T_base, float)
+    T[:3, 3] -= standoff_m * (T[:3, :3] @ np.asarray(approach_axis_base, float))
+    return T
+
+
+class PickSimulator:
+    """One PyBullet world (table, object, hand) for repeated pick trials of one object and hand.
+
+    ``mesh``: the object's watertight mesh in its own frame (metres); ``mass_kg`` its mass.
+    """
+
+    def __init__(self, mesh, mass_kg: float, hand, settings: PickSettings | None = None):
+        import pybullet as pb
+
+        from ngdata.assets import cache_root
+
+        if mass_kg <= 0:
+            raise ValueError(f"mass_kg must be > 0, got {mass_kg}")
+        self.pb, self.hand, self.s = pb, hand, settings or PickSettings()
+        self.cid = cid = pb.connect(pb.DIRECT)
+        folder = cache_root() / "urdf" / (f"{hand.name}-{hand.provenance['asset']}"
+                                          f"-p{hand.provenance['processing_version']}-u{URDF_VERSION}")
+        self.urdf = hand_urdf(hand, folder)
+        self._tmp = Path(tempfile.mkdtemp(prefix="ngdata-pick-"))
+        obj_file = self._tmp / "object.obj"
+        write_pieces_obj(convex_pieces(mesh, self.s.object_cells), obj_file)
+        mu = float(np.sqrt(self.s.friction))
+        spin = float(np.sqrt(self.s.spinning_friction))
+        col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(obj_file), physicsClientId=cid)
+        self.obj_id = pb.createMultiBody(baseMass=float(mass_kg), baseCollisionShapeIndex=col, physicsClientId=cid)
+        pb.changeDynamics(self.obj_id, -1, lateralFriction=mu, spinningFriction=spin,
+                          collisionMargin=self.s.collision_margin_m, physicsClientId=cid)
+        table = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[1.0, 1.0, 0.02], physicsClientId=cid)
+        self.table_id = pb.createMultiBody(0, table, basePosition=[0, 0, -0.02], physicsClientId=cid)
+        pb.changeDynamics(self.table_id, -1, lateralFriction=self.s.table_friction / mu, physicsClientId=cid)
+        self.hand_id = pb.loadURDF(str(self.urdf), useFixedBase=False, physicsClientId=cid)
+        self._joints = {}
+        for i in range(pb.getNumJoints(self.hand_id, physicsClientId=cid)):
+            info = pb.getJointInfo(self.hand_id, i, physicsClientId=cid)
+            self._joints[info[1].decode()] = i
+            pb.changeDynamics(self.hand_id, i, lateralFriction=mu, spinningFriction=spin,
+                              collisionMargin=self.s.collision_margin_m, physicsClientId=cid)
+        pb.changeDynamics(self.hand_id, -1, lateralFriction=mu, collisionMargin=self.s.collision_margin_m,
+                          physicsClientId=cid)
+        pb.setTimeStep(self.s.timestep_s, physicsClientId=cid)
+        self._constraint = None
+
+    def close(self) -> None:
+        self.pb.disconnect(self.cid)
+        for f in self._tmp.glob("*"):
+            os.remove(f)
+        os.rmdir(self._tmp)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _set_joints(self, q: np.ndarray, reset: bool = False) -> None:
+        pb, cid, hand = self.pb, self.cid, self.hand
+        values = hand.tree.joint_values(np.asarray(q, float)[None])
+        for j in hand.tree.joints:
+            if j.kind == "fixed":
+                continue
+            idx = self._joints[j.name.replace(":", "_")]
+            v = float(values[j.name][0])
+            if reset:
+                pb.resetJointState(self.hand_id, idx, v, physicsClientId=cid)
+            limit = self.s.max_force_n if j.kind == "prismatic" else self.s.max_torque_nm
+            pb.setJointMotorControl2(self.hand_id, idx, pb.POSITION_CONTROL, targetPosition=v, force=limit,
+                                     physicsClientId=cid)
+
+    def _move_base(self, T: np.ndarray) -> None:
+        pos, orn = _pose7(T)
+        self.pb.changeConstraint(self._constraint, jointChildPivot=pos, jointChildFrameOrientation=orn,
+                                 maxForce=self.s.base_force_n, physicsClientId=self.cid)
+
+    def _steps(self, seconds: float) -> int:
+        return max(1, int(round(seconds / self.s.timestep_s)))
+
+    def _touching(self, other: int) -> bool:
+        return len(self.pb.getContactPoints(self.obj_id, other, physicsClientId=self.cid)) > 0
+
+    def pick(self, T_world_object: np.ndarray, T_world_base: np.ndarray, q_grasp: np.ndarray) -> PickResult:
+        """Execute one grasp: the object rests at ``T_world_object``; the hand's base goes to
+        ``T_world_base`` (4x4, metres) with joint values ``q_grasp`` (``hand.joint_names`` order)."""
+        pb, cid, s, hand = self.pb, self.cid, self.s, self.hand
+        q_grasp = np.asarray(q_grasp, float)
+        if q_grasp.shape != (hand.dof,):
+            raise ValueError(f"q_grasp has shape {q_grasp.shape}; {hand.name} has {hand.dof} joints")
+        pos, orn = _pose7(np.asarray(T_world_object, float))
+        pb.setGravity(0, 0, -s.gravity, physicsClientId=cid)
+        pb.resetBasePositionAndOrientation(self.obj_id, pos, orn, physicsClientId=cid)
+        pb.resetBaseVelocity(self.obj_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+        rate = np.sign(hand.synergy_vector())
+        opening = np.array([s.open_m if j.kind == "prismatic" else s.open_rad for j in hand.tree.dof_joints])
+        q_open = np.clip(q_grasp - rate * opening, hand.lower, hand.upper)
+        q_close = np.clip(q_grasp + rate * np.array([s.squeeze_m if j.kind == "prismatic" else s.squeeze_rad
+                                                     for j in hand.tree.dof_joints]), hand.lower, hand.upper)
+        T_grasp = np.asarray(T_world_base, float)
+        T_stand = standoff_pose(T_grasp, hand.approach_axis_base, s.standoff_m)
+        # park the hand at the standoff while the object settles
+        p0, o0 = _pose7(T_stand)
+        pb.resetBasePositionAndOrientation(self.hand_id, p0, o0, physicsClientId=cid)
+        pb.resetBaseVelocity(self.hand_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+        if self._constraint is not None:
+            pb.removeConstraint(self._constraint, physicsClientId=cid)
+        self._constraint = pb.createConstraint(self.hand_id, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
+                                               p0, childFrameOrientation=o0, physicsClientId=cid)
+        self._move_base(T_stand)
+        self._set_joints(q_open, reset=True)
+        for _ in range(self._steps(s.settle_s)):
+            pb.stepSimulation(physicsClientId=cid)
+        rest = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
+        # approach in straight-line waypoints
+        for k in range(1, s.waypoints + 1):
+            T = T_grasp.copy()
+            T[:3, 3] = T_stand[:3, 3] + (k / s.waypoints) * (T_grasp[:3, 3] - T_stand[:3, 3])
+            self._move_base(T)
+            for _ in range(self._steps(s.waypoint_s)):
+                pb.stepSimulation(physicsClientId=cid)
+        # close with a ramp
+        n = self._steps(s.close_s)
+        for step in range(n):
+            a = min(1.0, (step + 1) / (0.7 * n))
+            self._set_joints((1 - a) * q_open + a * q_close)
+            pb.stepSimulation(physicsClientId=cid)
+        # lift and hold
+        n = self._steps(s.lift_s)
+        for step in range(n):
+            T = T_grasp.copy()
+            T[2, 3] += s.lift_m * (step + 1) / n
+            self._move_base(T)
+            pb.stepSimulation(physicsClientId=cid)
+        for _ in range(self._steps(s.hold_s)):
+            pb.stepSimulation(physicsClientId=cid)
+        now = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
+        lift = float(now[2] - rest[2])
+        hand_c, table_c = self._touching(self.hand_id), self._touching(self.table_id)
+        ok = lift >= s.success_lift_fraction * s.lift_m and hand_c and not table_c
+        if ok:
+            reason = "held"
+        elif not hand_c and lift < s.success_lift_fraction * s.lift_m:
+            reason = "not lifted" if np.linalg.norm((now - rest)[:2]) < 0.02 else "pushed off"
+        else:
+            reason = "slipped"
+        return PickResult(bool(ok), lift, hand_c, table_c, reason)
+
+
+def stable_poses(mesh, n: int = 4, seed: int = 0) -> np.ndarray:
+    """(k <= n, 4, 4) resting poses of ``mesh`` on the plane z = 0, most probable first."""
+    import trimesh
+
+    T, prob = trimesh.poses.compute_stable_poses(mesh, seed=seed)
+    return np.asarray(T[:n], float)
+
+
+def table_pose(mesh, yaw_rad: float, xy_m=(0.0, 0.0), stable_index: int = 0, seed: int = 0) -> np.ndarray:
+    """A pose of ``mesh`` resting on the table: stable pose ``stable_index``, rotated by ``yaw_rad``
+    about +z and moved to ``xy_m`` (its bounding-box centre over that point)."""
+    poses = stable_poses(mesh, n=stable_index + 1, seed=seed)
+    T0 = poses[min(stable_index, len(poses) - 1)]
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    Rz = np.eye(4)
+    Rz[:2, :2] = [[c, -s], [s, c]]
+    T = Rz @ T0
+    placed = mesh.copy()
+    placed.apply_transform(T)
+    lo, hi = placed.bounds
+    T[:2, 3] += np.asarray(xy_m, float) - 0.5 * (lo[:2] + hi[:2])
+    T[2, 3] -= lo[2]
+    return T

@@ -1,0 +1,435 @@
+"""The downstream tasks of the paper: grasp transfer between hands and 6D pose with grasp contact.
+
+Both are judged by executing grasps in PyBullet (:mod:`ngdata.pick`: object on a table,
+free-floating hand: standoff, 10 approach waypoints, close, lift 10 cm, hold 2 s).
+
+- :func:`run_transfer`: every test grasp of every hand is a demonstration; its latent code
+  (inferred from its SDF samples, or read from ``ngmodel eval``'s ``codes_test.pt``) retrieves the
+  nearest training grasp of each target hand (L1 in latent space). Per (source, target) pair: the
+  contact-map similarity of that top-1 grasp to the demonstration (1 - L1 distance normalised as in
+  the retrieval table), the oracle's (the best target training grasp by contact map, Near GT@1
+  restricted to the target) and the pick success of executing the transferred grasp. The object
+  rests in whichever of its most stable poses leaves the grasp the most clearance from the table.
+  :func:`transfer_query` answers one query (a store grasp or a posed cloud from a file).
+- :func:`run_pose`: seeded table-top poses of the object, one noisy single-view cloud each;
+  baseline and with-contact estimates (:mod:`ngmodel.pose`); the Fetch training grasp nearest to
+  the gripper's current position under the baseline estimate is executed through each estimate
+  and through the true pose (the oracle: how often the grasp itself works).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ngdata.pick import PickSettings, PickSimulator, stable_poses
+from ngmodel.errors import NgModelError
+from ngmodel.infer import InferConf, infer_latents, sdf_samples_from_cloud
+from ngmodel.metrics import l1_distances
+from ngmodel.pose import (PoseConf, contact_points_world, estimate_baseline, match_contacts, pose_errors,
+                          refine_with_contact)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class TransferConf:
+    """``ngmodel transfer``: evaluate transfer over all test grasps, or answer one query."""
+
+    checkpoint: str = "outputs/train/demo/cracker_box"
+    dataset: str | None = None  # default: the checkpoint's store
+    out: str | None = None  # default: <run folder>/eval
+    codes: str | None = None  # codes_test.pt of `ngmodel eval` (default: <out>/codes_test.pt if it matches)
+    source: str | None = None  # one query: HAND:INDEX of a store grasp (e.g. human:3)
+    cloud: str | None = None  # one query: .npz with points, normals (object frame, metres), labels (0 object)
+    target: str = "fetch"  # target hand of a query
+    top: int = 5  # grasps listed per query
+    execute: bool = True  # pick test of every transferred grasp
+    stable_poses: int = 4  # resting poses considered for execution
+    infer: InferConf = field(default_factory=InferConf)
+    pick: PickSettings = field(default_factory=PickSettings)
+    seed: int = 0
+
+
+@dataclass
+class PoseRunConf:
+    """``ngmodel pose``: pose estimation and the pick test (the paper's Table 2 analog)."""
+
+    checkpoint: str = "outputs/train/demo/cracker_box"
+    dataset: str | None = None
+    out: str | None = None  # default: <run folder>/eval
+    poses: int = 20  # table-top poses (trials) per object
+    seed: int = 0
+    depth_noise_m: float = 0.002
+    camera_distance_m: float = 0.6
+    camera_elevation_deg: float = 45.0
+    image_size: int = 160
+    xy_range_m: float = 0.05  # object centre uniform in a square of this half-width
+    stable_poses: int = 3  # resting poses drawn from (most probable first)
+    home_m: list[float] = field(default_factory=lambda: [0.35, 0.0, 0.35])  # the gripper's current position
+    grasp_hand: str = "fetch"
+    clearance_m: float = 0.005  # a grasp whose hand comes closer to the table (under the estimate) is skipped
+    figures: int = 3
+    pose: PoseConf = field(default_factory=PoseConf)
+    pick: PickSettings = field(default_factory=PickSettings)
+
+
+def _setup(checkpoint: str, dataset: str | None, out: str | None):
+    from ngdata.store import open_dataset
+    from ngmodel.data import load_scenes
+    from ngmodel.evaluate import check_model_matches, load_model, resolve_checkpoint
+
+    ckpt = resolve_checkpoint(checkpoint)
+    module = load_model(ckpt)
+    hp = module.hparams
+    path = dataset or hp.get("dataset")
+    if not path:
+        raise NgModelError(f"{ckpt}: the checkpoint does not record its dataset; pass dataset=PATH")
+    ds = open_dataset(path)
+    name = hp.get("object")
+    hands = list(hp.get("hands"))
+    if name not in ds.objects:
+        check_model_matches(module, ds, name, [], ckpt)
+    train = load_scenes(ds, name, "train", hands)
+    check_model_matches(module, ds, name, train.labels(), ckpt)
+    folder = Path(out) if out else ckpt.parent.parent / "eval"
+    (folder / "fig").mkdir(parents=True, exist_ok=True)
+    return ckpt, module, ds, ds.object(name), train, hands, folder
+
+
+def _object_mesh(obj_data):
+    from ngdata.objects import load_object
+
+    src = obj_data.attrs.get("source", obj_data.name)
+    return load_object(src.split(":", 1)[1] if src.startswith("ycb:") else src)
+
+
+def _clearance_pose(mesh, hand, T_base: np.ndarray, q: np.ndarray, n: int, seed: int) -> tuple[np.ndarray, float]:
+    """The resting pose (of the ``n`` most stable) that leaves the grasp's hand highest above the table."""
+    pts = hand.pose(T_base, q).points[0]  # (N, 3) object frame
+    best = None
+    for T in stable_poses(mesh, n=n, seed=seed):
+        lo = float((pts @ T[:3, :3].T + T[:3, 3])[:, 2].min())
+        if best is None or lo > best[1]:
+            best = (T, lo)
+    return best
+
+
+def _test_codes(conf: TransferConf, module, test, folder: Path) -> torch.Tensor:
+    path = Path(conf.codes) if conf.codes else folder / "codes_test.pt"
+    if path.exists():
+        saved = torch.load(path, map_location="cpu")
+        if list(saved.get("labels", [])) == test.labels():
+            log.info("test codes from %s", path)
+            return saved["codes"].float()
+        if conf.codes:
+            raise NgModelError(f"codes={path}: its grasps differ from the store's test grasps")
+    z, _ = infer_latents(module, test.xyz, test.sdf, conf.infer)
+    return z
+
+
+def run_transfer(conf: TransferConf) -> dict:
+    """Transfer every test grasp to every hand; the matrix of similarities and pick successes."""
+    from ngdata.hands import load_hand
+    from ngdata.physics import object_mass
+    from ngmodel.data import load_scenes
+
+    if conf.source or conf.cloud:
+        return transfer_query(conf)
+    t0 = time.time()
+    ckpt, module, ds, obj, train, hands, folder = _setup(conf.checkpoint, conf.dataset, conf.out)
+    test = load_scenes(ds, obj.name, "test", hands)
+    z_test = _test_codes(conf, module, test, folder).numpy()
+    z_train = module.codes.weight.detach().float().numpy()
+    dz = l1_distances(z_test, z_train)
+    dphi = l1_distances(test.contact.numpy(), train.contact.numpy())
+    sim = 1.0 - dphi / max(dphi.max(), 1e-12)
+    ht, hb = test.hand.numpy(), train.hand.numpy()
+    mesh_obj = _object_mesh(obj)
+    mass = object_mass(mesh_obj)
+    from tqdm import tqdm
+
+    cells, rows = {}, []
+    bar = tqdm(total=len(hands) * len(test), desc="transfer", disable=None)
+    for t, tname in enumerate(hands):
+        cand = np.flatnonzero(hb == t)
+        hand = load_hand(tname) if conf.execute else None
+        tdata = obj.hand(tname)
+        sim_ctx = PickSimulator(mesh_obj.mesh, mass, hand, conf.pick) if conf.execute else None
+        try:
+            for q in range(len(test)):
+                top = cand[np.argmin(dz[q, cand])]
+                oracle = cand[np.argmax(sim[q, cand])]
+                i = int(train.index[top])
+                row = {"source": hands[ht[q]], "source_index": int(test.index[q]), "target": tname,
+                       "target_index": i, "latent_l1": float(dz[q, top]), "similarity": float(sim[q, top]),
+                       "oracle_similarity": float(sim[q, oracle])}
+                if sim_ctx is not None:
+                    T_base, qj = tdata.array("T_base", i), tdata.array("q", i)
+                    T_rest, clear = _clearance_pose(mesh_obj.mesh, hand, T_base, qj, conf.stable_poses, conf.seed)
+                    r = sim_ctx.pick(T_rest, T_rest @ T_base, qj)
+                    row.update(executed=bool(r.success), reason=r.reason, table_clearance_m=clear)
+                rows.append(row)
+                bar.update()
+        finally:
+            if sim_ctx is not None:
+                sim_ctx.close()
+    bar.close()
+    for s in hands:
+        for t in hands:
+            sel = [r for r in rows if r["source"] == s and r["target"] == t]
+            c = {"similarity": float(np.mean([r["similarity"] for r in sel])),
+                 "oracle_similarity": float(np.mean([r["oracle_similarity"] for r in sel])), "n": len(sel)}
+            c["ratio_to_oracle"] = c["similarity"] / max(c["oracle_similarity"], 1e-12)
+            if conf.execute:
+                c["execution_success"] = float(np.mean([r["executed"] for r in sel]))
+            cells[f"{s}->{t}"] = c
+    results = {"object": obj.name, "checkpoint": str(ckpt), "hands": hands, "test_grasps": len(test),
+               "matrix": cells, "grasps": rows, "seconds": time.time() - t0, "config": asdict(conf)}
+    results["headline"] = cells.get("human->fetch")
+    (folder / "transfer.json").write_text(json.dumps(results, indent=2))
+    picks = [k for k in range(len(test)) if hands[ht[k]] == "human"][:3] or list(range(min(3, len(test))))
+    try:
+        from ngmodel.report_figures import transfer_figure
+
+        results["figure"] = str(transfer_figure(folder / "fig" / "transfer.png", obj, test, train, dz, picks,
+                                                "fetch" if "fetch" in hands else hands[0]))
+    except Exception as e:  # a figure must not lose the numbers
+        log.warning("transfer figure failed: %s", e)
+    from ngmodel.report import refresh_index, transfer_markdown
+
+    (folder / "transfer.md").write_text(transfer_markdown(results))
+    (folder / "transfer.tex").write_text(transfer_latex(results))
+    refresh_index(folder)
+    return results
+
+
+def transfer_latex(results: dict) -> str:
+    hands = results["hands"]
+    lines = [r"\begin{tabular}{l" + "r" * len(hands) + "}", r"\toprule",
+             "source $\\rightarrow$ target & " + " & ".join(hands) + r" \\", r"\midrule"]
+    for s in hands:
+        cells = []
+        for t in hands:
+            c = results["matrix"][f"{s}->{t}"]
+            v = f"{c['similarity']:.2f}"
+            if "execution_success" in c:
+                v += f" / {c['execution_success']:.2f}"
+            cells.append(v)
+        lines.append(s + " & " + " & ".join(cells) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    return "\n".join(lines) + "\n"
+
+
+def _parse_source(source: str, obj) -> tuple[str, int]:
+    if ":" not in source:
+        raise NgModelError(f"source={source!r}: use HAND:INDEX, e.g. human:3")
+    h, i = source.split(":", 1)
+    hd = obj.hand(h)  # UnknownNameError names the hands
+    try:
+        i = int(i)
+    except ValueError:
+        raise NgModelError(f"source={source!r}: INDEX must be an integer") from None
+    if not 0 <= i < len(hd):
+        raise NgModelError(f"source={source!r}: {h} has grasps 0..{len(hd) - 1}")
+    return h, i
+
+
+def transfer_query(conf: TransferConf) -> dict:
+    """Rank the target hand's training grasps for one demonstration (a store grasp or a cloud file)."""
+    ckpt, module, ds, obj, train, hands, folder = _setup(conf.checkpoint, conf.dataset, conf.out)
+    if conf.target not in hands:
+        raise NgModelError(f"target={conf.target!r}: the model was trained on hands {', '.join(hands)}")
+    if conf.cloud:
+        data = np.load(conf.cloud)
+        for key in ("points", "normals", "labels"):
+            if key not in data:
+                raise NgModelError(f"cloud={conf.cloud}: missing array {key!r} (need points, normals, labels)")
+        pts = obj.to_normalised(data["points"])
+        if np.abs(pts).max() > 1.5:
+            raise NgModelError(f"cloud={conf.cloud}: points reach {np.abs(pts).max():.1f} normalised units from the "
+                               "object's centre; expected metres in the object frame")
+        x, v = sdf_samples_from_cloud(torch.as_tensor(pts, dtype=torch.float32),
+                                      torch.as_tensor(data["normals"], dtype=torch.float32),
+                                      torch.as_tensor(data["labels"]))
+        z, _ = infer_latents(module, x[None], v[None], conf.infer, balanced=False)
+        label = f"cloud {conf.cloud}"
+    else:
+        h, i = _parse_source(conf.source, obj)
+        xyz, val = obj.hand(h).sdf(i)
+        z, _ = infer_latents(module, torch.from_numpy(xyz)[None], torch.from_numpy(val)[None], conf.infer)
+        label = f"{h} grasp {i}"
+    t = hands.index(conf.target)
+    cand = np.flatnonzero(train.hand.numpy() == t)
+    d = l1_distances(z.numpy(), module.codes.weight.detach().float().numpy()[cand])[0]
+    order = np.argsort(d, kind="stable")[:conf.top]
+    tdata = obj.hand(conf.target)
+    ranked = []
+    for rank, k in enumerate(order):
+        i = int(train.index[cand[k]])
+        ranked.append({"rank": rank + 1, "index": i, "latent_l1": float(d[k]),
+                       "T_base": tdata.array("T_base", i).tolist(), "q": tdata.array("q", i).tolist(),
+                       "joint_names": tdata.joint_names, "sim_success": bool(tdata.array("sim_success", i))})
+    out = {"query": label, "target": conf.target, "ranked": ranked}
+    tag = (conf.source or Path(conf.cloud).stem).replace(":", "_")
+    (folder / f"transfer_{tag}_{conf.target}.json").write_text(json.dumps(out, indent=2))
+    try:
+        from ngmodel.report_figures import query_figure
+
+        out["figure"] = str(query_figure(folder / "fig" / f"transfer_{tag}_{conf.target}.png", obj, conf, ranked))
+    except Exception as e:
+        log.warning("query figure failed: %s", e)
+    return out
+
+
+def _scene_poses(mesh, conf: PoseRunConf, rng: np.random.Generator) -> list[np.ndarray]:
+    stable = stable_poses(mesh, n=conf.stable_poses, seed=conf.seed)
+    out = []
+    for _ in range(conf.poses):
+        T0 = stable[int(rng.integers(len(stable)))]
+        yaw = rng.uniform(0, 2 * np.pi)
+        c, s = np.cos(yaw), np.sin(yaw)
+        Rz = np.eye(4)
+        Rz[:2, :2] = [[c, -s], [s, c]]
+        T = Rz @ T0
+        placed = mesh.copy().apply_transform(T)
+        lo, hi = placed.bounds
+        T[:2, 3] += rng.uniform(-conf.xy_range_m, conf.xy_range_m, 2) - 0.5 * (lo[:2] + hi[:2])
+        T[2, 3] -= lo[2]
+        out.append(T)
+    return out
+
+
+def choose_grasp(hand, T_base: np.ndarray, q: np.ndarray, ok: np.ndarray, T_world_object: np.ndarray,
+                 home_m: np.ndarray, clearance_m: float) -> int | None:
+    """Index of the grasp whose palm is nearest to ``home_m`` under ``T_world_object``, among those
+    marked ``ok`` whose hand stays ``clearance_m`` above the table; None if there is none."""
+    best, best_d = None, np.inf
+    for g in np.flatnonzero(ok):
+        T = T_world_object @ T_base[g]
+        pts = hand.pose(T, q[g]).points[0]
+        if pts[:, 2].min() < clearance_m:
+            continue
+        d = float(np.linalg.norm((T @ hand.T_base_palm)[:3, 3] - home_m))
+        if d < best_d:
+            best, best_d = int(g), d
+    return best
+
+
+def run_pose(conf: PoseRunConf) -> dict:
+    """Pose estimation (baseline, with contact) and the pick test on seeded table-top scenes."""
+    from tqdm import tqdm
+
+    from ngdata.hands import load_hand
+    from ngdata.physics import object_mass
+    from ngdata.views import render_partial
+
+    t_start = time.time()
+    ckpt, module, ds, obj, train, hands, folder = _setup(conf.checkpoint, conf.dataset, conf.out)
+    if conf.grasp_hand not in hands:
+        raise NgModelError(f"grasp_hand={conf.grasp_hand!r}: the model was trained on hands {', '.join(hands)}")
+    if conf.poses < 1:
+        raise NgModelError(f"poses={conf.poses}: need at least one")
+    om = _object_mesh(obj)
+    mesh = om.mesh
+    rng = np.random.default_rng(conf.seed)
+    hand = load_hand(conf.grasp_hand)
+    hd = obj.hand(conf.grasp_hand)
+    t_idx = hands.index(conf.grasp_hand)
+    train_rows = np.flatnonzero(train.hand.numpy() == t_idx)  # rows of the training table
+    store_idx = train.index.numpy()[train_rows]
+    T_base = hd.array("T_base")[store_idx]
+    q = hd.array("q")[store_idx]
+    ok = hd.array("sim_success")[store_idx].astype(bool)
+    phi = train.contact.numpy()[train_rows]
+    codes = module.codes.weight.detach().float()
+    points_m = obj.to_metres(obj.points)
+    centre = 0.5 * (mesh.bounds[0] + mesh.bounds[1])
+    radius = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]) / 2)
+    z_any = codes[int(rng.integers(len(codes)))]  # "an arbitrary training grasp" (the object SDF is shared)
+    home = np.asarray(conf.home_m, float)
+    trials, figs = [], []
+    sim = PickSimulator(mesh, object_mass(om), hand, conf.pick)
+    try:
+        for k, T_true in enumerate(tqdm(_scene_poses(mesh, conf, rng), desc="pose", disable=None)):
+            t0 = time.time()
+            cloud = render_partial(mesh, T_true, conf.camera_distance_m, conf.camera_elevation_deg, 0.0,
+                                   conf.image_size, depth_noise_m=conf.depth_noise_m,
+                                   rng=np.random.default_rng([conf.seed, k]))
+            base = estimate_baseline(module, z_any, cloud.points, obj.offset_m, obj.scale_m, centre, radius,
+                                     conf.pose, np.random.default_rng([conf.seed, k, 1]))
+            t_base = time.time() - t0
+            g = choose_grasp(hand, T_base, q, ok, base.T_world_object, home, conf.clearance_m)
+            row = {"trial": k, "points": len(cloud.points), "baseline": pose_errors(base.T_world_object, T_true,
+                                                                                      points_m, centre),
+                   "baseline_objective": base.objective, "baseline_runs": base.runs, "seconds_baseline": t_base,
+                   "T_true": T_true.tolist(), "T_baseline": base.T_world_object.tolist()}
+            if g is None:
+                row.update(grasp=None, success_baseline=False, success_contact=False, success_true_pose=False)
+                trials.append(row)
+                continue
+            t1 = time.time()
+            contacts = contact_points_world(phi[g], points_m, base.T_world_object, conf.pose)
+            matched = match_contacts(contacts, cloud.points, conf.pose.contact_match_m)
+            refined = refine_with_contact(module, codes[train_rows[g]], cloud.points, matched, base, obj.offset_m,
+                                          obj.scale_m, radius, conf.pose, np.random.default_rng([conf.seed, k, 2]))
+            row.update(grasp=int(store_idx[g]), contact_points=len(matched), seconds_contact=time.time() - t1,
+                       contact=pose_errors(refined.T_world_object, T_true, points_m, centre),
+                       T_contact=refined.T_world_object.tolist())
+            for key, T_est in (("baseline", base.T_world_object), ("contact", refined.T_world_object),
+                               ("true_pose", T_true)):
+                r = sim.pick(T_true, T_est @ T_base[g], q[g])
+                row[f"success_{key}"], row[f"reason_{key}"] = bool(r.success), r.reason
+            trials.append(row)
+            if len(figs) < conf.figures:
+                figs.append((k, cloud.points, T_true, base.T_world_object, refined.T_world_object))
+    finally:
+        sim.close()
+    results = {"object": obj.name, "checkpoint": str(ckpt), "trials": trials, "poses": conf.poses,
+               "summary": summarise_pose(trials), "seconds": time.time() - t_start, "config": asdict(conf)}
+    (folder / "pose.json").write_text(json.dumps(results, indent=2))
+    try:
+        from ngmodel.report_figures import pose_figure
+
+        results["figure"] = str(pose_figure(folder / "fig" / "pose.png", points_m, figs))
+    except Exception as e:
+        log.warning("pose figure failed: %s", e)
+    from ngmodel.report import pose_markdown, refresh_index
+
+    (folder / "pose.md").write_text(pose_markdown(results))
+    (folder / "pose.tex").write_text(pose_latex(results))
+    refresh_index(folder)
+    return results
+
+
+def summarise_pose(trials: list[dict]) -> dict:
+    out = {"trials": len(trials), "with_grasp": sum(t["grasp"] is not None for t in trials)}
+    for key in ("baseline", "contact"):
+        errs = [t[key] for t in trials if key in t]
+        if errs:
+            a = {m: np.array([e[m] for e in errs]) for m in errs[0]}
+            out[key] = {"rotation_deg_median": float(np.median(a["rotation_deg"])),
+                        "translation_mm_median": float(np.median(a["translation_mm"])),
+                        "adds_mm_mean": float(a["adds_mm"].mean()), "adds_mm_median": float(np.median(a["adds_mm"])),
+                        "adds_below_10mm": float((a["adds_mm"] < 10).mean()),
+                        "adds_below_20mm": float((a["adds_mm"] < 20).mean())}
+    for key in ("baseline", "contact", "true_pose"):
+        out[f"success_{key}"] = float(np.mean([t.get(f"success_{key}", False) for t in trials]))
+    secs = [t["seconds_baseline"] + t.get("seconds_contact", 0.0) for t in trials]
+    out["seconds_per_trial"] = float(np.mean(secs))
+    return out
+
+
+def pose_latex(results: dict) -> str:
+    s = results["summary"]
+    return "\n".join([r"\begin{tabular}{lrrr}", r"\toprule",
+                      r"object & baseline & with contact & true pose \\", r"\midrule",
+                      results["object"].replace("_", r"\_") + f" & {s['success_baseline']:.3f} & "
+                      f"{s['success_contact']:.3f} & {s['success_true_pose']:.3f}" + r" \\",
+                      r"\bottomrule", r"\end{tabular}"]) + "\n"

@@ -1,0 +1,247 @@
+"""6D object pose from a single-view partial cloud with the learned SDFs (paper section 3.4, C.2).
+
+Frames and units: the observed points are in the world frame (table top at z = 0, metres); a pose
+hypothesis maps them into the object frame as ``x_o = R (x_w - c) + u`` with ``c`` the cloud's
+centroid, so ``T_world_object = [R^T | c - R^T u]``. The decoder sees normalised object-frame
+points ``(x_o - offset) / scale``; objectives are in normalised SDF units.
+
+- :func:`estimate_baseline`: minimise mean |f_o(x_o, z)| over the observed points; ``u`` starts
+  at the object's centre, ``R`` at a random pick among the five best rotations of a 45-degree
+  yaw / pitch / roll grid; if the objective ends above a threshold, the next pick is tried
+  (bounded restarts); the best result is kept.
+- :func:`refine_with_contact`: from the baseline pose, add mean |f_h(x_g, z*)| over the observed
+  points ``x_g`` matched to the chosen grasp's contact points (object points with a high contact
+  map value, moved by the baseline pose, nearest observed point within a radius).
+- :func:`pose_errors`: rotation error (degrees), translation error of the object's centre (mm),
+  ADD-S (mm) over the object's points.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from ngmodel.errors import NgModelError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class PoseConf:
+    """``pose.*``: the optimisation (the scene generation is in ``PoseRunConf``)."""
+
+    max_points: int = 500  # observed points used (a seeded subsample)
+    grid_deg: float = 45.0
+    top_k: int = 5
+    iterations: int = 150
+    lr: float = 0.02
+    threshold: float = 0.01  # accept a run whose mean |f_o| (normalised) is below this
+    restarts: int = 5  # runs at most (each from another of the top-k grid rotations)
+    contact_points: int = 32  # contact points of the chosen grasp (highest contact-map values)
+    contact_min_phi: float = 0.3
+    contact_match_m: float = 0.03  # a contact point without an observed point this close is dropped
+    contact_weight: float = 1.0
+    contact_iterations: int = 100
+    bf16: bool = True
+    seed: int = 0
+
+
+@dataclass
+class PoseEstimate:
+    T_world_object: np.ndarray  # (4, 4)
+    objective: float  # mean |f_o| (plus the contact term for refine_with_contact), normalised
+    runs: int
+    accepted: bool  # objective below the threshold
+
+
+def rotvec_to_matrix(w: torch.Tensor) -> torch.Tensor:
+    """(..., 3) axis-angle vectors -> (..., 3, 3) rotation matrices (Rodrigues, safe at 0)."""
+    theta = w.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    k = w / theta
+    K = torch.zeros(*w.shape[:-1], 3, 3, dtype=w.dtype)
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    K = K - K.transpose(-1, -2)
+    t = theta[..., None]
+    eye = torch.eye(3, dtype=w.dtype).expand_as(K)
+    return eye + torch.sin(t) * K + (1 - torch.cos(t)) * (K @ K)
+
+
+def euler_grid(step_deg: float) -> np.ndarray:
+    """(n, 3, 3) rotations of a yaw / pitch / roll grid with ``step_deg`` spacing (pitch in [-90, 90])."""
+    from scipy.spatial.transform import Rotation
+
+    yaw = np.arange(0.0, 360.0, step_deg)
+    pitch = np.arange(-90.0, 90.0 + 1e-9, step_deg)
+    angles = np.array(list(itertools.product(yaw, pitch, yaw)))
+    return Rotation.from_euler("ZYX", angles, degrees=True).as_matrix()
+
+
+def check_cloud(points_w: np.ndarray, object_radius_m: float, min_points: int = 30) -> np.ndarray:
+    """The observed cloud as (N, 3) float64, or a clear error for an unusable one."""
+    p = np.asarray(points_w, float)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise NgModelError(f"observed cloud has shape {p.shape}; expected (N, 3) points in metres")
+    if len(p) < min_points:
+        raise NgModelError(f"observed cloud has {len(p)} points; at least {min_points} are needed for a pose")
+    if not np.isfinite(p).all():
+        raise NgModelError("observed cloud has non-finite coordinates")
+    extent = float(np.linalg.norm(p.max(0) - p.min(0)))
+    if extent > 4 * 2 * object_radius_m or extent < 0.05 * object_radius_m:
+        raise NgModelError(f"observed cloud spans {extent:.3f} m but the object's diameter is "
+                           f"{2 * object_radius_m:.3f} m: wrong units or not this object?")
+    return p
+
+
+class _Objective:
+    """Batched objective over H pose hypotheses: mean |f_o| (+ weight * mean |f_h| at contacts)."""
+
+    def __init__(self, module, z: torch.Tensor, offset_m: np.ndarray, scale_m: float, bf16: bool):
+        self.module, self.z, self.bf16 = module, z.detach().float(), bf16
+        self.offset = torch.as_tensor(offset_m, dtype=torch.float32)
+        self.scale = float(scale_m)
+        for p in module.parameters():
+            p.requires_grad_(False)
+        module.eval()
+
+    def sdf(self, x_o: torch.Tensor) -> torch.Tensor:
+        """(H, n, 2) predicted SDFs at object-frame points (H, n, 3) in metres."""
+        xn = (x_o - self.offset) / self.scale
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+            return self.module(self.z[None].expand(len(xn), -1), xn).float()
+
+
+def _optimise(obj: _Objective, R0: torch.Tensor, u0: torch.Tensor, xc: torch.Tensor, iterations: int, lr: float,
+              xg: torch.Tensor | None = None, w_contact: float = 0.0):
+    """Adam on (rotation vector, u) for H hypotheses; returns R (H,3,3), u (H,3), objective (H,)."""
+    H = len(R0)
+    w = torch.zeros(H, 3, requires_grad=True)
+    u = u0.clone().requires_grad_(True)
+    opt = torch.optim.Adam([w, u], lr=lr)
+    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=max(1, iterations * 2 // 3), gamma=0.2)
+
+    def value():
+        R = rotvec_to_matrix(w) @ R0
+        xo = torch.einsum("hij,hnj->hni", R, xc[None].expand(H, -1, -1)) + u[:, None]
+        f = obj.sdf(xo)[..., 0].abs().mean(1)
+        if xg is not None and len(xg) and w_contact > 0:
+            xgo = torch.einsum("hij,hnj->hni", R, xg[None].expand(H, -1, -1)) + u[:, None]
+            f = f + w_contact * obj.sdf(xgo)[..., 1].abs().mean(1)
+        return f, R
+
+    for _ in range(iterations):
+        f, _ = value()
+        opt.zero_grad(set_to_none=True)
+        f.sum().backward()
+        opt.step()
+        sched.step()
+    with torch.no_grad():
+        f, R = value()
+    return R.detach(), u.detach(), f.detach()
+
+
+def _to_T(R: np.ndarray, u: np.ndarray, c: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R.T
+    T[:3, 3] = c - R.T @ u
+    return T
+
+
+def _from_T(T_world_object: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    R = T_world_object[:3, :3].T
+    return R, R @ (c - T_world_object[:3, 3])
+
+
+def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: np.ndarray, scale_m: float,
+                      centre_m: np.ndarray, radius_m: float, conf: PoseConf | None = None,
+                      rng: np.random.Generator | None = None) -> PoseEstimate:
+    """The baseline pose of the paper (object SDF only). ``centre_m``: the object's centre in its frame."""
+    c = conf or PoseConf()
+    rng = rng if rng is not None else np.random.default_rng(c.seed)
+    p = check_cloud(points_w, radius_m)
+    if len(p) > c.max_points:
+        p = p[rng.choice(len(p), c.max_points, replace=False)]
+    cen = p.mean(0)
+    xc = torch.as_tensor(p - cen, dtype=torch.float32)
+    obj = _Objective(module, z, offset_m, scale_m, c.bf16)
+    grid = torch.as_tensor(euler_grid(c.grid_deg), dtype=torch.float32)
+    u0 = torch.as_tensor(centre_m, dtype=torch.float32)
+    with torch.no_grad():  # score the grid
+        scores = []
+        for s in range(0, len(grid), 64):
+            R = grid[s:s + 64]
+            xo = torch.einsum("hij,nj->hni", R, xc) + u0
+            scores.append(obj.sdf(xo)[..., 0].abs().mean(1))
+        scores = torch.cat(scores)
+    top = torch.argsort(scores)[:c.top_k].numpy()
+    order = rng.permutation(top)
+    best = None
+    runs = 0
+    for k in order[:c.restarts]:
+        runs += 1
+        R, u, f = _optimise(obj, grid[k:k + 1], u0[None], xc, c.iterations, c.lr)
+        if best is None or float(f[0]) < best[2]:
+            best = (R[0].numpy().astype(float), u[0].numpy().astype(float), float(f[0]))
+        if best[2] < c.threshold:
+            break
+    R, u, f = best
+    return PoseEstimate(_to_T(R, u, cen), f, runs, f < c.threshold)
+
+
+def contact_points_world(contact_map: np.ndarray, object_points_m: np.ndarray, T_world_object: np.ndarray,
+                         conf: PoseConf) -> np.ndarray:
+    """(L, 3) world points of a grasp's contact region: the object points of its ``contact_points``
+    highest contact-map values above ``contact_min_phi``, moved by ``T_world_object``."""
+    order = np.argsort(-np.asarray(contact_map))[:conf.contact_points]
+    order = order[np.asarray(contact_map)[order] >= conf.contact_min_phi]
+    pts = np.asarray(object_points_m)[order]
+    return pts @ T_world_object[:3, :3].T + T_world_object[:3, 3]
+
+
+def match_contacts(contacts_w: np.ndarray, points_w: np.ndarray, radius_m: float) -> np.ndarray:
+    """Observed points nearest to each contact point, keeping those within ``radius_m`` (unique)."""
+    from scipy.spatial import cKDTree
+
+    if len(contacts_w) == 0:
+        return np.zeros((0, 3))
+    d, i = cKDTree(points_w).query(contacts_w)
+    return points_w[np.unique(i[d <= radius_m])]
+
+
+def refine_with_contact(module, z_grasp: torch.Tensor, points_w: np.ndarray, matched_w: np.ndarray,
+                        start: PoseEstimate, offset_m: np.ndarray, scale_m: float, radius_m: float,
+                        conf: PoseConf | None = None, rng: np.random.Generator | None = None) -> PoseEstimate:
+    """Refine ``start`` with the hand-SDF term at the matched contact points (paper eq. 6)."""
+    c = conf or PoseConf()
+    rng = rng if rng is not None else np.random.default_rng(c.seed)
+    p = check_cloud(points_w, radius_m)
+    if len(p) > c.max_points:
+        p = p[rng.choice(len(p), c.max_points, replace=False)]
+    cen = p.mean(0)
+    R0, u0 = _from_T(start.T_world_object, cen)
+    obj = _Objective(module, z_grasp, offset_m, scale_m, c.bf16)
+    xc = torch.as_tensor(p - cen, dtype=torch.float32)
+    xg = torch.as_tensor(np.asarray(matched_w, float).reshape(-1, 3) - cen, dtype=torch.float32)
+    R, u, f = _optimise(obj, torch.as_tensor(R0[None], dtype=torch.float32), torch.as_tensor(u0[None], dtype=torch.float32),
+                        xc, c.contact_iterations, c.lr * 0.25, xg, c.contact_weight)
+    T = _to_T(R[0].numpy().astype(float), u[0].numpy().astype(float), cen)
+    return PoseEstimate(T, float(f[0]), 1, float(f[0]) < c.threshold)
+
+
+def pose_errors(T_est: np.ndarray, T_true: np.ndarray, object_points_m: np.ndarray, centre_m: np.ndarray) -> dict:
+    """Rotation error (deg), centre translation error (mm), ADD and ADD-S (mm) of a pose estimate."""
+    from scipy.spatial import cKDTree
+
+    dR = T_est[:3, :3] @ T_true[:3, :3].T
+    rot = float(np.degrees(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1, 1))))
+    ce = T_est[:3, :3] @ centre_m + T_est[:3, 3]
+    ct = T_true[:3, :3] @ centre_m + T_true[:3, 3]
+    pe = object_points_m @ T_est[:3, :3].T + T_est[:3, 3]
+    pt = object_points_m @ T_true[:3, :3].T + T_true[:3, 3]
+    add = float(np.linalg.norm(pe - pt, axis=1).mean())
+    adds = float(cKDTree(pe).query(pt)[0].mean())
+    return {"rotation_deg": rot, "translation_mm": 1e3 * float(np.linalg.norm(ce - ct)), "add_mm": 1e3 * add,
+            "adds_mm": 1e3 * adds}

@@ -1,0 +1,48 @@
+import numpy as np
+import pytest
+import trimesh
+
+from ngdata.hands import load_hand
+from ngdata.pick import PickSimulator, standoff_pose, table_pose
+
+
+@pytest.fixture(scope="module")
+def fetch():
+    return load_hand("fetch")
+
+
+def side_grasp(hand, dy=0.0):
+    """Fetch palm 5 mm from the -x face of an upright 5 x 5 x 10 cm box, closing along y."""
+    R = np.column_stack([[0, 0, -1], [0, 1, 0], [1, 0, 0]]).astype(float)
+    T_palm = np.eye(4)
+    T_palm[:3, :3] = R
+    T_palm[:3, 3] = [-0.030, dy, 0.05]
+    return T_palm @ np.linalg.inv(hand.T_base_palm)
+
+
+def test_pick_lifts_a_box_with_a_good_grasp_and_not_with_a_bad_one(fetch):
+    box = trimesh.creation.box([0.05, 0.05, 0.10])
+    T_obj = np.eye(4)
+    T_obj[2, 3] = 0.05
+    with PickSimulator(box, 0.1, fetch) as sim:
+        good = sim.pick(T_obj, side_grasp(fetch), np.array([0.025]))
+        beside = sim.pick(T_obj, side_grasp(fetch, dy=0.12), np.array([0.025]))  # fingers close on air
+    assert good.success and good.reason == "held" and good.lift_m > 0.09
+    assert not beside.success and beside.lift_m < 0.01
+
+
+def test_standoff_backs_off_along_the_approach_axis(fetch):
+    T = side_grasp(fetch)
+    S = standoff_pose(T, fetch.approach_axis_base, 0.1)
+    palm = lambda X: (X @ fetch.T_base_palm)[:3, 3]  # noqa: E731
+    assert np.allclose(palm(S) - palm(T), [-0.1, 0, 0], atol=1e-9)  # approach is +x here
+
+
+def test_table_pose_rests_on_the_table():
+    box = trimesh.creation.box([0.05, 0.05, 0.10])
+    T = table_pose(box, yaw_rad=0.3, xy_m=(0.1, 0.0))
+    placed = box.copy().apply_transform(T)
+    assert abs(placed.bounds[0, 2]) < 1e-9
+    assert np.allclose(placed.bounds.mean(0)[:2], [0.1, 0.0], atol=1e-9)
+    with pytest.raises(ValueError, match="mass_kg"):
+        PickSimulator(box, 0.0, load_hand("fetch"))

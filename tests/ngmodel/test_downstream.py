@@ -1,0 +1,66 @@
+"""Transfer and pose runs end to end on the tiny store's smoke model; bad requests are named."""
+
+import json
+
+import numpy as np
+import pytest
+
+from ngdata.errors import NgDataError
+from ngmodel.downstream import PoseRunConf, TransferConf, run_pose, run_transfer
+from ngmodel.errors import NgModelError
+from ngmodel.infer import InferConf
+from ngmodel.pose import PoseConf
+
+
+def _transfer(run, out, **kw):
+    return TransferConf(checkpoint=str(run), out=str(out), infer=InferConf(iterations=20, samples=1000), **kw)
+
+
+def test_transfer_matrix_executes_every_transferred_grasp(smoke_run, tmp_path):
+    r = run_transfer(_transfer(smoke_run, tmp_path))
+    hands = r["hands"]
+    assert set(r["matrix"]) == {f"{s}->{t}" for s in hands for t in hands}
+    for c in r["matrix"].values():
+        assert 0 <= c["similarity"] <= c["oracle_similarity"] + 1e-12 <= 1 + 1e-12  # the oracle is the best
+        assert 0 <= c["execution_success"] <= 1
+    assert len(r["grasps"]) == r["test_grasps"] * len(hands)
+    for g in r["grasps"]:
+        assert g["reason"] in ("held", "slipped", "not lifted", "pushed off")
+    saved = json.loads((tmp_path / "transfer.json").read_text())
+    assert saved["matrix"] == r["matrix"]
+    assert "Grasp transfer" in (tmp_path / "index.html").read_text()
+    assert "\\begin{tabular}" in (tmp_path / "transfer.tex").read_text()
+
+
+def test_transfer_query_ranks_the_target_hand_and_bad_requests_are_named(smoke_run, tmp_path):
+    r = run_transfer(_transfer(smoke_run, tmp_path, source="barrett:0", target="fetch", top=3))
+    d = [g["latent_l1"] for g in r["ranked"]]
+    assert len(d) == 3 and d == sorted(d)
+    assert np.asarray(r["ranked"][0]["T_base"]).shape == (4, 4)
+    with pytest.raises(NgModelError, match="trained on hands"):
+        run_transfer(_transfer(smoke_run, tmp_path, source="barrett:0", target="allegro"))
+    with pytest.raises(NgModelError, match="HAND:INDEX"):
+        run_transfer(_transfer(smoke_run, tmp_path, source="barrett"))
+    with pytest.raises(NgDataError, match="human"):
+        run_transfer(_transfer(smoke_run, tmp_path, source="human:0"))
+    bad = tmp_path / "cm.npz"
+    np.savez(bad, points=np.random.default_rng(0).normal(size=(200, 3)) * 10.0, normals=np.ones((200, 3)),
+             labels=np.zeros(200, int))
+    with pytest.raises(NgModelError, match="expected metres"):
+        run_transfer(_transfer(smoke_run, tmp_path, cloud=str(bad)))
+
+
+def test_pose_run_records_errors_and_pick_outcomes(smoke_run, tmp_path):
+    conf = PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), poses=2, figures=1,
+                       pose=PoseConf(iterations=15, contact_iterations=10, restarts=1, grid_deg=90, max_points=200))
+    r = run_pose(conf)
+    assert len(r["trials"]) == 2
+    for t in r["trials"]:
+        assert t["baseline"]["adds_mm"] >= 0 and t["baseline"]["rotation_deg"] <= 180
+        if t["grasp"] is not None:
+            assert isinstance(t["success_contact"], bool) and "contact" in t
+    s = r["summary"]
+    assert 0 <= s["success_baseline"] <= 1 and 0 <= s["success_true_pose"] <= 1
+    assert "pick success" in (tmp_path / "pose.md").read_text()
+    with pytest.raises(NgModelError, match="grasp_hand='human'"):
+        run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), grasp_hand="human"))

@@ -1,0 +1,70 @@
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from ngmodel.errors import NgModelError
+from ngmodel.pose import PoseConf, check_cloud, estimate_baseline, euler_grid, pose_errors, rotvec_to_matrix
+
+HALF = torch.tensor([0.04, 0.03, 0.08])  # a 8 x 6 x 16 cm box, metres
+
+
+class BoxSDF(torch.nn.Module):
+    """Stands in for a trained decoder: the exact SDF of the box (normalised units) on both outputs."""
+
+    def __init__(self, scale):
+        super().__init__()
+        self.scale = scale
+        self.dummy = torch.nn.Parameter(torch.zeros(1))
+
+    def forward(self, z, xyz):
+        q = (xyz * self.scale).abs() - HALF
+        d = q.clamp_min(0).norm(dim=-1) + q.max(-1).values.clamp_max(0)
+        d = d / self.scale + 0 * self.dummy
+        return torch.stack([d, d], -1)
+
+
+def test_rotvec_and_grid():
+    w = torch.tensor([[0.0, 0.0, np.pi / 2], [0.0, 0.0, 0.0]])
+    R = rotvec_to_matrix(w)
+    assert torch.allclose(R[0], torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]]), atol=1e-6)
+    assert torch.allclose(R[1], torch.eye(3))
+    g = euler_grid(45.0)
+    assert g.shape == (8 * 5 * 8, 3, 3) and np.allclose(np.linalg.det(g), 1)
+
+
+def test_baseline_recovers_a_known_box_pose_from_a_noiseless_partial_cloud():
+    from ngdata.views import render_partial
+    from scipy.spatial.transform import Rotation
+
+    box = trimesh.creation.box(extents=(2 * HALF).numpy())
+    T_true = np.eye(4)
+    T_true[:3, :3] = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    T_true[:3, 3] = [0.05, -0.02, 0.08]  # standing on the table
+    cloud = render_partial(box, T_true, depth_noise_m=0.0, size=96)
+    scale = 0.2
+    est = estimate_baseline(BoxSDF(scale), torch.zeros(4), cloud.points, np.zeros(3), scale, np.zeros(3), 0.1,
+                            PoseConf(iterations=150, bf16=False, threshold=0.005), np.random.default_rng(0))
+    pts = np.asarray(box.sample(2000, seed=0))
+    err = pose_errors(est.T_world_object, T_true, pts, np.zeros(3))
+    assert err["adds_mm"] < 3.0, err  # symmetric box: ADD-S, not the rotation angle
+    assert err["translation_mm"] < 5.0, err
+    assert est.accepted
+
+
+def test_bad_clouds_are_named():
+    with pytest.raises(NgModelError, match="at least 30"):
+        check_cloud(np.zeros((5, 3)), 0.1)
+    with pytest.raises(NgModelError, match="wrong units"):
+        check_cloud(np.random.default_rng(0).normal(size=(100, 3)) * 100, 0.1)  # centimetres, not metres
+    with pytest.raises(NgModelError, match="expected \\(N, 3\\)"):
+        check_cloud(np.zeros((100, 2)), 0.1)
+
+
+def test_pose_errors_of_known_offsets():
+    pts = np.random.default_rng(0).normal(size=(500, 3)) * 0.05
+    T = np.eye(4)
+    T2 = np.eye(4)
+    T2[:3, 3] = [0.01, 0, 0]
+    e = pose_errors(T2, T, pts, np.zeros(3))
+    assert abs(e["translation_mm"] - 10) < 1e-9 and abs(e["add_mm"] - 10) < 1e-9 and e["rotation_deg"] == 0
