@@ -32,8 +32,14 @@ from ngdata.pick import PickSettings, PickSimulator, stable_poses
 from ngmodel.errors import NgModelError
 from ngmodel.infer import InferConf, infer_latents, sdf_samples_from_cloud
 from ngmodel.metrics import l1_distances
-from ngmodel.pose import (PoseConf, contact_points_world, estimate_baseline, match_contacts, pose_errors,
-                          refine_with_contact)
+from ngmodel.pose import (
+    PoseConf,
+    contact_points_world,
+    estimate_baseline,
+    match_contacts,
+    pose_errors,
+    refine_with_contact,
+)
 
 log = logging.getLogger(__name__)
 

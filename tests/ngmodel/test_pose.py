@@ -4,7 +4,14 @@ import torch
 import trimesh
 
 from ngmodel.errors import NgModelError
-from ngmodel.pose import PoseConf, check_cloud, estimate_baseline, euler_grid, pose_errors, rotvec_to_matrix
+from ngmodel.pose import (
+    PoseConf,
+    check_cloud,
+    estimate_baseline,
+    euler_grid,
+    pose_errors,
+    rotvec_to_matrix,
+)
 
 HALF = torch.tensor([0.04, 0.03, 0.08])  # a 8 x 6 x 16 cm box, metres
 
@@ -34,8 +41,9 @@ def test_rotvec_and_grid():
 
 
 def test_baseline_recovers_a_known_box_pose_from_a_noiseless_partial_cloud():
-    from ngdata.views import render_partial
     from scipy.spatial.transform import Rotation
+
+    from ngdata.views import render_partial
 
     box = trimesh.creation.box(extents=(2 * HALF).numpy())
     T_true = np.eye(4)
