@@ -13,12 +13,15 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # The demo: pictures of the objects and hands, a small dataset (the cracker box, five hands, 10 grasps
-# each), a short training and the evaluation report (outputs/demo/eval/index.html).
+# each), a short training, the evaluation report, grasp transfer and pose + pick tests
+# (all in outputs/demo/eval/index.html).
 demo: $(STAMP)
 	$(BIN)/ngdata demo out=outputs/demo grasp_n=0
 	$(BIN)/ngdata build preset=demo
 	$(BIN)/ngmodel train experiment=demo out=outputs/demo/train
 	$(BIN)/ngmodel eval checkpoint=outputs/demo/train out=outputs/demo/eval infer.iterations=300 infer.samples=2000 chamfer.queries=50000
+	$(BIN)/ngmodel transfer checkpoint=outputs/demo/train out=outputs/demo/eval
+	$(BIN)/ngmodel pose checkpoint=outputs/demo/train out=outputs/demo/eval poses=5
 	@echo "demo report: outputs/demo/eval/index.html (dataset card: outputs/demo/dataset/dataset.zarr/README.md)"
 
 test: $(STAMP)
