@@ -13,8 +13,8 @@ free-floating hand: standoff, 10 approach waypoints, close, lift 10 cm, hold 2 s
   :func:`transfer_query` answers one query (a store grasp or a posed cloud from a file).
 - :func:`run_pose`: seeded table-top poses of the object, one noisy single-view cloud each;
   baseline and with-contact estimates (:mod:`ngmodel.pose`); the Fetch training grasp nearest to
-  the gripper's current position under the baseline estimate is executed through each estimate
-  and through the true pose (the oracle: how often the grasp itself works).
+  the gripper's current position under the baseline estimate is executed through each estimate;
+  the oracle applies the same rule with the true pose (how often the rule's grasp itself works).
 """
 
 from __future__ import annotations
@@ -388,10 +388,17 @@ def run_pose(conf: PoseRunConf) -> dict:
             row.update(grasp=int(store_idx[g]), contact_points=len(matched), seconds_contact=time.time() - t1,
                        contact=pose_errors(refined.T_world_object, T_true, points_m, centre),
                        T_contact=refined.T_world_object.tolist())
-            for key, T_est in (("baseline", base.T_world_object), ("contact", refined.T_world_object),
-                               ("true_pose", T_true)):
+            for key, T_est in (("baseline", base.T_world_object), ("contact", refined.T_world_object)):
                 r = sim.pick(T_true, T_est @ T_base[g], q[g])
                 row[f"success_{key}"], row[f"reason_{key}"] = bool(r.success), r.reason
+            # the oracle: the same rule with a perfect pose (for a symmetric object the estimate may be
+            # a symmetric twin of the truth, so the grasp is chosen again under the true pose)
+            g_true = choose_grasp(hand, T_base, q, ok, T_true, home, conf.clearance_m)
+            if g_true is None:
+                row["success_true_pose"], row["reason_true_pose"] = False, "no reachable grasp"
+            else:
+                r = sim.pick(T_true, T_true @ T_base[g_true], q[g_true])
+                row["success_true_pose"], row["reason_true_pose"] = bool(r.success), r.reason
             trials.append(row)
             if len(figs) < conf.figures:
                 figs.append((k, cloud.points, T_true, base.T_world_object, refined.T_world_object))

@@ -168,7 +168,7 @@ def pose_markdown(results: dict) -> str:
     s = results["summary"]
     md = ["## 6D pose with grasp contact and the pick test", "",
           f"{s['trials']} seeded table-top poses of {results['object']}, one noisy single-view cloud each; the Fetch "
-          f"training grasp nearest to the gripper is executed through each estimate (and through the true pose).", "",
+          f"training grasp nearest to the gripper is executed through each estimate; the true-pose column applies the same rule with a perfect pose.", "",
           "| | baseline | with contact | true pose |", "|---|---|---|---|",
           f"| pick success | {s['success_baseline']:.3f} | {s['success_contact']:.3f} | {s['success_true_pose']:.3f} |"]
     if "baseline" in s:

@@ -76,3 +76,28 @@ def test_pose_errors_of_known_offsets():
     T2[:3, 3] = [0.01, 0, 0]
     e = pose_errors(T2, T, pts, np.zeros(3))
     assert abs(e["translation_mm"] - 10) < 1e-9 and abs(e["add_mm"] - 10) < 1e-9 and e["rotation_deg"] == 0
+
+
+def test_contact_points_are_matched_and_refinement_keeps_improving_a_perturbed_pose():
+    from ngdata.views import render_partial
+    from ngmodel.pose import PoseEstimate, contact_points_world, match_contacts, refine_with_contact
+
+    box = trimesh.creation.box(extents=(2 * HALF).numpy())
+    T_true = np.eye(4)
+    T_true[:3, 3] = [0.0, 0.0, 0.08]
+    cloud = render_partial(box, T_true, depth_noise_m=0.0, size=96)
+    pts = np.asarray(box.vertices, float)  # 8 corners as the "object points"
+    phi = np.array([1.0, 0.9, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0])
+    c = contact_points_world(phi, pts, T_true, PoseConf(contact_points=4, contact_min_phi=0.3))
+    assert len(c) == 2  # only the two corners with phi >= 0.3
+    matched = match_contacts(c, cloud.points, 0.03)
+    assert len(matched) <= 2 and all(np.linalg.norm(cloud.points - m, axis=1).min() == 0 for m in matched)
+    T0 = T_true.copy()
+    T0[:3, 3] += [0.01, -0.008, 0.0]  # a 13 mm error
+    start = PoseEstimate(T0, 1.0, 1, False)
+    surf = np.asarray(box.sample(2000, seed=0))
+    before = pose_errors(T0, T_true, surf, np.zeros(3))["adds_mm"]
+    out = refine_with_contact(BoxSDF(0.2), torch.zeros(4), cloud.points, matched, start, np.zeros(3), 0.2, 0.1,
+                              PoseConf(contact_iterations=100, bf16=False))
+    after = pose_errors(out.T_world_object, T_true, surf, np.zeros(3))["adds_mm"]
+    assert after < 0.5 * before, (before, after)
