@@ -55,7 +55,7 @@ def main() -> None:
     for e in range(args.epochs):
         print(f"{e:>5} " + " ".join(f"{res[impl][e][k]:>18.5f}" for impl in res for k in keys))
     tail = max(1, args.epochs // 5)  # compare the last fifth of the curves
-    gap = {k: max(abs(a[k] - b[k]) / max(abs(a[k]), 1e-12) for a, b in zip(res["torch"][-tail:], res["fast"][-tail:]))
+    gap = {k: max(abs(a[k] - b[k]) / max(abs(a[k]), 1e-12) for a, b in zip(res["torch"][-tail:], res["fast"][-tail:], strict=True))
            for k in keys}
     print("largest relative gap over the last", tail, "epochs:", {k: round(v, 3) for k, v in gap.items()})
     with open(args.out, "w") as f:
