@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import torch
 
 from ngmodel.module import NeuralGrasps
+from ngmodel.speed import tune_allocator
 
 log = logging.getLogger(__name__)
 
@@ -28,7 +29,8 @@ class InferConf:
 
     iterations: int = 800
     lr: float = 5e-3
-    samples: int = 8000  # per scene per iteration
+    samples: int = 512  # per scene per iteration (DeepSDF: 8,000 on a GPU; 512 keeps 25 grasps of the
+    # paper decoder within ~5 minutes on 2 CPU cores, see bench/infer.py)
     decay_at: float = 0.5  # lr x0.1 after this fraction of the iterations
     bf16: bool = True  # autocast the decoder (CPU AMX / GPU)
     seed: int = 0
@@ -50,6 +52,7 @@ def infer_latents(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, co
     Returns the codes and a record (final loss terms, losses every 50 iterations).
     """
     c = conf or InferConf()
+    tune_allocator()
     module.eval()
     for p in module.decoder.parameters():
         p.requires_grad_(False)
