@@ -62,14 +62,22 @@ def voxel_downsample(points: np.ndarray, spacing: float) -> np.ndarray:
     return np.sort(first)
 
 
-def depth_to_world(depth: np.ndarray, P: np.ndarray, V: np.ndarray) -> np.ndarray:
-    """(H, W, 3) world points of an OpenGL depth buffer (H, W) in [0, 1].
+#: Where pixel (row r, column c) samples the image, as offsets added to (c, r) before mapping to
+#: NDC (x = 2 (c + dx) / W - 1, y = 1 - 2 (r + dy) / H). OpenGL samples pixel centres; PyBullet's
+#: TinyRenderer rasterises at the pixels' lower-left corners (measured: a box's rendered points lie
+#: on its surface to 0.0 mm with (0, 1), 1.0-1.7 mm off with centres at 128-160 px).
+PIXEL_OFFSETS = {"tiny": (0.0, 1.0), "egl": (0.5, 0.5)}
+
+
+def depth_to_world(depth: np.ndarray, P: np.ndarray, V: np.ndarray, renderer: str = "tiny") -> np.ndarray:
+    """(H, W, 3) world points of a depth buffer (H, W) in [0, 1] rendered by ``renderer`` (tiny | egl).
 
     ``P`` (4, 4) projection and ``V`` (4, 4) world -> camera, both as column-vector matrices.
     """
     h, w = depth.shape
+    dx, dy = PIXEL_OFFSETS[renderer]
     rows, cols = np.mgrid[0:h, 0:w]
-    ndc = np.stack([(cols + 0.5) / w * 2 - 1, 1 - (rows + 0.5) / h * 2, depth * 2 - 1, np.ones_like(depth)], -1)
+    ndc = np.stack([(cols + dx) / w * 2 - 1, 1 - (rows + dy) / h * 2, depth * 2 - 1, np.ones_like(depth)], -1)
     world = ndc.reshape(-1, 4) @ np.linalg.inv(P @ V).T
     return (world[:, :3] / world[:, 3:]).reshape(h, w, 3)
 
@@ -177,7 +185,8 @@ def render_views(meshes, n_views: int = 128, size: int = 128, fov_deg: float = 4
             seg = _label_lookup(np.asarray(seg).reshape(size, size), body_label)
             if not (seg >= 0).any():
                 continue
-            world = depth_to_world(np.asarray(depth, np.float64).reshape(size, size), P, V)
+            world = depth_to_world(np.asarray(depth, np.float64).reshape(size, size), P, V,
+                                   "egl" if flag == pb.ER_BULLET_HARDWARE_OPENGL else "tiny")
             normals, valid = image_normals(world, seg, eye)
             pts.append(world[valid])
             nrm.append(normals[valid])
@@ -232,7 +241,7 @@ def render_partial(object_mesh, T_world_object: np.ndarray, camera_distance_m: f
         V, P = np.asarray(view).reshape(4, 4).T, np.asarray(proj).reshape(4, 4).T
         _, _, _, depth, seg = pb.getCameraImage(size, size, view, proj, renderer=flag, physicsClientId=cid)
     seg = _label_lookup(np.asarray(seg).reshape(size, size), body_label)
-    world = depth_to_world(np.asarray(depth, np.float64).reshape(size, size), P, V)
+    world = depth_to_world(np.asarray(depth, np.float64).reshape(size, size), P, V, "tiny")
     pts = world[seg == 0]
     if depth_noise_m > 0 and len(pts):
         rng = rng if rng is not None else np.random.default_rng(0)

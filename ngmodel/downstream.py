@@ -368,8 +368,10 @@ def run_pose(conf: PoseRunConf) -> dict:
             cloud = render_partial(mesh, T_true, conf.camera_distance_m, conf.camera_elevation_deg, 0.0,
                                    conf.image_size, depth_noise_m=conf.depth_noise_m,
                                    rng=np.random.default_rng([conf.seed, k]))
+            eye = -cloud.extrinsics[:3, :3].T @ cloud.extrinsics[:3, 3]  # camera position (world)
             base = estimate_baseline(module, z_any, cloud.points, obj.offset_m, obj.scale_m, centre, radius,
-                                     conf.pose, np.random.default_rng([conf.seed, k, 1]))
+                                     conf.pose, np.random.default_rng([conf.seed, k, 1]),
+                                     view_dir=cloud.points.mean(0) - eye)
             t_base = time.time() - t0
             g = choose_grasp(hand, T_base, q, ok, base.T_world_object, home, conf.clearance_m)
             row = {"trial": k, "points": len(cloud.points), "baseline": pose_errors(base.T_world_object, T_true,

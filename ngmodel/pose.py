@@ -5,10 +5,11 @@ hypothesis maps them into the object frame as ``x_o = R (x_w - c) + u`` with ``c
 centroid, so ``T_world_object = [R^T | c - R^T u]``. The decoder sees normalised object-frame
 points ``(x_o - offset) / scale``; objectives are in normalised SDF units.
 
-- :func:`estimate_baseline`: minimise mean |f_o(x_o, z)| over the observed points; ``u`` starts
-  at the object's centre, ``R`` at a random pick among the five best rotations of a 45-degree
-  yaw / pitch / roll grid; if the objective ends above a threshold, the next pick is tried
-  (bounded restarts); the best result is kept.
+- :func:`estimate_baseline`: minimise mean |f_o(x_o, z)| over the observed points; the cloud's
+  centroid starts at the object's centre (the paper's initialisation; ``depth_shifts`` adds
+  starts with the centre pushed back along the viewing direction), ``R`` at a random pick among
+  the five best rotations of a 45-degree yaw / pitch / roll grid; if the objective ends above a
+  threshold, the next pick is tried (bounded restarts); the best result is kept.
 - :func:`refine_with_contact`: from the baseline pose, add mean |f_h(x_g, z*)| over the observed
   points ``x_g`` matched to the chosen grasp's contact points (object points with a high contact
   map value, moved by the baseline pose, nearest observed point within a radius).
@@ -20,7 +21,7 @@ from __future__ import annotations
 
 import itertools
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -41,6 +42,10 @@ class PoseConf:
     lr: float = 0.02
     threshold: float = 0.01  # accept a run whose mean |f_o| (normalised) is below this
     restarts: int = 5  # runs at most (each from another of the top-k grid rotations)
+    depth_shifts: list[float] = field(default_factory=lambda: [0.0, 0.3, 0.6])  # grid translations: the
+    # object's centre this many object radii beyond the cloud's centroid along the viewing direction
+    # (a single view sees the near side, so the centroid sits in front of the centre); [0.0]: the paper's
+    grid_points: int = 200  # observed points used to score the grid
     contact_points: int = 32  # contact points of the chosen grasp (highest contact-map values)
     contact_min_phi: float = 0.3
     contact_match_m: float = 0.03  # a contact point without an observed point this close is dropped
@@ -121,7 +126,10 @@ def _optimise(obj: _Objective, R0: torch.Tensor, u0: torch.Tensor, xc: torch.Ten
     w = torch.zeros(H, 3, requires_grad=True)
     u = u0.clone().requires_grad_(True)
     opt = torch.optim.Adam([w, u], lr=lr)
-    sched = torch.optim.lr_scheduler.StepLR(opt, step_size=max(1, iterations * 2 // 3), gamma=0.2)
+    # Adam moves each parameter by about lr per step: decay lr x0.1 at 50 % and 80 % so the last steps
+    # are sub-millimetre (translation in metres, rotation in radians)
+    sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=[max(1, iterations // 2), max(2, iterations * 4 // 5)],
+                                                 gamma=0.1)
 
     def value():
         R = rotvec_to_matrix(w) @ R0
@@ -157,8 +165,9 @@ def _from_T(T_world_object: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.n
 
 def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: np.ndarray, scale_m: float,
                       centre_m: np.ndarray, radius_m: float, conf: PoseConf | None = None,
-                      rng: np.random.Generator | None = None) -> PoseEstimate:
-    """The baseline pose of the paper (object SDF only). ``centre_m``: the object's centre in its frame."""
+                      rng: np.random.Generator | None = None, view_dir: np.ndarray | None = None) -> PoseEstimate:
+    """The baseline pose of the paper (object SDF only). ``centre_m``: the object's centre in its frame;
+    ``view_dir``: unit direction from the camera towards the cloud (world), for ``depth_shifts``."""
     c = conf or PoseConf()
     rng = rng if rng is not None else np.random.default_rng(c.seed)
     p = check_cloud(points_w, radius_m)
@@ -167,13 +176,18 @@ def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: n
     cen = p.mean(0)
     xc = torch.as_tensor(p - cen, dtype=torch.float32)
     obj = _Objective(module, z, offset_m, scale_m, c.bf16)
-    grid = torch.as_tensor(euler_grid(c.grid_deg), dtype=torch.float32)
-    u0 = torch.as_tensor(centre_m, dtype=torch.float32)
+    rot = torch.as_tensor(euler_grid(c.grid_deg), dtype=torch.float32)
+    shifts = [0.0] if view_dir is None else list(c.depth_shifts) or [0.0]
+    v = torch.zeros(3) if view_dir is None else torch.as_tensor(view_dir / np.linalg.norm(view_dir), dtype=torch.float32)
+    centre = torch.as_tensor(centre_m, dtype=torch.float32)
+    grid = rot.repeat(len(shifts), 1, 1)  # (S * G, 3, 3): every rotation at every shift
+    # the object's centre at c + s r v in the world  =>  u = centre - R (s r v)
+    u_grid = torch.cat([centre - torch.einsum("gij,j->gi", rot, s * radius_m * v) for s in shifts])
+    xg = xc[torch.as_tensor(rng.choice(len(xc), min(c.grid_points, len(xc)), replace=False))]
     with torch.no_grad():  # score the grid
         scores = []
         for s in range(0, len(grid), 64):
-            R = grid[s:s + 64]
-            xo = torch.einsum("hij,nj->hni", R, xc) + u0
+            xo = torch.einsum("hij,nj->hni", grid[s:s + 64], xg) + u_grid[s:s + 64, None]
             scores.append(obj.sdf(xo)[..., 0].abs().mean(1))
         scores = torch.cat(scores)
     top = torch.argsort(scores)[:c.top_k].numpy()
@@ -182,7 +196,7 @@ def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: n
     runs = 0
     for k in order[:c.restarts]:
         runs += 1
-        R, u, f = _optimise(obj, grid[k:k + 1], u0[None], xc, c.iterations, c.lr)
+        R, u, f = _optimise(obj, grid[k:k + 1], u_grid[k:k + 1], xc, c.iterations, c.lr)
         if best is None or float(f[0]) < best[2]:
             best = (R[0].numpy().astype(float), u[0].numpy().astype(float), float(f[0]))
         if best[2] < c.threshold:

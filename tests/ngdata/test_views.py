@@ -66,3 +66,18 @@ def test_partial_cloud_sees_only_the_object_from_one_side():
                            rng=np.random.default_rng(0))
     dn = SignedDistance(box.vertices, box.faces)(noisy.points - T[:3, 3])
     assert 0.0015 < np.std(dn) < 0.0045  # the noise level shows in the distances to the surface
+
+
+def test_rendered_points_lie_on_the_surface():
+    """Depth unprojection uses the renderer's pixel convention: no half-pixel shift of the cloud."""
+    import trimesh
+
+    from ngdata.views import render_partial
+
+    box = trimesh.creation.box(extents=[0.08, 0.06, 0.16])
+    T = np.eye(4)
+    T[:3, 3] = [0.05, -0.02, 0.08]
+    for size, azimuth in ((128, 30.0), (200, 120.0)):
+        cloud = render_partial(box, T, azimuth_deg=azimuth, depth_noise_m=0.0, size=size)
+        d = np.abs(trimesh.proximity.signed_distance(box, cloud.points - T[:3, 3]))
+        assert d.mean() < 2e-4, (size, d.mean())  # was 1.0-1.8 mm with pixel-centre sampling
