@@ -116,11 +116,11 @@ def _object_mesh(obj_data):
     return load_object(src.split(":", 1)[1] if src.startswith("ycb:") else src)
 
 
-def _clearance_pose(mesh, hand, T_base: np.ndarray, q: np.ndarray, n: int, seed: int) -> tuple[np.ndarray, float]:
-    """The resting pose (of the ``n`` most stable) that leaves the grasp's hand highest above the table."""
+def _clearance_pose(rest_poses: np.ndarray, hand, T_base: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, float]:
+    """The resting pose (of ``rest_poses``) that leaves the grasp's hand highest above the table."""
     pts = hand.pose(T_base, q).points[0]  # (N, 3) object frame
     best = None
-    for T in stable_poses(mesh, n=n, seed=seed):
+    for T in rest_poses:
         lo = float((pts @ T[:3, :3].T + T[:3, 3])[:, 2].min())
         if best is None or lo > best[1]:
             best = (T, lo)
@@ -159,6 +159,7 @@ def run_transfer(conf: TransferConf) -> dict:
     ht, hb = test.hand.numpy(), train.hand.numpy()
     mesh_obj = _object_mesh(obj)
     mass = object_mass(mesh_obj)
+    rest_poses = stable_poses(mesh_obj.mesh, n=conf.stable_poses, seed=conf.seed)
     from tqdm import tqdm
 
     cells, rows = {}, []
@@ -178,7 +179,7 @@ def run_transfer(conf: TransferConf) -> dict:
                        "oracle_similarity": float(sim[q, oracle])}
                 if sim_ctx is not None:
                     T_base, qj = tdata.array("T_base", i), tdata.array("q", i)
-                    T_rest, clear = _clearance_pose(mesh_obj.mesh, hand, T_base, qj, conf.stable_poses, conf.seed)
+                    T_rest, clear = _clearance_pose(rest_poses, hand, T_base, qj)
                     r = sim_ctx.pick(T_rest, T_rest @ T_base, qj)
                     row.update(executed=bool(r.success), reason=r.reason, table_clearance_m=clear)
                 rows.append(row)
