@@ -1,6 +1,6 @@
 # @package _global_
 # One object at the paper's dataset size (5 hands x 50 training grasps) with the paper's decoder,
-# in about 75 minutes on this 2-core machine when idle (bf16, fast dropout, ~22k training points/s): fewer
+# in about 55 minutes on this 2-core machine when idle (bf16, fast dropout, ~22k training points/s): fewer
 # samples per scene per epoch than the paper's 20,000, more epochs.
 experiment: cpu
 dataset: outputs/datasets/paper/dataset.zarr
@@ -8,7 +8,8 @@ data:
   samples: 2048
   scenes_per_batch: 16
 optim:
-  step_epochs: 80
+  lr_codes: 1.0e-2  # 10x the paper's: each code gets one update per epoch, and 160 epochs are few
+  step_epochs: 64
 trainer:
-  max_epochs: 200
+  max_epochs: 160
   checkpoint_every: 25

@@ -9,6 +9,7 @@ data:
   samples: 2048
   scenes_per_batch: 8
 optim:
+  lr_codes: 1.0e-2  # 10x the paper's: with 1e-3 the hand output never turned negative inside a hand
   step_epochs: 60
 trainer:
   max_epochs: 100
