@@ -9,11 +9,16 @@ import numpy as np
 from ngdata.render import hand_scene, render, save_png
 
 
-def grasp_view(obj, hand, T_base, q, size: int = 220) -> np.ndarray:
-    """One grasp seen from beside its approach axis (so fingers and object both show)."""
+def view_direction(hand, T_base) -> np.ndarray:
+    """A camera direction beside the grasp's approach axis (so fingers and object both show)."""
     T_palm = np.asarray(T_base) @ hand.T_base_palm
     z, x = T_palm[:3, 2], T_palm[:3, 0]
-    direction = -0.6 * z + 0.8 * x + np.array([0, 0, 0.3])
+    return -0.6 * z + 0.8 * x + np.array([0, 0, 0.3])
+
+
+def grasp_view(obj, hand, T_base, q, size: int = 220, direction=None) -> np.ndarray:
+    """One grasp, seen from ``direction`` (object frame; default: :func:`view_direction`)."""
+    direction = view_direction(hand, T_base) if direction is None else np.asarray(direction, float)
     return render(hand_scene(hand, q, T_base, obj), size=size, direction=direction)
 
 

@@ -145,18 +145,18 @@ def make_figures(folder: Path, module, ds, obj, train, test, z_train, z_test, re
     return out
 
 
-def _tile(obj_mesh, hand, T_base, q, label: str, size: int = 200) -> np.ndarray:
+def _tile(obj_mesh, hand, T_base, q, label: str, size: int = 200, direction=None) -> np.ndarray:
     from PIL import Image, ImageDraw
 
     from ngdata.sheet import grasp_view
 
-    im = Image.fromarray(grasp_view(obj_mesh, hand, T_base, q, size))
+    im = Image.fromarray(grasp_view(obj_mesh, hand, T_base, q, size, direction))
     ImageDraw.Draw(im).text((4, 4), label, fill=(0, 0, 0))
     return np.asarray(im)
 
 
 def transfer_figure(path: Path, obj, test, train, dz: np.ndarray, picks, target: str) -> Path:
-    """Each row: a demonstration (test grasp) and its top-1 transfer to every hand."""
+    """Each row: a demonstration (test grasp) and its top-1 transfer to every hand, one camera per row."""
     from ngdata.hands import load_hand
     from ngdata.render import save_png
     from ngmodel.downstream import _object_mesh
@@ -167,12 +167,15 @@ def transfer_figure(path: Path, obj, test, train, dz: np.ndarray, picks, target:
     for k in picks:
         sh, si = test.hands[int(test.hand[k])], int(test.index[k])
         sd = obj.hand(sh)
-        tiles = [_tile(om, hands[sh], sd.array("T_base", si), sd.array("q", si), f"demo {sh}/{si}")]
+        from ngdata.sheet import view_direction
+
+        view = view_direction(hands[sh], sd.array("T_base", si))  # one camera per row: the demo's
+        tiles = [_tile(om, hands[sh], sd.array("T_base", si), sd.array("q", si), f"demo {sh}/{si}", direction=view)]
         for t, th in enumerate(train.hands):
             cand = np.flatnonzero(train.hand.numpy() == t)
             j = int(train.index[cand[np.argmin(dz[k, cand])]])
             td = obj.hand(th)
-            tiles.append(_tile(om, hands[th], td.array("T_base", j), td.array("q", j), f"-> {th}/{j}"))
+            tiles.append(_tile(om, hands[th], td.array("T_base", j), td.array("q", j), f"-> {th}/{j}", direction=view))
         rows.append(np.concatenate(tiles, axis=1))
     return save_png(np.concatenate(rows, axis=0), path)
 
