@@ -51,6 +51,8 @@ class PoseConf:
     contact_match_m: float = 0.03  # a contact point without an observed point this close is dropped
     contact_weight: float = 1.0
     contact_iterations: int = 100
+    domain_radius: float = 0.9  # observed points beyond this (normalised) radius are penalised by their
+    # distance: the decoder is trained inside the unit ball only
     bf16: bool = True
     seed: int = 0
 
@@ -118,9 +120,15 @@ class _Objective:
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
             return self.module(self.z[None].expand(len(xn), -1), xn).float()
 
+    def outside(self, x_o: torch.Tensor, radius: float) -> torch.Tensor:
+        """(H,) mean distance (normalised) of points beyond ``radius`` of the normalised frame's origin:
+        the decoder was trained inside the unit ball only, and may read ~0 anywhere outside it."""
+        xn = (x_o - self.offset) / self.scale
+        return torch.relu(xn.norm(dim=-1) - radius).mean(-1)
+
 
 def _optimise(obj: _Objective, R0: torch.Tensor, u0: torch.Tensor, xc: torch.Tensor, iterations: int, lr: float,
-              xg: torch.Tensor | None = None, w_contact: float = 0.0):
+              xg: torch.Tensor | None = None, w_contact: float = 0.0, domain: float = 0.9):
     """Adam on (rotation vector, u) for H hypotheses; returns R (H,3,3), u (H,3), objective (H,)."""
     H = len(R0)
     w = torch.zeros(H, 3, requires_grad=True)
@@ -134,7 +142,7 @@ def _optimise(obj: _Objective, R0: torch.Tensor, u0: torch.Tensor, xc: torch.Ten
     def value():
         R = rotvec_to_matrix(w) @ R0
         xo = torch.einsum("hij,hnj->hni", R, xc[None].expand(H, -1, -1)) + u[:, None]
-        f = obj.sdf(xo)[..., 0].abs().mean(1)
+        f = obj.sdf(xo)[..., 0].abs().mean(1) + obj.outside(xo, domain)
         if xg is not None and len(xg) and w_contact > 0:
             xgo = torch.einsum("hij,hnj->hni", R, xg[None].expand(H, -1, -1)) + u[:, None]
             f = f + w_contact * obj.sdf(xgo)[..., 1].abs().mean(1)
@@ -188,7 +196,7 @@ def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: n
         scores = []
         for s in range(0, len(grid), 64):
             xo = torch.einsum("hij,nj->hni", grid[s:s + 64], xg) + u_grid[s:s + 64, None]
-            scores.append(obj.sdf(xo)[..., 0].abs().mean(1))
+            scores.append(obj.sdf(xo)[..., 0].abs().mean(1) + obj.outside(xo, c.domain_radius))
         scores = torch.cat(scores)
     top = torch.argsort(scores)[:c.top_k].numpy()
     order = rng.permutation(top)
@@ -196,7 +204,7 @@ def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: n
     runs = 0
     for k in order[:c.restarts]:
         runs += 1
-        R, u, f = _optimise(obj, grid[k:k + 1], u_grid[k:k + 1], xc, c.iterations, c.lr)
+        R, u, f = _optimise(obj, grid[k:k + 1], u_grid[k:k + 1], xc, c.iterations, c.lr, domain=c.domain_radius)
         if best is None or float(f[0]) < best[2]:
             best = (R[0].numpy().astype(float), u[0].numpy().astype(float), float(f[0]))
         if best[2] < c.threshold:
@@ -240,7 +248,7 @@ def refine_with_contact(module, z_grasp: torch.Tensor, points_w: np.ndarray, mat
     xc = torch.as_tensor(p - cen, dtype=torch.float32)
     xg = torch.as_tensor(np.asarray(matched_w, float).reshape(-1, 3) - cen, dtype=torch.float32)
     R, u, f = _optimise(obj, torch.as_tensor(R0[None], dtype=torch.float32), torch.as_tensor(u0[None], dtype=torch.float32),
-                        xc, c.contact_iterations, c.lr * 0.25, xg, c.contact_weight)
+                        xc, c.contact_iterations, c.lr * 0.25, xg, c.contact_weight, c.domain_radius)
     T = _to_T(R[0].numpy().astype(float), u[0].numpy().astype(float), cen)
     return PoseEstimate(T, float(f[0]), 1, float(f[0]) < c.threshold)
 
