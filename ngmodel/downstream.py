@@ -379,8 +379,17 @@ def run_pose(conf: PoseRunConf) -> dict:
                                                                                       points_m, centre),
                    "baseline_objective": base.objective, "baseline_runs": base.runs, "seconds_baseline": t_base,
                    "T_true": T_true.tolist(), "T_baseline": base.T_world_object.tolist()}
+            # the oracle: the same rule with a perfect pose (for a symmetric object the estimate may be
+            # a symmetric twin of the truth, so the grasp is chosen again under the true pose)
+            g_true = choose_grasp(hand, T_base, q, ok, T_true, home, conf.clearance_m)
+            if g_true is None:
+                row["success_true_pose"], row["reason_true_pose"] = False, "no reachable grasp"
+            else:
+                r = sim.pick(T_true, T_true @ T_base[g_true], q[g_true])
+                row["success_true_pose"], row["reason_true_pose"] = bool(r.success), r.reason
             if g is None:
-                row.update(grasp=None, success_baseline=False, success_contact=False, success_true_pose=False)
+                row.update(grasp=None, success_baseline=False, success_contact=False,
+                           reason_baseline="no reachable grasp", reason_contact="no reachable grasp")
                 trials.append(row)
                 continue
             t1 = time.time()
@@ -394,14 +403,6 @@ def run_pose(conf: PoseRunConf) -> dict:
             for key, T_est in (("baseline", base.T_world_object), ("contact", refined.T_world_object)):
                 r = sim.pick(T_true, T_est @ T_base[g], q[g])
                 row[f"success_{key}"], row[f"reason_{key}"] = bool(r.success), r.reason
-            # the oracle: the same rule with a perfect pose (for a symmetric object the estimate may be
-            # a symmetric twin of the truth, so the grasp is chosen again under the true pose)
-            g_true = choose_grasp(hand, T_base, q, ok, T_true, home, conf.clearance_m)
-            if g_true is None:
-                row["success_true_pose"], row["reason_true_pose"] = False, "no reachable grasp"
-            else:
-                r = sim.pick(T_true, T_true @ T_base[g_true], q[g_true])
-                row["success_true_pose"], row["reason_true_pose"] = bool(r.success), r.reason
             trials.append(row)
             if len(figs) < conf.figures:
                 figs.append((k, cloud.points, T_true, base.T_world_object, refined.T_world_object))
@@ -435,8 +436,11 @@ def summarise_pose(trials: list[dict]) -> dict:
                         "adds_mm_mean": float(a["adds_mm"].mean()), "adds_mm_median": float(np.median(a["adds_mm"])),
                         "adds_below_10mm": float((a["adds_mm"] < 10).mean()),
                         "adds_below_20mm": float((a["adds_mm"] < 20).mean())}
+    reach = [t for t in trials if t["grasp"] is not None]
     for key in ("baseline", "contact", "true_pose"):
         out[f"success_{key}"] = float(np.mean([t.get(f"success_{key}", False) for t in trials]))
+        # among the trials where the estimate left a reachable grasp
+        out[f"success_{key}_reachable"] = float(np.mean([t[f"success_{key}"] for t in reach])) if reach else float("nan")
     secs = [t["seconds_baseline"] + t.get("seconds_contact", 0.0) for t in trials]
     out["seconds_per_trial"] = float(np.mean(secs))
     return out

@@ -170,7 +170,9 @@ def pose_markdown(results: dict) -> str:
           f"{s['trials']} seeded table-top poses of {results['object']}, one noisy single-view cloud each; the Fetch "
           f"training grasp nearest to the gripper is executed through each estimate; the true-pose column applies the same rule with a perfect pose.", "",
           "| | baseline | with contact | true pose |", "|---|---|---|---|",
-          f"| pick success | {s['success_baseline']:.3f} | {s['success_contact']:.3f} | {s['success_true_pose']:.3f} |"]
+          f"| pick success | {s['success_baseline']:.3f} | {s['success_contact']:.3f} | {s['success_true_pose']:.3f} |",
+          f"| pick success, trials with a reachable grasp | {_fmt(s.get('success_baseline_reachable'))} | "
+          f"{_fmt(s.get('success_contact_reachable'))} | {_fmt(s.get('success_true_pose_reachable'))} |"]
     if "baseline" in s:
         for m, label in (("rotation_deg_median", "rotation error, median (deg)"),
                          ("translation_mm_median", "translation error, median (mm)"),
