@@ -134,41 +134,63 @@ def _pose7(T: np.ndarray):
     return T[:3, 3].tolist(), Rotation.from_matrix(T[:3, :3]).as_quat().tolist()
 
 
+def cached_hand_urdf(hand) -> Path:
+    """The hand's URDF in the user cache (written once per hand asset and processing version)."""
+    from ngdata.assets import cache_root
+
+    folder = cache_root() / "urdf" / (f"{hand.name}-{hand.provenance['asset']}"
+                                      f"-p{hand.provenance['processing_version']}-u{URDF_VERSION}")
+    return hand_urdf(hand, folder)
+
+
+def _contact_dynamics(settings) -> tuple[float, float]:
+    """Per-body friction values: Bullet multiplies the two bodies' values, so each gets the root."""
+    return float(np.sqrt(settings.friction)), float(np.sqrt(settings.spinning_friction))
+
+
+def object_body(pb, cid: int, mesh, mass_kg: float, pieces_file: Path, settings) -> int:
+    """A dynamic object body: the mesh as a compound of ``settings.object_cells`` convex pieces
+    (written to ``pieces_file``), with the settings' friction and collision margin."""
+    write_pieces_obj(convex_pieces(mesh, settings.object_cells), pieces_file)
+    mu, spin = _contact_dynamics(settings)
+    col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(pieces_file), physicsClientId=cid)
+    body = pb.createMultiBody(baseMass=float(mass_kg), baseCollisionShapeIndex=col, basePosition=[0, 0, 0],
+                              physicsClientId=cid)
+    pb.changeDynamics(body, -1, lateralFriction=mu, spinningFriction=spin,
+                      collisionMargin=settings.collision_margin_m, physicsClientId=cid)
+    return body
+
+
+def hand_body(pb, cid: int, urdf: Path, settings, fixed_base: bool) -> tuple[int, dict[str, tuple[int, int]]]:
+    """Load a hand URDF with the settings' friction and margin; returns (body, joint name -> (index, type))."""
+    mu, spin = _contact_dynamics(settings)
+    body = pb.loadURDF(str(urdf), useFixedBase=fixed_base, physicsClientId=cid)
+    joints = {}
+    for i in range(pb.getNumJoints(body, physicsClientId=cid)):
+        info = pb.getJointInfo(body, i, physicsClientId=cid)
+        joints[info[1].decode()] = (i, info[2])
+        pb.changeDynamics(body, i, lateralFriction=mu, spinningFriction=spin,
+                          collisionMargin=settings.collision_margin_m, physicsClientId=cid)
+    pb.changeDynamics(body, -1, lateralFriction=mu, collisionMargin=settings.collision_margin_m, physicsClientId=cid)
+    return body, joints
+
+
 class GraspSimulator:
     """One PyBullet world for one (object, hand) pair; ``check`` tests one grasp at a time."""
 
     def __init__(self, obj, hand, settings: PhysicsSettings | None = None):
         import pybullet as pb
 
-        from ngdata.assets import cache_root
 
         self.pb, self.obj, self.hand = pb, obj, hand
         self.s = settings or PhysicsSettings()
         self.cid = pb.connect(pb.DIRECT)
-        folder = cache_root() / "urdf" / (f"{hand.name}-{hand.provenance['asset']}"
-                                          f"-p{hand.provenance['processing_version']}-u{URDF_VERSION}")
-        self.urdf = hand_urdf(hand, folder)
-        obj_file = Path(tempfile.mkdtemp(prefix="ngdata-obj-")) / "object.obj"
-        write_pieces_obj(convex_pieces(obj.mesh, self.s.object_cells), obj_file)
-        self._obj_file = obj_file
-        col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(obj_file), physicsClientId=self.cid)
-        self.obj_id = pb.createMultiBody(baseMass=object_mass(obj), baseCollisionShapeIndex=col,
-                                         basePosition=[0, 0, 0], physicsClientId=self.cid)
-        mu = float(np.sqrt(self.s.friction))  # Bullet combines friction as the product of both bodies'
-        spin = float(np.sqrt(self.s.spinning_friction))  # likewise combined as a product
-        pb.changeDynamics(self.obj_id, -1, lateralFriction=mu, spinningFriction=spin,
-                          collisionMargin=self.s.collision_margin_m, physicsClientId=self.cid)
+        self.urdf = cached_hand_urdf(hand)
+        self._obj_file = Path(tempfile.mkdtemp(prefix="ngdata-obj-")) / "object.obj"
+        self.obj_id = object_body(pb, self.cid, obj.mesh, object_mass(obj), self._obj_file, self.s)
         # no self-collision: neighbouring segments overlap at their joints by construction
-        self.hand_id = pb.loadURDF(str(self.urdf), useFixedBase=True, physicsClientId=self.cid)
+        self.hand_id, self._joints = hand_body(pb, self.cid, self.urdf, self.s, fixed_base=True)
         pb.setTimeStep(self.s.timestep_s, physicsClientId=self.cid)
-        self._joints = {}
-        for i in range(pb.getNumJoints(self.hand_id, physicsClientId=self.cid)):
-            info = pb.getJointInfo(self.hand_id, i, physicsClientId=self.cid)
-            self._joints[info[1].decode()] = (i, info[2])
-            pb.changeDynamics(self.hand_id, i, lateralFriction=mu, spinningFriction=spin,
-                              collisionMargin=self.s.collision_margin_m, physicsClientId=self.cid)
-        pb.changeDynamics(self.hand_id, -1, lateralFriction=mu,
-                          collisionMargin=self.s.collision_margin_m, physicsClientId=self.cid)
 
     def close(self) -> None:
         self.pb.disconnect(self.cid)

@@ -25,8 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ngdata.physics import URDF_VERSION, _pose7, hand_urdf, write_pieces_obj
-from ngdata.watertight import convex_pieces
+from ngdata.physics import _pose7, cached_hand_urdf, hand_body, object_body
 
 log = logging.getLogger(__name__)
 
@@ -85,36 +84,18 @@ class PickSimulator:
     def __init__(self, mesh, mass_kg: float, hand, settings: PickSettings | None = None):
         import pybullet as pb
 
-        from ngdata.assets import cache_root
-
         if mass_kg <= 0:
             raise ValueError(f"mass_kg must be > 0, got {mass_kg}")
         self.pb, self.hand, self.s = pb, hand, settings or PickSettings()
         self.cid = cid = pb.connect(pb.DIRECT)
-        folder = cache_root() / "urdf" / (f"{hand.name}-{hand.provenance['asset']}"
-                                          f"-p{hand.provenance['processing_version']}-u{URDF_VERSION}")
-        self.urdf = hand_urdf(hand, folder)
+        self.urdf = cached_hand_urdf(hand)
         self._tmp = Path(tempfile.mkdtemp(prefix="ngdata-pick-"))
-        obj_file = self._tmp / "object.obj"
-        write_pieces_obj(convex_pieces(mesh, self.s.object_cells), obj_file)
-        mu = float(np.sqrt(self.s.friction))
-        spin = float(np.sqrt(self.s.spinning_friction))
-        col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(obj_file), physicsClientId=cid)
-        self.obj_id = pb.createMultiBody(baseMass=float(mass_kg), baseCollisionShapeIndex=col, physicsClientId=cid)
-        pb.changeDynamics(self.obj_id, -1, lateralFriction=mu, spinningFriction=spin,
-                          collisionMargin=self.s.collision_margin_m, physicsClientId=cid)
+        self.obj_id = object_body(pb, cid, mesh, mass_kg, self._tmp / "object.obj", self.s)
         table = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[1.0, 1.0, 0.02], physicsClientId=cid)
         self.table_id = pb.createMultiBody(0, table, basePosition=[0, 0, -0.02], physicsClientId=cid)
+        mu = float(np.sqrt(self.s.friction))  # Bullet multiplies the two bodies' friction values
         pb.changeDynamics(self.table_id, -1, lateralFriction=self.s.table_friction / mu, physicsClientId=cid)
-        self.hand_id = pb.loadURDF(str(self.urdf), useFixedBase=False, physicsClientId=cid)
-        self._joints = {}
-        for i in range(pb.getNumJoints(self.hand_id, physicsClientId=cid)):
-            info = pb.getJointInfo(self.hand_id, i, physicsClientId=cid)
-            self._joints[info[1].decode()] = i
-            pb.changeDynamics(self.hand_id, i, lateralFriction=mu, spinningFriction=spin,
-                              collisionMargin=self.s.collision_margin_m, physicsClientId=cid)
-        pb.changeDynamics(self.hand_id, -1, lateralFriction=mu, collisionMargin=self.s.collision_margin_m,
-                          physicsClientId=cid)
+        self.hand_id, self._joints = hand_body(pb, cid, self.urdf, self.s, fixed_base=False)
         pb.setTimeStep(self.s.timestep_s, physicsClientId=cid)
         self._constraint = None
 
@@ -136,7 +117,7 @@ class PickSimulator:
         for j in hand.tree.joints:
             if j.kind == "fixed":
                 continue
-            idx = self._joints[j.name.replace(":", "_")]
+            idx, _ = self._joints[j.name.replace(":", "_")]
             v = float(values[j.name][0])
             if reset:
                 pb.resetJointState(self.hand_id, idx, v, physicsClientId=cid)
@@ -233,14 +214,18 @@ def table_pose(mesh, yaw_rad: float, xy_m=(0.0, 0.0), stable_index: int = 0, see
     """A pose of ``mesh`` resting on the table: stable pose ``stable_index``, rotated by ``yaw_rad``
     about +z and moved to ``xy_m`` (its bounding-box centre over that point)."""
     poses = stable_poses(mesh, n=stable_index + 1, seed=seed)
-    T0 = poses[min(stable_index, len(poses) - 1)]
+    return place_on_table(mesh, poses[min(stable_index, len(poses) - 1)], yaw_rad, xy_m)
+
+
+def place_on_table(mesh, T_rest: np.ndarray, yaw_rad: float, xy_m=(0.0, 0.0)) -> np.ndarray:
+    """``T_rest`` (a resting pose) turned by ``yaw_rad`` about +z, its bounding-box centre moved over
+    ``xy_m`` and its lowest point onto z = 0."""
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     Rz = np.eye(4)
     Rz[:2, :2] = [[c, -s], [s, c]]
-    T = Rz @ T0
-    placed = mesh.copy()
-    placed.apply_transform(T)
-    lo, hi = placed.bounds
+    T = Rz @ np.asarray(T_rest, float)
+    v = np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3]
+    lo, hi = v.min(0), v.max(0)
     T[:2, 3] += np.asarray(xy_m, float) - 0.5 * (lo[:2] + hi[:2])
     T[2, 3] -= lo[2]
     return T

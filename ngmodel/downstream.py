@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ngdata.pick import PickSettings, PickSimulator, stable_poses
+from ngdata.pick import PickSettings, PickSimulator, place_on_table, stable_poses
 from ngmodel.errors import NgModelError
 from ngmodel.infer import InferConf, infer_latents, sdf_samples_from_cloud
 from ngmodel.metrics import l1_distances
@@ -209,29 +209,12 @@ def run_transfer(conf: TransferConf) -> dict:
                                                 "fetch" if "fetch" in hands else hands[0]))
     except Exception as e:  # a figure must not lose the numbers
         log.warning("transfer figure failed: %s", e)
-    from ngmodel.report import refresh_index, transfer_markdown
+    from ngmodel.report import refresh_index, transfer_latex, transfer_markdown
 
     (folder / "transfer.md").write_text(transfer_markdown(results))
     (folder / "transfer.tex").write_text(transfer_latex(results))
     refresh_index(folder)
     return results
-
-
-def transfer_latex(results: dict) -> str:
-    hands = results["hands"]
-    lines = [r"\begin{tabular}{l" + "r" * len(hands) + "}", r"\toprule",
-             "source $\\rightarrow$ target & " + " & ".join(hands) + r" \\", r"\midrule"]
-    for s in hands:
-        cells = []
-        for t in hands:
-            c = results["matrix"][f"{s}->{t}"]
-            v = f"{c['similarity']:.2f}"
-            if "execution_success" in c:
-                v += f" / {c['execution_success']:.2f}"
-            cells.append(v)
-        lines.append(s + " & " + " & ".join(cells) + r" \\")
-    lines += [r"\bottomrule", r"\end{tabular}"]
-    return "\n".join(lines) + "\n"
 
 
 def _parse_source(source: str, obj) -> tuple[str, int]:
@@ -301,15 +284,7 @@ def _scene_poses(mesh, conf: PoseRunConf, rng: np.random.Generator) -> list[np.n
     for _ in range(conf.poses):
         T0 = stable[int(rng.integers(len(stable)))]
         yaw = rng.uniform(0, 2 * np.pi)
-        c, s = np.cos(yaw), np.sin(yaw)
-        Rz = np.eye(4)
-        Rz[:2, :2] = [[c, -s], [s, c]]
-        T = Rz @ T0
-        placed = mesh.copy().apply_transform(T)
-        lo, hi = placed.bounds
-        T[:2, 3] += rng.uniform(-conf.xy_range_m, conf.xy_range_m, 2) - 0.5 * (lo[:2] + hi[:2])
-        T[2, 3] -= lo[2]
-        out.append(T)
+        out.append(place_on_table(mesh, T0, yaw, rng.uniform(-conf.xy_range_m, conf.xy_range_m, 2)))
     return out
 
 
@@ -417,7 +392,7 @@ def run_pose(conf: PoseRunConf) -> dict:
         results["figure"] = str(pose_figure(folder / "fig" / "pose.png", points_m, figs))
     except Exception as e:
         log.warning("pose figure failed: %s", e)
-    from ngmodel.report import pose_markdown, refresh_index
+    from ngmodel.report import pose_latex, pose_markdown, refresh_index
 
     (folder / "pose.md").write_text(pose_markdown(results))
     (folder / "pose.tex").write_text(pose_latex(results))
@@ -444,12 +419,3 @@ def summarise_pose(trials: list[dict]) -> dict:
     secs = [t["seconds_baseline"] + t.get("seconds_contact", 0.0) for t in trials]
     out["seconds_per_trial"] = float(np.mean(secs))
     return out
-
-
-def pose_latex(results: dict) -> str:
-    s = results["summary"]
-    return "\n".join([r"\begin{tabular}{lrrr}", r"\toprule",
-                      r"object & baseline & with contact & true pose \\", r"\midrule",
-                      results["object"].replace("_", r"\_") + f" & {s['success_baseline']:.3f} & "
-                      f"{s['success_contact']:.3f} & {s['success_true_pose']:.3f}" + r" \\",
-                      r"\bottomrule", r"\end{tabular}"]) + "\n"

@@ -171,6 +171,15 @@ def _from_T(T_world_object: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.n
     return R, R @ (c - T_world_object[:3, 3])
 
 
+def _observed(points_w: np.ndarray, radius_m: float, conf: PoseConf, rng: np.random.Generator):
+    """The checked cloud, subsampled to ``max_points``: its centroid (3,) and centred points (n, 3)."""
+    p = check_cloud(points_w, radius_m)
+    if len(p) > conf.max_points:
+        p = p[rng.choice(len(p), conf.max_points, replace=False)]
+    cen = p.mean(0)
+    return cen, torch.as_tensor(p - cen, dtype=torch.float32)
+
+
 def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: np.ndarray, scale_m: float,
                       centre_m: np.ndarray, radius_m: float, conf: PoseConf | None = None,
                       rng: np.random.Generator | None = None, view_dir: np.ndarray | None = None) -> PoseEstimate:
@@ -178,11 +187,7 @@ def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: n
     ``view_dir``: unit direction from the camera towards the cloud (world), for ``depth_shifts``."""
     c = conf or PoseConf()
     rng = rng if rng is not None else np.random.default_rng(c.seed)
-    p = check_cloud(points_w, radius_m)
-    if len(p) > c.max_points:
-        p = p[rng.choice(len(p), c.max_points, replace=False)]
-    cen = p.mean(0)
-    xc = torch.as_tensor(p - cen, dtype=torch.float32)
+    cen, xc = _observed(points_w, radius_m, c, rng)
     obj = _Objective(module, z, offset_m, scale_m, c.bf16)
     rot = torch.as_tensor(euler_grid(c.grid_deg), dtype=torch.float32)
     shifts = [0.0] if view_dir is None else list(c.depth_shifts) or [0.0]
@@ -239,13 +244,9 @@ def refine_with_contact(module, z_grasp: torch.Tensor, points_w: np.ndarray, mat
     """Refine ``start`` with the hand-SDF term at the matched contact points (paper eq. 6)."""
     c = conf or PoseConf()
     rng = rng if rng is not None else np.random.default_rng(c.seed)
-    p = check_cloud(points_w, radius_m)
-    if len(p) > c.max_points:
-        p = p[rng.choice(len(p), c.max_points, replace=False)]
-    cen = p.mean(0)
+    cen, xc = _observed(points_w, radius_m, c, rng)
     R0, u0 = _from_T(start.T_world_object, cen)
     obj = _Objective(module, z_grasp, offset_m, scale_m, c.bf16)
-    xc = torch.as_tensor(p - cen, dtype=torch.float32)
     xg = torch.as_tensor(np.asarray(matched_w, float).reshape(-1, 3) - cen, dtype=torch.float32)
     R, u, f = _optimise(obj, torch.as_tensor(R0[None], dtype=torch.float32), torch.as_tensor(u0[None], dtype=torch.float32),
                         xc, c.contact_iterations, c.lr * 0.25, xg, c.contact_weight, c.domain_radius)

@@ -136,6 +136,36 @@ def to_html(md: str, title: str) -> str:
             f"<style>{style}</style></head><body>{''.join(body)}</body></html>")
 
 
+def _transfer_cells(results: dict, source: str, oracle: bool) -> list[str]:
+    """One row of the transfer matrix: similarity [/ oracle] [/ execution success] per target hand."""
+    cells = []
+    for t in results["hands"]:
+        c = results["matrix"][f"{source}->{t}"]
+        v = f"{c['similarity']:.2f}" + (f" / {c['oracle_similarity']:.2f}" if oracle else "")
+        if "execution_success" in c:
+            v += f" / {c['execution_success']:.2f}"
+        cells.append(v)
+    return cells
+
+
+def transfer_latex(results: dict) -> str:
+    hands = results["hands"]
+    lines = [r"\begin{tabular}{l" + "r" * len(hands) + "}", r"\toprule",
+             "source $\\rightarrow$ target & " + " & ".join(hands) + r" \\", r"\midrule"]
+    lines += [s + " & " + " & ".join(_transfer_cells(results, s, oracle=False)) + r" \\" for s in hands]
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    return "\n".join(lines) + "\n"
+
+
+def pose_latex(results: dict) -> str:
+    s = results["summary"]
+    return "\n".join([r"\begin{tabular}{lrrr}", r"\toprule",
+                      r"object & baseline & with contact & true pose \\", r"\midrule",
+                      results["object"].replace("_", r"\_") + f" & {s['success_baseline']:.3f} & "
+                      f"{s['success_contact']:.3f} & {s['success_true_pose']:.3f}" + r" \\",
+                      r"\bottomrule", r"\end{tabular}"]) + "\n"
+
+
 def transfer_markdown(results: dict) -> str:
     hands = results["hands"]
     md = ["## Grasp transfer", "",
@@ -146,14 +176,7 @@ def transfer_markdown(results: dict) -> str:
              else "."), "",
           "| source \\ target | " + " | ".join(hands) + " |", "|---" * (len(hands) + 1) + "|"]
     for s in hands:
-        cells = []
-        for t in hands:
-            c = results["matrix"][f"{s}->{t}"]
-            v = f"{c['similarity']:.2f} / {c['oracle_similarity']:.2f}"
-            if "execution_success" in c:
-                v += f" / {c['execution_success']:.2f}"
-            cells.append(v)
-        md.append(f"| {s} | " + " | ".join(cells) + " |")
+        md.append(f"| {s} | " + " | ".join(_transfer_cells(results, s, oracle=True)) + " |")
     h = results.get("headline")
     if h:
         md += ["", f"Headline, human -> Fetch: similarity {h['similarity']:.3f} = {h['ratio_to_oracle']:.2f} x the "
