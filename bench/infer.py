@@ -1,5 +1,8 @@
 """Latent inference benchmark: all test grasps of one object at once (InferConf defaults: 800
 iterations, 512 samples per grasp per iteration), bf16 autocast (``--precisions fp32,bf16`` for both).
+Each setting also reports what the codes are worth: retrieval of the test grasps against the trained
+codes (Near Z / Near GT at K = 1, Spearman of latent vs contact-map distances) and the codes' mean
+L2 norm beside the trained codes'. ``--lrs 0.005,0.05`` compares inference learning rates.
 
     python bench/infer.py --checkpoint outputs/train/cpu/cracker_box --out bench/results/infer.json
 """
@@ -18,31 +21,44 @@ def main() -> None:
     ap.add_argument("--iterations", type=int, default=800)
     ap.add_argument("--samples", type=int, default=None, help="per grasp per iteration (default: InferConf's)")
     ap.add_argument("--precisions", default="bf16")
+    ap.add_argument("--lrs", default=None, help="comma-separated inference learning rates (default: InferConf's)")
     ap.add_argument("--out", default="bench/results/infer.json")
     args = ap.parse_args()
     from ngdata.store import open_dataset
     from ngmodel.data import load_scenes
     from ngmodel.evaluate import load_model, resolve_checkpoint
     from ngmodel.infer import InferConf, infer_latents
+    from ngmodel.metrics import retrieval
 
     ckpt = resolve_checkpoint(args.checkpoint)
     module = load_model(ckpt)
     ds = open_dataset(args.dataset or module.hparams["dataset"])
-    test = load_scenes(ds, module.hparams["object"], "test", list(module.hparams["hands"]))
+    hands = list(module.hparams["hands"])
+    test = load_scenes(ds, module.hparams["object"], "test", hands)
+    train = load_scenes(ds, module.hparams["object"], "train", hands)
+    z_train = module.codes.weight.detach().float()
+    lrs = [float(v) for v in args.lrs.split(",")] if args.lrs else [InferConf().lr]
     rows = []
     for bf16 in [p == "bf16" for p in args.precisions.split(",")]:
-        conf = InferConf(iterations=args.iterations, bf16=bf16)
-        if args.samples:
-            conf.samples = args.samples
-        t = time.perf_counter()
-        _, rec = infer_latents(module, test.xyz, test.sdf, conf)
-        dt = time.perf_counter() - t
-        rows.append({"bf16": bf16, "scenes": len(test), "iterations": args.iterations, "samples": conf.samples,
-                     "seconds": dt, "points_per_second": len(test) * conf.samples * args.iterations / dt,
-                     "final": rec["final"]})
-        print(f"{'bf16' if bf16 else 'fp32'}: {len(test)} test grasps, {args.iterations} iterations x {conf.samples} "
-              f"samples in {dt:.1f} s "
-              f"(final clamped L1 object {rec['final']['sdf_object']:.4f}, hand {rec['final']['sdf_hand']:.4f})")
+        for lr in lrs:
+            conf = InferConf(iterations=args.iterations, bf16=bf16, lr=lr)
+            if args.samples:
+                conf.samples = args.samples
+            t = time.perf_counter()
+            z, rec = infer_latents(module, test.xyz, test.sdf, conf)
+            dt = time.perf_counter() - t
+            ret = retrieval(z.numpy(), z_train.numpy(), test.contact.numpy(), train.contact.numpy(), [1])
+            row = {"bf16": bf16, "lr": lr, "scenes": len(test), "iterations": args.iterations,
+                   "samples": conf.samples, "seconds": dt,
+                   "points_per_second": len(test) * conf.samples * args.iterations / dt, "final": rec["final"],
+                   "near_z": ret[1]["near_z"], "near_gt": ret[1]["near_gt"], "spearman": ret["spearman"],
+                   "code_norm": float(z.norm(dim=1).mean()), "train_code_norm": float(z_train.norm(dim=1).mean())}
+            rows.append(row)
+            print(f"{'bf16' if bf16 else 'fp32'} lr {lr:g}: {len(test)} test grasps, {args.iterations} iterations x "
+                  f"{conf.samples} samples in {dt:.1f} s (final clamped L1 object {rec['final']['sdf_object']:.4f}, "
+                  f"hand {rec['final']['sdf_hand']:.4f}); Near Z {row['near_z']:.3f} (Near GT {row['near_gt']:.3f}), "
+                  f"Spearman {row['spearman']:.3f}, code norm {row['code_norm']:.3f} (trained "
+                  f"{row['train_code_norm']:.3f})")
     with open(args.out, "w") as f:
         json.dump({"checkpoint": str(ckpt), "rows": rows}, f, indent=2)
     print(f"wrote {args.out}")

@@ -93,8 +93,23 @@ def _downstream_app(name: str):
     return app
 
 
+def _table_app(argv: list[str]) -> int:
+    """``ngmodel table PATH... [out=DIR]``: one Table 1 joined from several evaluations."""
+    from ngmodel.report import join_tables
+
+    outs = [a.split("=", 1)[1] for a in argv if a.startswith("out=")]
+    paths = [a for a in argv if not a.startswith("out=")]
+    if not paths:
+        print("usage: ngmodel table EVAL_FOLDER_OR_MULTIRUN_FOLDER... [out=DIR]", file=sys.stderr)
+        return 2
+    md = join_tables(paths, outs[-1] if outs else "outputs/table")
+    print(md.read_text(), end="")
+    print(f"  tables: {md.parent / 'table.md'}, table.csv, table.tex")
+    return 0
+
+
 COMMANDS = {"train": _train_app, "eval": _eval_app, "transfer": _downstream_app("transfer"),
-            "pose": _downstream_app("pose")}
+            "pose": _downstream_app("pose"), "table": _table_app}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -106,6 +121,9 @@ def main(argv: list[str] | None = None) -> int:
         print("  train  dataset=PATH object=NAME [experiment=smoke|demo|cpu|paper] [model=paper|authors] "
               "[trainer=cpu|gpu|ddp]")
         print("  eval   checkpoint=RUN_FOLDER_OR_CKPT [dataset=PATH] [out=DIR]")
+        print("  transfer | pose   checkpoint=RUN_FOLDER [see conf/transfer.yaml, conf/pose.yaml]")
+        print("  table  EVAL_FOLDER... [out=DIR]   (one Table 1 over several evaluations; "
+              "default out=outputs/table)")
         return 0
     if argv[0] not in COMMANDS:
         print(f"ngmodel: error: unknown command {argv[0]!r}; commands: {', '.join(COMMANDS)}", file=sys.stderr)

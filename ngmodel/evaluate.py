@@ -29,6 +29,7 @@ class ChamferConf:
     grid: int = 64  # surface protocol: marching-cubes grid per axis over [-1, 1]^3
     surface_points: int = 20000
     train_scenes_per_hand: int = 3  # training scenes in the train-set table (their trained codes)
+    oracle: bool = True  # also score the exact SDFs through the paper protocol (its floor, see below)
     seed: int = 0
 
 
@@ -122,8 +123,7 @@ def scene_chamfers(module, z, gt_obj: np.ndarray, gt_hand: np.ndarray, queries: 
                    bf16: bool) -> dict:
     """Both protocols for one scene (paper: x1e-3 normalised; surface: millimetres)."""
     f = predict_sdf(module, z, queries, bf16=bf16)
-    r = {"cd_object": 1e3 * chamfer_paper(queries[f[:, 0] < 0], gt_obj),
-         "cd_hand": 1e3 * chamfer_paper(queries[f[:, 1] < 0], gt_hand)}
+    r = inside_chamfers(queries, f[:, 0], f[:, 1], gt_obj, gt_hand)
     if surf_obj is not None:
         meshes = zero_level_meshes(module, z, conf.grid, bf16)
         for name, mesh, gt in (("object", meshes[0], surf_obj), ("hand", meshes[1], surf_hand)):
@@ -133,6 +133,44 @@ def scene_chamfers(module, z, gt_obj: np.ndarray, gt_hand: np.ndarray, queries: 
             pts = np.asarray(mesh.sample(conf.surface_points))
             r[f"surface_l1_mm_{name}"] = 1e3 * scale_m * chamfer_l1(pts, gt)
     return r
+
+
+def inside_chamfers(queries: np.ndarray, sdf_object: np.ndarray, sdf_hand: np.ndarray, gt_obj: np.ndarray,
+                    gt_hand: np.ndarray) -> dict:
+    """The paper protocol (x1e-3) for given SDF values (Q, each) at ``queries`` (Q, 3): the queries
+    inside (SDF < 0) against the ground-truth clouds. With the exact SDFs this is the protocol's
+    floor: it scores interior points against surface clouds, so even a perfect reconstruction pays
+    for the object's thickness in normalised units."""
+    return {"cd_object": 1e3 * chamfer_paper(queries[sdf_object < 0], gt_obj),
+            "cd_hand": 1e3 * chamfer_paper(queries[sdf_hand < 0], gt_hand)}
+
+
+def exact_sdfs(obj_data, hand_data, i: int, queries: np.ndarray, cache: dict) -> tuple[np.ndarray, np.ndarray]:
+    """Exact object and posed-hand signed distances (Q,) of scene i at ``queries`` (normalised units),
+    from the watertight meshes the SDF samples were made from."""
+    from ngdata.contact import HAND_SIGN
+    from ngdata.hands import load_hand
+    from ngdata.objects import load_object
+    from ngdata.sdf import SignedDistance
+
+    scale = obj_data.scale_m
+    q_m = obj_data.to_metres(queries)
+    key = ("obj", obj_data.name)
+    if key not in cache:
+        cache[key] = load_object(obj_data.attrs["source"].removeprefix("ycb:"))
+    okey = ("obj_sdf", obj_data.name, len(queries), float(np.abs(queries).sum()))
+    if okey not in cache:  # the same for every scene of the object
+        cache[okey] = cache[key].signed_distance(q_m) / scale
+    hkey = ("hand", hand_data.name)
+    if hkey not in cache:
+        cache[hkey] = load_hand(hand_data.name)
+    hm = cache[hkey].mesh(hand_data.array("T_base", i), hand_data.array("q", i))
+    sd_hand = np.full(len(queries), np.inf)
+    lo, hi = hm.bounds[0] - 1e-3, hm.bounds[1] + 1e-3  # outside the hand's box nothing is inside it
+    near = np.flatnonzero(((q_m >= lo) & (q_m <= hi)).all(axis=1))
+    if len(near):
+        sd_hand[near] = SignedDistance(hm.vertices, hm.faces, sign=HAND_SIGN)(q_m[near]) / scale
+    return cache[okey], sd_hand
 
 
 def _ground_truth_surfaces(obj_data, hand_data, i: int, n: int, seed: int, cache: dict):
@@ -191,7 +229,7 @@ def evaluate(conf: EvalConf) -> dict:
     # 2. Chamfer, both protocols
     queries = uniform_ball(conf.chamfer.queries, conf.chamfer.seed)
     cache: dict = {}
-    per_scene = []
+    per_scene, oracle_scene = [], []
     t0 = time.time()
     for k in range(len(test)):
         hname, i = test.hands[int(test.hand[k])], int(test.index[k])
@@ -201,6 +239,9 @@ def evaluate(conf: EvalConf) -> dict:
         r = scene_chamfers(module, z_test[k], pts[lab == 0], pts[lab > 0], queries, so, sh, scale, conf.chamfer,
                            conf.infer.bf16)
         per_scene.append({"hand": hname, "index": i, **r})
+        if conf.chamfer.oracle:
+            r = inside_chamfers(queries, *exact_sdfs(obj, hd, i, queries, cache), pts[lab == 0], pts[lab > 0])
+            oracle_scene.append({"hand": hname, "index": i, **r})
     t_chamfer = time.time() - t0
 
     # 3. retrieval: test against training grasps, all and other hands only, per hand
@@ -250,6 +291,8 @@ def evaluate(conf: EvalConf) -> dict:
         "object": object_name, "checkpoint": str(ckpt), "dataset": str(dataset), "split": conf.split,
         "test_scenes": len(test), "train_scenes": len(train), "hands": hands, "scale_m": scale,
         "test": table_row(per_scene, ret_all), "train": table_row(train_scene, ret_train),
+        "oracle": ({k: v for k, v in table_row(oracle_scene, ret_all).items() if k.startswith("cd_") or k == "empty"}
+                   if oracle_scene else None),
         "paper": paper_row(object_name),
         "surface_l1_mm": {
             "object": finite_mean([s["surface_l1_mm_object"] for s in per_scene]),

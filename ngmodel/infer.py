@@ -3,7 +3,8 @@
 :func:`infer_latents` optimises the codes of T scenes at once (batched), with the training loss's
 clamp and prior: each iteration draws ``samples`` SDF samples per scene (half inside, half outside
 when the input is ordered that way), Adam at ``lr``, x0.1 after half the iterations (the authors'
-schedule: lr 5e-3, 800 iterations, 8,000 samples). Targets may be NaN (unknown, e.g. the hand SDF
+schedule: lr 5e-3, 800 iterations, 8,000 samples; our default lr is 5e-2, because at 5e-3 the
+inferred codes stay near the origin, far inside the cloud of trained codes: docs/results.md). Targets may be NaN (unknown, e.g. the hand SDF
 of a sample made from an object point) and are then ignored.
 
 :func:`sdf_samples_from_cloud`: SDF samples from a labelled point cloud with normals, DeepSDF's way
@@ -28,7 +29,7 @@ class InferConf:
     """``infer.*``"""
 
     iterations: int = 800
-    lr: float = 5e-3
+    lr: float = 5e-2  # 10x the authors': the trained codes' scale is reached within the iterations
     samples: int = 512  # per scene per iteration (DeepSDF: 8,000 on a GPU; 512 keeps 25 grasps of the
     # paper decoder within ~5 minutes on 2 CPU cores, see bench/infer.py)
     decay_at: float = 0.5  # lr x0.1 after this fraction of the iterations

@@ -20,6 +20,8 @@ def _fmt(v) -> str:
 
 def table_rows(results: dict) -> list[tuple[str, dict]]:
     rows = [(f"{results['object']} (ours, test)", results["test"])]
+    if results.get("oracle"):
+        rows.append((f"{results['object']} (exact SDF, test)", results["oracle"]))
     if results.get("paper"):
         rows.append((f"{results['object']} (paper)", results["paper"]))
     rows.append((f"{results['object']} (ours, train)", results["train"]))
@@ -48,7 +50,9 @@ def markdown(results: dict) -> str:
           "", "## Table 1 layout", "",
           "Chamfer distances: the paper's protocol (x1e-3, normalised units: 100,000 uniform queries in the unit "
           "sphere, predicted inside points against the ground-truth clouds, mean squared nearest-neighbour distance "
-          "each way, summed). Retrieval: contact-map similarity of the training grasp nearest (Near Z) / farthest "
+          "each way, summed). The exact-SDF row scores the ground-truth signed distances through the same protocol: its "
+          "floor, since interior points are measured against surface clouds (a perfect reconstruction still pays "
+          "for the object's thickness). Retrieval: contact-map similarity of the training grasp nearest (Near Z) / farthest "
           "(Far Z) in latent space, and of the nearest / farthest by contact map (the oracle, GT).", "",
           "| row | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
     for name, r in rows:
@@ -91,6 +95,41 @@ def markdown(results: dict) -> str:
         for k, p in figs.items():
             md += [f"### {captions.get(k, k)}", "", f"![{k}]({p})", ""]
     return "\n".join(md) + "\n"
+
+
+def find_results(paths: list[str | Path]) -> list[Path]:
+    """Every evaluation ``results.json`` under ``paths`` (files or folders, searched recursively),
+    sorted; a path with none is an error naming it."""
+    from ngdata.errors import NgDataError
+
+    found = []
+    for p in map(Path, paths):
+        hits = [p] if p.is_file() else sorted(p.rglob("results.json")) if p.is_dir() else []
+        hits = [h for h in hits if h.name == "results.json"]
+        if not hits:
+            raise NgDataError(f"{p}: no evaluation results.json there (run `ngmodel eval` first)")
+        found += hits
+    return sorted(set(found))
+
+
+def join_tables(paths: list[str | Path], out: str | Path) -> Path:
+    """One Table 1 over several evaluations (a multirun over objects): per object our test row, the
+    exact-SDF row and the paper's row; written as ``table.md``, ``table.csv`` and ``table.tex``."""
+    import json
+
+    rows = []
+    for f in find_results(paths):
+        r = json.loads(Path(f).read_text())
+        if "test" not in r or "object" not in r:  # a downstream results file, not an evaluation
+            continue
+        rows += table_rows(r)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_tables(out, rows)
+    md = ["| row | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
+    md += [f"| {name} | " + " | ".join(_fmt(r.get(c)) for c in COLUMNS) + " |" for name, r in rows]
+    (out / "table.md").write_text("\n".join(md) + "\n")
+    return out / "table.md"
 
 
 def write_report(out: Path, results: dict) -> Path:

@@ -27,6 +27,29 @@ def test_report_from_smoke_outputs(smoke_run, tmp_path):
     md = (tmp_path / "report.md").read_text()
     assert "| cracker_box (paper) | 1.33 |" in md and "fig/tsne.png" in md
     assert "\\begin{tabular}" in (tmp_path / "table.tex").read_text()
+    # the exact SDFs through the same protocol: a floor the model cannot beat by much
+    assert "| cracker_box (exact SDF, test) |" in md
+    assert 0 < saved["oracle"]["cd_object"] < t["cd_object"] + 1.0
+
+
+def test_joined_table_over_evaluations(smoke_run, tmp_path):
+    from ngdata.errors import NgDataError
+    from ngmodel.report import join_tables
+
+    a = tmp_path / "a"
+    evaluate(_conf(smoke_run, out=str(a), figures=False))
+    b = tmp_path / "sweep" / "b"
+    b.mkdir(parents=True)
+    r = json.loads((a / "results.json").read_text())
+    r["object"], r["paper"] = "soup_can", None
+    (b / "results.json").write_text(json.dumps(r))
+    md = join_tables([a, tmp_path / "sweep"], tmp_path / "joined").read_text()
+    assert "| cracker_box (ours, test) |" in md and "| soup_can (ours, test) |" in md
+    assert "| cracker_box (paper) | 1.33 |" in md and "soup_can (paper)" not in md
+    assert (tmp_path / "joined" / "table.csv").read_text().count("\n") == 1 + 3 + 3  # header, 2 x 3 rows + paper
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(NgDataError, match="empty: no evaluation results.json"):
+        join_tables([tmp_path / "empty"], tmp_path / "j2")
 
 
 def test_inference_lowers_the_sdf_loss(smoke_run, tiny_store):

@@ -51,3 +51,17 @@ def test_sdf_samples_from_a_cloud_step_along_normals():
 
     with pytest.raises(NgModelError, match="3 points"):
         sdf_samples_from_cloud(pts[:3], nrm[:3], lab[:3])
+
+
+def test_paper_protocol_floor_of_a_perfect_ball():
+    """Interior queries of an exact ball (radius r) against its surface: E[(r - rho)^2] = r^2 / 10."""
+    from ngmodel.evaluate import inside_chamfers, uniform_ball
+
+    r = 0.5
+    q = uniform_ball(200000, seed=3)
+    sphere = np.random.default_rng(0).normal(size=(20000, 3))
+    sphere = r * sphere / np.linalg.norm(sphere, axis=1, keepdims=True)
+    sd = np.linalg.norm(q, axis=1) - r
+    out = inside_chamfers(q, sd, np.full(len(q), 1.0), sphere, sphere)
+    assert out["cd_object"] == pytest.approx(1e3 * r**2 / 10, rel=0.05)
+    assert out["cd_hand"] == float("inf")  # no query inside the "hand": undefined, not 0
