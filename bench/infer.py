@@ -22,6 +22,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=None, help="per grasp per iteration (default: InferConf's)")
     ap.add_argument("--precisions", default="bf16")
     ap.add_argument("--lrs", default=None, help="comma-separated inference learning rates (default: InferConf's)")
+    ap.add_argument("--inits", default=None, help="comma-separated: random, train (default: InferConf's)")
     ap.add_argument("--out", default="bench/results/infer.json")
     args = ap.parse_args()
     from ngdata.store import open_dataset
@@ -38,27 +39,27 @@ def main() -> None:
     train = load_scenes(ds, module.hparams["object"], "train", hands)
     z_train = module.codes.weight.detach().float()
     lrs = [float(v) for v in args.lrs.split(",")] if args.lrs else [InferConf().lr]
+    inits = args.inits.split(",") if args.inits else [InferConf().init]
     rows = []
-    for bf16 in [p == "bf16" for p in args.precisions.split(",")]:
-        for lr in lrs:
-            conf = InferConf(iterations=args.iterations, bf16=bf16, lr=lr)
-            if args.samples:
-                conf.samples = args.samples
-            t = time.perf_counter()
-            z, rec = infer_latents(module, test.xyz, test.sdf, conf)
-            dt = time.perf_counter() - t
-            ret = retrieval(z.numpy(), z_train.numpy(), test.contact.numpy(), train.contact.numpy(), [1])
-            row = {"bf16": bf16, "lr": lr, "scenes": len(test), "iterations": args.iterations,
-                   "samples": conf.samples, "seconds": dt,
-                   "points_per_second": len(test) * conf.samples * args.iterations / dt, "final": rec["final"],
-                   "near_z": ret[1]["near_z"], "near_gt": ret[1]["near_gt"], "spearman": ret["spearman"],
-                   "code_norm": float(z.norm(dim=1).mean()), "train_code_norm": float(z_train.norm(dim=1).mean())}
-            rows.append(row)
-            print(f"{'bf16' if bf16 else 'fp32'} lr {lr:g}: {len(test)} test grasps, {args.iterations} iterations x "
-                  f"{conf.samples} samples in {dt:.1f} s (final clamped L1 object {rec['final']['sdf_object']:.4f}, "
-                  f"hand {rec['final']['sdf_hand']:.4f}); Near Z {row['near_z']:.3f} (Near GT {row['near_gt']:.3f}), "
-                  f"Spearman {row['spearman']:.3f}, code norm {row['code_norm']:.3f} (trained "
-                  f"{row['train_code_norm']:.3f})")
+    for bf16, lr, init in [(p == "bf16", lr, i) for p in args.precisions.split(",") for lr in lrs for i in inits]:
+        conf = InferConf(iterations=args.iterations, bf16=bf16, lr=lr, init=init)
+        if args.samples:
+            conf.samples = args.samples
+        t = time.perf_counter()
+        z, rec = infer_latents(module, test.xyz, test.sdf, conf)
+        dt = time.perf_counter() - t
+        ret = retrieval(z.numpy(), z_train.numpy(), test.contact.numpy(), train.contact.numpy(), [1])
+        row = {"bf16": bf16, "lr": lr, "init": init, "scenes": len(test), "iterations": args.iterations,
+               "samples": conf.samples, "seconds": dt,
+               "points_per_second": len(test) * conf.samples * args.iterations / dt, "final": rec["final"],
+               "near_z": ret[1]["near_z"], "near_gt": ret[1]["near_gt"], "spearman": ret["spearman"],
+               "code_norm": float(z.norm(dim=1).mean()), "train_code_norm": float(z_train.norm(dim=1).mean())}
+        rows.append(row)
+        print(f"{'bf16' if bf16 else 'fp32'} lr {lr:g} init {init}: {len(test)} test grasps, {args.iterations} iterations x "
+              f"{conf.samples} samples in {dt:.1f} s (final clamped L1 object {rec['final']['sdf_object']:.4f}, "
+              f"hand {rec['final']['sdf_hand']:.4f}); Near Z {row['near_z']:.3f} (Near GT {row['near_gt']:.3f}), "
+              f"Spearman {row['spearman']:.3f}, code norm {row['code_norm']:.3f} (trained "
+              f"{row['train_code_norm']:.3f})")
     with open(args.out, "w") as f:
         json.dump({"checkpoint": str(ckpt), "rows": rows}, f, indent=2)
     print(f"wrote {args.out}")

@@ -33,6 +33,9 @@ class InferConf:
     samples: int = 512  # per scene per iteration (DeepSDF: 8,000 on a GPU; 512 keeps 25 grasps of the
     # paper decoder within ~5 minutes on 2 CPU cores, see bench/infer.py)
     decay_at: float = 0.5  # lr x0.1 after this fraction of the iterations
+    init: str = "random"  # random: z ~ N(0, sigma^2) (DeepSDF); train: each scene starts from the
+    # training code whose decoded SDFs fit its samples best (a multi-start on the decoder alone)
+    init_samples: int = 256  # per scene, for scoring the training codes (init=train)
     bf16: bool = True  # autocast the decoder (CPU AMX / GPU)
     seed: int = 0
 
@@ -44,6 +47,32 @@ def _masked_clamped_l1(pred, target, delta):
     if ok.all():
         return clamped_l1(pred, target, delta)
     return clamped_l1(pred[ok], target[ok], delta) if ok.any() else pred.sum() * 0
+
+
+@torch.no_grad()
+def best_training_codes(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, samples: int,
+                        generator: torch.Generator, bf16: bool = True) -> torch.Tensor:
+    """(T, d): for each scene, the training code whose decoded object and hand SDFs have the lowest
+    clamped L1 on ``samples`` of the scene's SDF samples (the same samples for every code)."""
+    codes = module.codes.weight.detach().float()
+    lossc = module.c.loss
+    T, N, _ = xyz.shape
+    pick = torch.randint(N, (T, min(samples, N)), generator=generator)
+    out = torch.empty(T, codes.shape[1])
+    for t in range(T):
+        x = xyz[t, pick[t]]  # (n, 3)
+        y = sdf[t, pick[t]]  # (n, 2)
+        ok = ~torch.isnan(y)
+        scores = []
+        for s in range(0, len(codes), 64):
+            zc = codes[s:s + 64]
+            with torch.autocast("cpu" if x.device.type == "cpu" else "cuda", dtype=torch.bfloat16, enabled=bf16):
+                pred = module(zc, x[None].expand(len(zc), -1, -1)).float()  # (c, n, 2)
+            err = (pred.clamp(-lossc.delta, lossc.delta) - torch.nan_to_num(y).clamp(-lossc.delta, lossc.delta)).abs()
+            w = torch.tensor([lossc.weight_object, lossc.weight_hand])
+            scores.append((err * ok * w).sum((1, 2)))
+        out[t] = codes[int(torch.cat(scores).argmin())]
+    return out
 
 
 def infer_latents(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, conf: InferConf | None = None,
@@ -60,7 +89,13 @@ def infer_latents(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, co
     T, N, _ = xyz.shape
     g = torch.Generator().manual_seed(c.seed)
     sigma = module.c.latent.sigma
-    z = torch.nn.Parameter(torch.randn(T, module.c.latent.dim, generator=g) * sigma)
+    if c.init == "random":
+        z0 = torch.randn(T, module.c.latent.dim, generator=g) * sigma
+    elif c.init == "train":
+        z0 = best_training_codes(module, xyz, sdf, c.init_samples, g, c.bf16)
+    else:
+        raise ValueError(f"infer.init={c.init!r}: expected 'random' or 'train'")
+    z = torch.nn.Parameter(z0.clone())
     opt = torch.optim.Adam([z], lr=c.lr)
     decay = max(1, int(c.iterations * c.decay_at))
     sched = torch.optim.lr_scheduler.StepLR(opt, step_size=decay, gamma=0.1)

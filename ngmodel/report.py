@@ -114,7 +114,7 @@ def find_results(paths: list[str | Path]) -> list[Path]:
 
 def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     """One Table 1 over several evaluations (a multirun over objects): per object our test row, the
-    exact-SDF row and the paper's row; written as ``table.md``, ``table.csv`` and ``table.tex``."""
+    exact-SDF row, the paper's row and our train row; written as ``table.md``, ``table.csv`` and ``table.tex``."""
     import json
 
     rows = []

@@ -46,7 +46,7 @@ def test_joined_table_over_evaluations(smoke_run, tmp_path):
     md = join_tables([a, tmp_path / "sweep"], tmp_path / "joined").read_text()
     assert "| cracker_box (ours, test) |" in md and "| soup_can (ours, test) |" in md
     assert "| cracker_box (paper) | 1.33 |" in md and "soup_can (paper)" not in md
-    assert (tmp_path / "joined" / "table.csv").read_text().count("\n") == 1 + 3 + 3  # header, 2 x 3 rows + paper
+    assert (tmp_path / "joined" / "table.csv").read_text().count("\n") == 1 + 4 + 3  # header; test, exact SDF, (paper), train
     (tmp_path / "empty").mkdir()
     with pytest.raises(NgDataError, match="empty: no evaluation results.json"):
         join_tables([tmp_path / "empty"], tmp_path / "j2")
@@ -82,3 +82,25 @@ def test_a_checkpoint_of_another_store_is_refused(smoke_run, tmp_path, tiny_stor
         evaluate(_conf(tmp_path / "bad.ckpt", out=str(tmp_path / "e2")))
     with pytest.raises(NgModelError, match="no checkpoint"):
         evaluate(_conf(tmp_path / "missing"))
+
+
+def test_train_init_starts_from_the_training_code_that_explains_the_samples(smoke_run):
+    """Samples decoded from training code k are fitted exactly by code k: init=train must pick it."""
+    from ngmodel.evaluate import load_model
+    from ngmodel.infer import best_training_codes
+
+    module = load_model(smoke_run / "checkpoints" / "final.ckpt")
+    codes = module.codes.weight.detach()
+    g = torch.Generator().manual_seed(0)
+    xyz = torch.rand(3, 400, 3, generator=g) * 2 - 1
+    ks = [0, len(codes) // 2, len(codes) - 1]
+    with torch.no_grad():
+        sdf = torch.stack([module(codes[k][None], xyz[i][None])[0] for i, k in enumerate(ks)])
+    sdf[0, :50, 1] = float("nan")  # unknown targets are ignored, not counted as errors
+    z0 = best_training_codes(module, xyz, sdf, samples=300, generator=g, bf16=False)
+    for i, k in enumerate(ks):
+        assert torch.equal(z0[i], codes[k])
+    z, rec = infer_latents(module, xyz, sdf, InferConf(iterations=5, init="train", bf16=False, lr=1e-4))
+    assert (z - codes[ks]).abs().max() < 0.05  # the optimisation starts there and stays close
+    with pytest.raises(ValueError, match="infer.init='nearest'"):
+        infer_latents(module, xyz, sdf, InferConf(iterations=1, init="nearest"))
