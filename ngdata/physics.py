@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ngdata.quality import GRAVITY_DIRECTIONS
 from ngdata.watertight import convex_pieces
 
 log = logging.getLogger(__name__)
@@ -36,7 +37,7 @@ YCB_MASS_KG = {
 DEFAULT_DENSITY = 400.0  # kg/m^3 for objects without a known mass
 LINK_CELLS = (2, 2, 2)  # each link collides as the hulls of a 2 x 2 x 2 grid of its pieces
 URDF_VERSION = 2  # bumped when the exported URDF changes
-DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+DIRECTIONS = GRAVITY_DIRECTIONS
 
 
 @dataclass

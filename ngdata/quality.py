@@ -180,3 +180,49 @@ def grasp_quality(points: np.ndarray, normals_in: np.ndarray, centre=(0.0, 0.0, 
         hull = _hull_epsilon_volume(w.reshape(-1, 6))[2]
         eps_inf = linf_epsilon(w, hull.equations[:, :-1] if hull is not None else None)
     return Quality(eps1, vol1, eps_inf)
+
+
+#: Gravity directions of the physics check (object frame): +-x, +-y, +-z.
+GRAVITY_DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+
+
+def squeeze_balanced(points: np.ndarray, normals_in: np.ndarray, pushing: np.ndarray, groups: np.ndarray,
+                     com: np.ndarray, weight_n: float, force_n: float, mu: float = DEFAULT_FRICTION,
+                     edges: int = DEFAULT_CONE_EDGES, soft: bool = True, torsion_m: float = DEFAULT_TORSION_M,
+                     min_fraction: float = 0.5, directions: np.ndarray = GRAVITY_DIRECTIONS) -> bool:
+    """Whether a squeezing grasp can hold the object still against its weight, statically.
+
+    Force closure says *some* contact forces resist any wrench; a squeezing hand does not choose
+    its forces freely: its motors push every touching finger link. Here every pushing group (a
+    finger link: ``groups`` (C,) ids where ``pushing`` (C,) is True) presses with a total normal
+    force between ``min_fraction x force_n`` and ``force_n`` newtons, shared among its contacts,
+    and non-pushing contacts (the palm, fixed in space) react with any normal force >= 0. The
+    grasp is *balanced* when, for every gravity direction in ``directions`` (the six of the
+    physics check), friction-cone forces with such normal forces cancel the weight ``weight_n``
+    (newtons, at ``com``, metres) in force and torque: one small LP per direction. Fingers that
+    all push one way, or a thumb too weak to oppose them, fail it even when the contacts are in
+    force closure. ``points`` (C, 3) metres, ``normals_in`` (C, 3) unit, into the object.
+    """
+    from scipy.optimize import linprog
+
+    p = np.asarray(points, float).reshape(-1, 3)
+    if len(p) == 0:
+        return False
+    w = contact_wrenches(p, normals_in, np.asarray(com, float), 1.0, mu, edges, soft, torsion_m)  # (C, E, 6)
+    C, E, _ = w.shape
+    A = w.reshape(C * E, 6).T  # every primitive has a unit normal component
+    pushing, groups = np.asarray(pushing, bool), np.asarray(groups)
+    rows = []
+    for gid in np.unique(groups[pushing]):
+        row = np.zeros(C * E)
+        row[np.repeat(pushing & (groups == gid), E)] = 1.0
+        rows.append(row)
+    # min_fraction F <= group normal force <= F, as two rows of A_ub x <= b_ub
+    A_ub = np.vstack([*rows, *(-r for r in rows)]) if rows else None
+    b_ub = np.concatenate([np.full(len(rows), force_n), np.full(len(rows), -min_fraction * force_n)]) if rows else None
+    for d in np.asarray(directions, float):
+        b_eq = np.concatenate([-weight_n * d, np.zeros(3)])  # contact wrench + weight = 0
+        res = linprog(np.zeros(C * E), A_ub=A_ub, b_ub=b_ub, A_eq=A, b_eq=b_eq, bounds=(0, None), method="highs")
+        if res.status != 0:
+            return False
+    return True

@@ -25,6 +25,7 @@ epsilon_linf           (K,)               float64  Ferrari-Canny epsilon, L-infi
 sim_success            (K,)               bool     physics check verdict
 sim_displacement_m     (K, 6)             float32  object displacement per gravity direction
 sim_settle_m           (K,)               float32  displacement while the grip settled
+squeeze_balanced       (K,)               bool     the static squeeze test (quality.squeeze_balanced)
 candidate              (K,)               int64    candidate index (reproducible with the seed)
 =====================  =================  =======  ==========================================
 """
@@ -91,6 +92,8 @@ def write_grasps(path: Path, grasps, hand, attrs: dict) -> None:
         "object displacement under gravity along +x, -x, +y, -y, +z, -z")
     put("sim_settle_m", np.array([getattr(g, "sim_settle_m", np.nan) for g in grasps], np.float32), "m",
         "object displacement while the grip settled")
+    put("squeeze_balanced", np.array([bool(g.squeeze_balanced) for g in grasps]), "1",
+        "fixed squeeze forces with friction hold the object statically (quality.squeeze_balanced)")
     put("candidate", np.array([g.candidate for g in grasps], np.int64), "1", "candidate index")
 
 
@@ -104,6 +107,25 @@ def read_grasps(path: str | Path) -> dict[str, np.ndarray]:
     out = {name: arr[...] for name, arr in root.arrays()}
     out["attrs"] = dict(root.attrs)
     return out
+
+
+def mark_balanced(grasps, obj, hand, settings, gravity: float) -> np.ndarray:
+    """Run :func:`ngdata.quality.squeeze_balanced` on every grasp (sets ``g.squeeze_balanced``):
+    each non-palm link pushes with ``settings.squeeze_force_n``, the palm reacts, the weight is the
+    object's mass (as in the physics check) at its centre of mass. Returns the flags (N,)."""
+    from ngdata.physics import object_mass
+    from ngdata.quality import squeeze_balanced
+
+    palm = np.array([hand.tree.link_index[n] for n in hand.palm_links])
+    com = np.asarray(obj.mesh.center_mass, float)
+    weight = object_mass(obj) * gravity
+    for g in grasps:
+        links = np.asarray(g.contact_links)
+        g.squeeze_balanced = squeeze_balanced(g.contact_points, g.contact_normals, ~np.isin(links, palm), links, com,
+                                              weight, settings.squeeze_force_n, mu=settings.friction,
+                                              edges=settings.cone_edges, soft=settings.soft_contacts,
+                                              torsion_m=settings.torsion_m)
+    return np.array([g.squeeze_balanced for g in grasps], bool)
 
 
 def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | Path, settings, physics,
@@ -158,7 +180,11 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
                     n, result.accepted, result.candidates, result.accepted)
     T = np.array([g.T_base for g in result.grasps])
     Q = np.array([g.q for g in result.grasps])
-    order = farthest_point_selection(T, Q, n, metric=select_metric, lower=hand.lower, upper=hand.upper)
+    t_bal = time.time()
+    balanced = mark_balanced(result.grasps, obj, hand, settings, physics.gravity)
+    t_bal = time.time() - t_bal
+    order = farthest_point_selection(T, Q, n, metric=select_metric, lower=hand.lower, upper=hand.upper,
+                                     preferred=balanced if settings.select_balanced else None)
     selected = [result.grasps[i] for i in order]
     for g in selected:
         qual = grasp_quality(g.contact_points, g.contact_normals, rho=obj.max_radius_m, mu=settings.friction,
@@ -185,6 +211,9 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         "epsilon_linf": _quartiles([g.epsilon_linf for g in selected if g.epsilon_linf is not None]),
         "volume_l1": _quartiles([g.volume_l1 for g in selected]),
         "sim_success_rate": float(np.mean(sim)) if sim else None,
+        "balanced_accepted": float(np.mean(balanced)),
+        "balanced_selected": float(np.mean([g.squeeze_balanced for g in selected])),
+        "seconds_balance_test": t_bal,
         "seconds_sampling": t_sample, "seconds_physics": t_phys,
         "candidates_per_second": result.candidates / max(t_sample, 1e-9),
         "settings": asdict(settings), "physics": asdict(physics),
@@ -209,6 +238,9 @@ def format_summary(s: dict) -> str:
     if s.get("selected"):
         e = s["epsilon_l1"]
         lines.append(f"  epsilon (L1) median {e['median']:.4f} [q25 {e['q25']:.4f}, q75 {e['q75']:.4f}]")
+        if s.get("balanced_accepted") is not None:
+            lines.append(f"  squeeze balanced: {100 * s['balanced_accepted']:.0f} % of the accepted, "
+                         f"{100 * s['balanced_selected']:.0f} % of the selected")
         if s.get("sim_success_rate") is not None:
             lines.append(f"  physics: {100 * s['sim_success_rate']:.0f} % held in all six gravity directions")
         lines.append(f"  time {s['seconds']:.1f} s (sampling {s['seconds_sampling']:.1f} s at "

@@ -65,6 +65,8 @@ class SamplerSettings:
     cone_edges: int = 8
     soft_contacts: bool = True  # soft-finger contacts (torsional friction)
     torsion_m: float = 0.005  # soft-contact torsion radius, metres
+    select_balanced: bool = True  # selection prefers grasps that pass the static squeeze test
+    squeeze_force_n: float = 20.0  # normal force per pushing link in that test (newtons)
 
 
 @dataclass
@@ -82,6 +84,7 @@ class Grasp:
     candidate: int  # index of the candidate it came from
     epsilon_linf: float | None = None
     min_sdf_m: float = 0.0  # deepest penetration (negative) or smallest clearance
+    squeeze_balanced: bool | None = None  # the static squeeze test (set at selection)
 
 
 @dataclass

@@ -36,3 +36,16 @@ def test_rotation_and_joints_separate_coincident_positions():
 def test_unknown_metric():
     with pytest.raises(ValueError, match="metric"):
         farthest_point_selection(_poses(np.zeros((2, 3))), np.zeros((2, 1)), 1, metric="chamfer")
+
+
+@pytest.mark.parametrize("metric", ["position", "pose"])
+def test_preferred_grasps_are_picked_first_then_the_rest_farthest_first(metric):
+    t = np.zeros((11, 3))
+    t[:, 0] = np.linspace(0, 1, 11)
+    preferred = np.zeros(11, bool)
+    preferred[[3, 4, 6]] = True
+    idx = farthest_point_selection(_poses(t), np.zeros((11, 1)), 5, metric=metric, preferred=preferred)
+    assert list(idx[:3]) == [3, 6, 4]  # among the preferred: start at the first, then farthest
+    assert list(idx[3:]) == [10, 0]  # then the rest, farthest from everything picked
+    with pytest.raises(ValueError, match="preferred has shape"):
+        farthest_point_selection(_poses(t), np.zeros((11, 1)), 3, preferred=np.ones(4, bool))

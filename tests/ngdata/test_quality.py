@@ -96,3 +96,41 @@ def test_linf_epsilon_matches_the_exact_minkowski_hull_on_a_small_case():
     assert exact > 0
     assert approx >= exact - 1e-9  # the support-function minimum is never below the true one
     assert approx == pytest.approx(exact, rel=0.02)
+
+
+def _sq(points, normals, pushing, com=(0, 0, 0), weight=4.0, force=20.0, **kw):
+    from ngdata.quality import squeeze_balanced
+
+    pts, nrm = np.array(points, float), np.array(normals, float)
+    return squeeze_balanced(pts, nrm, np.array(pushing), np.arange(len(pts)), np.array(com, float), weight, force,
+                            **kw)
+
+
+def test_an_antipodal_pinch_of_a_light_ball_is_squeeze_balanced():
+    # opposite squeezes cancel (one finger eases off to carry a weight along the pinch axis);
+    # friction 0.8 x 2 x 10-20 N carries a 4 N weight across it
+    assert _sq([[0.05, 0, 0], [-0.05, 0, 0]], [[-1, 0, 0], [1, 0, 0]], [True, True])
+
+
+def test_a_squeeze_from_one_side_only_is_not_balanced():
+    # force closure could be argued with a palm, but two fingers pushing the same way push it out
+    assert not _sq([[0.05, 0, 0.01], [0.05, 0, -0.01]], [[-1, 0, 0], [-1, 0, 0]], [True, True])
+
+
+def test_an_unequal_pinch_off_the_normal_line_slips_without_enough_friction():
+    # contacts 30 degrees off antipodal: fine at mu 0.8, slips at mu 0.2 (tan 30 deg = 0.58)
+    a = np.radians(30)
+    pts = [[0.05, 0, 0], [-0.05 * np.cos(a), 0.05 * np.sin(a), 0]]
+    nrm = [[-1, 0, 0], [np.cos(a), -np.sin(a), 0]]
+    assert _sq(pts, nrm, [True, True], weight=0.1, mu=0.8)
+    assert not _sq(pts, nrm, [True, True], weight=0.1, mu=0.2)
+
+
+def test_a_weak_squeeze_drops_a_heavy_object_and_a_palm_reacts_to_a_finger():
+    pts, nrm = [[0.05, 0, 0], [-0.05, 0, 0]], [[-1, 0, 0], [1, 0, 0]]
+    assert not _sq(pts, nrm, [True, True], weight=40.0, force=20.0)  # 2 x 0.8 x 20 N = 32 N < 40 N
+    # a finger pressing the object against a (fixed) palm: the palm takes whatever normal force it needs
+    assert _sq(pts, nrm, [True, False], weight=4.0)
+    # half the squeeze at least: one finger cannot ease off to let the other push it out
+    assert not _sq([[0.05, 0, 0], [-0.05, 0, 0], [0, 0.05, 0]], [[-1, 0, 0], [1, 0, 0], [0, -1, 0]],
+                   [True, True, True], weight=0.1, mu=0.2)  # 2 x 0.2 x 20 N < 10 N

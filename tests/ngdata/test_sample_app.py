@@ -23,6 +23,9 @@ def test_run_sample_writes_grasps_and_summary(tmp_path):
     assert (g["epsilon_l1"] > 0).all() and (g["epsilon_linf"] >= g["epsilon_l1"] - 1e-9).all()
     assert g["attrs"]["seed"] == 7 and g["attrs"]["hand"] == "panda"
     assert (tmp_path / "a" / "sheet.png").stat().st_size > 1000
+    # selection prefers squeeze-balanced grasps: as many of the selected as there are accepted ones
+    assert g["squeeze_balanced"].dtype == bool and g["squeeze_balanced"].shape == (4,)
+    assert s["balanced_selected"] == pytest.approx(min(1.0, s["balanced_accepted"] * s["accepted"] / 4))
     # the same seed gives the same grasps
     run_sample("pudding_box", "panda", 4, 7, tmp_path / "b", SMALL, PhysicsSettings(enabled=False), sheet=False)
     g2 = read_grasps(tmp_path / "b" / "grasps.zarr")
