@@ -4,6 +4,7 @@ Prints tables and writes JSON. One core per sampling process (``NGDATA_THREADS=1
 
     python bench/sampler.py                      # 5 hands on the cracker box
     python bench/sampler.py --pairs --part 0/2   # half of the 35 pairs (run 0/2 and 1/2 in parallel)
+    python bench/sampler.py --merge              # join the parts: sampler_pairs.json + per-hand table
 """
 
 from __future__ import annotations
@@ -32,23 +33,52 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path) -> dict:
     except Exception as exc:  # a pair that fails is reported, the others still run
         return {"object": obj, "hand": hand, "error": str(exc), "seconds": time.time() - t}
     keys = ("candidates", "accepted", "acceptance_rate", "selected", "epsilon_l1", "epsilon_median",
-            "sim_success_rate", "seconds", "seconds_sampling", "seconds_physics", "candidates_per_second", "rejected")
+            "sim_success_rate", "seconds", "seconds_sampling", "seconds_physics", "candidates_per_second", "rejected",
+            "balanced_accepted", "balanced_selected")
     r = {"object": obj, "hand": hand, **{k: s[k] for k in keys}}
     r["accepted_per_minute"] = s["accepted"] / max(s["seconds_sampling"], 1e-9) * 60
     return r
 
 
 def table(rows: list[dict]) -> str:
-    lines = ["| object | hand | accepted % | epsilon median [q25, q75] | sim success % | seconds |",
-             "|---|---|---|---|---|---|"]
+    lines = ["| object | hand | accepted % | epsilon median [q25, q75] | balanced % (accepted / selected) "
+             "| sim success % | seconds |", "|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
-            lines.append(f"| {r['object']} | {r['hand']} | error: {r['error'][:60]} | | | {r['seconds']:.0f} |")
+            lines.append(f"| {r['object']} | {r['hand']} | error: {r['error'][:60]} | | | | {r['seconds']:.0f} |")
             continue
         e = r["epsilon_l1"]
         lines.append(f"| {r['object']} | {r['hand']} | {100 * r['acceptance_rate']:.1f} | {e['median']:.4f} "
-                     f"[{e['q25']:.4f}, {e['q75']:.4f}] | {100 * (r['sim_success_rate'] or 0):.0f} | {r['seconds']:.0f} |")
+                     f"[{e['q25']:.4f}, {e['q75']:.4f}] | {100 * r.get('balanced_accepted', float('nan')):.0f} / "
+                     f"{100 * r.get('balanced_selected', float('nan')):.0f} | {100 * (r['sim_success_rate'] or 0):.0f} | "
+                     f"{r['seconds']:.0f} |")
     return "\n".join(lines)
+
+
+def per_hand(rows: list[dict]) -> str:
+    """Per hand over the objects: the smallest acceptance, sim success mean [min, max], slowest pair."""
+    lines = ["| hand | min accepted % | sim success %, mean [min, max] | max seconds |", "|---|---|---|---|"]
+    for h in HANDS:
+        rs = [r for r in rows if r["hand"] == h and "error" not in r]
+        if not rs:
+            continue
+        sim = [100 * (r["sim_success_rate"] or 0) for r in rs]
+        lines.append(f"| {h} | {min(100 * r['acceptance_rate'] for r in rs):.1f} | {sum(sim) / len(sim):.0f} "
+                     f"[{min(sim):.0f}, {max(sim):.0f}] | {max(r['seconds'] for r in rs):.0f} |")
+    return "\n".join(lines)
+
+
+def merge(out: Path) -> None:
+    parts = sorted(out.glob("sampler_pairs_*of*.json"))
+    if not parts:
+        raise SystemExit(f"no {out}/sampler_pairs_KofN.json to merge; run --pairs --part K/N first")
+    order = {(o, h): i for i, (o, h) in enumerate((o, h) for o in OBJECTS for h in HANDS)}
+    rows = sorted((r for p in parts for r in json.loads(p.read_text())), key=lambda r: order[(r["object"], r["hand"])])
+    (out / "sampler_pairs.json").write_text(json.dumps(rows, indent=2))
+    print(table(rows))
+    print()
+    print(per_hand(rows))
+    print(f"wrote {out / 'sampler_pairs.json'} ({len(rows)} pairs from {len(parts)} parts)")
 
 
 def main() -> None:
@@ -58,8 +88,12 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=60)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="bench/results")
+    ap.add_argument("--merge", action="store_true", help="join the --part files into sampler_pairs.json")
     args = ap.parse_args()
     out = Path(args.out)
+    if args.merge:
+        merge(out)
+        return
     pairs = [(o, h) for o in OBJECTS for h in HANDS] if args.pairs else [("cracker_box", h) for h in HANDS]
     k, n = (int(x) for x in args.part.split("/"))
     pairs = pairs[k::n]
