@@ -24,12 +24,12 @@ def main() -> None:
     ap.add_argument("--queries", type=int, default=100000)
     ap.add_argument("--out", default="bench/results/chamfer_floor.json")
     args = ap.parse_args()
-    from ngdata.objects import load_object
     from ngdata.store import open_dataset
-    from ngmodel.evaluate import inside_chamfers, uniform_ball
+    from ngmodel.evaluate import uniform_ball
+    from ngmodel.metrics import chamfer_paper
 
     o = open_dataset(args.dataset).object(args.object)
-    obj = load_object(o.attrs["source"].removeprefix("ycb:"))
+    obj = o.load_object()
     pts, _, lab = o.hand(args.hand).cloud(0)
     cloud_m = o.to_metres(pts[lab == 0])
     q = uniform_ball(args.queries, 0)
@@ -38,7 +38,7 @@ def main() -> None:
     for label, offset, scale in (("store", o.offset_m, o.scale_m),
                                  ("authors", v.mean(0), 3 * np.linalg.norm(v - v.mean(0), axis=1).max())):
         sd = obj.signed_distance(q * scale + offset) / scale
-        cd = inside_chamfers(q, sd, np.ones(len(q)), (cloud_m - offset) / scale, cloud_m[:1])["cd_object"]
+        cd = 1e3 * chamfer_paper(q[sd < 0], (cloud_m - offset) / scale)  # the exact SDF's inside queries
         rows.append({"normalisation": label, "scale_m": float(scale), "cd_object_floor_x1e3": cd})
         print(f"{label:8s} normalisation: scale {scale:.3f} m, exact-SDF CD object {cd:.2f} x1e-3")
     with open(args.out, "w") as f:

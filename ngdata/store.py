@@ -213,6 +213,14 @@ class ObjectData:
     def to_normalised(self, points_m: np.ndarray) -> np.ndarray:
         return (np.asarray(points_m) - self.offset_m) / self.scale_m
 
+    def load_object(self):
+        """The watertight object these scenes were built from (:func:`ngdata.objects.load_object`
+        on the recorded source: a YCB name or a mesh path)."""
+        from ngdata.objects import load_object
+
+        src = self.attrs.get("source", self.name)
+        return load_object(src.split(":", 1)[1] if src.startswith("ycb:") else src, unit=self.attrs.get("unit"))
+
     @property
     def points(self) -> np.ndarray:
         return np.asarray(self.group["object_points"][...])
@@ -403,12 +411,11 @@ def _mesh_sign_check(obj: ObjectData, h: HandData, n: int, cache: dict) -> list[
     """Recompute the SDF of a sample of stored queries from the meshes and compare signs
     (``cache`` keeps the object mesh between the hands of one object)."""
     from ngdata.hands import load_hand
-    from ngdata.objects import load_object
     from ngdata.sdf import SignedDistance
 
     try:
         if "object" not in cache:
-            cache["object"] = load_object(obj.attrs["source"].removeprefix("ycb:"), unit=obj.attrs.get("unit"))
+            cache["object"] = obj.load_object()
         mesh = cache["object"]
         hand = load_hand(h.name)
     except NgDataError as exc:

@@ -109,13 +109,6 @@ def _setup(checkpoint: str, dataset: str | None, out: str | None):
     return ckpt, module, ds, ds.object(name), train, hands, folder
 
 
-def _object_mesh(obj_data):
-    from ngdata.objects import load_object
-
-    src = obj_data.attrs.get("source", obj_data.name)
-    return load_object(src.split(":", 1)[1] if src.startswith("ycb:") else src)
-
-
 def _clearance_pose(rest_poses: np.ndarray, hand, T_base: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, float]:
     """The resting pose (of ``rest_poses``) that leaves the grasp's hand highest above the table."""
     pts = hand.pose(T_base, q).points[0]  # (N, 3) object frame
@@ -157,7 +150,7 @@ def run_transfer(conf: TransferConf) -> dict:
     dphi = l1_distances(test.contact.numpy(), train.contact.numpy())
     sim = 1.0 - dphi / max(dphi.max(), 1e-12)
     ht, hb = test.hand.numpy(), train.hand.numpy()
-    mesh_obj = _object_mesh(obj)
+    mesh_obj = obj.load_object()
     mass = object_mass(mesh_obj)
     rest_poses = stable_poses(mesh_obj.mesh, n=conf.stable_poses, seed=conf.seed)
     from tqdm import tqdm
@@ -318,7 +311,7 @@ def run_pose(conf: PoseRunConf) -> dict:
         raise NgModelError(f"grasp_hand={conf.grasp_hand!r}: the model was trained on hands {', '.join(hands)}")
     if conf.poses < 1:
         raise NgModelError(f"poses={conf.poses}: need at least one")
-    om = _object_mesh(obj)
+    om = obj.load_object()
     mesh = om.mesh
     rng = np.random.default_rng(conf.seed)
     hand = load_hand(conf.grasp_hand)

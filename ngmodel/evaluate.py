@@ -145,46 +145,40 @@ def inside_chamfers(queries: np.ndarray, sdf_object: np.ndarray, sdf_hand: np.nd
             "cd_hand": 1e3 * chamfer_paper(queries[sdf_hand < 0], gt_hand)}
 
 
-def exact_sdfs(obj_data, hand_data, i: int, queries: np.ndarray, cache: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Exact object and posed-hand signed distances (Q,) of scene i at ``queries`` (normalised units),
-    from the watertight meshes the SDF samples were made from."""
-    from ngdata.contact import HAND_SIGN
+def _cached(cache: dict, key: tuple, make):
+    if key not in cache:
+        cache[key] = make()
+    return cache[key]
+
+
+def _meshes(obj_data, hand_name: str, cache: dict):
+    """The watertight object and the hand model of a scene, loaded once per evaluation."""
     from ngdata.hands import load_hand
-    from ngdata.objects import load_object
+
+    return (_cached(cache, ("obj", obj_data.name), obj_data.load_object),
+            _cached(cache, ("hand", hand_name), lambda: load_hand(hand_name)))
+
+
+def exact_hand_sdf(obj_data, hand, T_base: np.ndarray, q: np.ndarray, queries_m: np.ndarray) -> np.ndarray:
+    """(Q,) exact signed distance (normalised units) of the posed watertight hand at ``queries_m``
+    (metres, object frame); +inf outside the hand's bounding box, where nothing is inside it."""
+    from ngdata.contact import HAND_SIGN
     from ngdata.sdf import SignedDistance
 
-    scale = obj_data.scale_m
-    q_m = obj_data.to_metres(queries)
-    key = ("obj", obj_data.name)
-    if key not in cache:
-        cache[key] = load_object(obj_data.attrs["source"].removeprefix("ycb:"))
-    okey = ("obj_sdf", obj_data.name, len(queries), float(np.abs(queries).sum()))
-    if okey not in cache:  # the same for every scene of the object
-        cache[okey] = cache[key].signed_distance(q_m) / scale
-    hkey = ("hand", hand_data.name)
-    if hkey not in cache:
-        cache[hkey] = load_hand(hand_data.name)
-    hm = cache[hkey].mesh(hand_data.array("T_base", i), hand_data.array("q", i))
-    sd_hand = np.full(len(queries), np.inf)
-    lo, hi = hm.bounds[0] - 1e-3, hm.bounds[1] + 1e-3  # outside the hand's box nothing is inside it
-    near = np.flatnonzero(((q_m >= lo) & (q_m <= hi)).all(axis=1))
+    hm = hand.mesh(T_base, q)
+    sd = np.full(len(queries_m), np.inf)
+    lo, hi = hm.bounds[0] - 1e-3, hm.bounds[1] + 1e-3
+    near = np.flatnonzero(((queries_m >= lo) & (queries_m <= hi)).all(axis=1))
     if len(near):
-        sd_hand[near] = SignedDistance(hm.vertices, hm.faces, sign=HAND_SIGN)(q_m[near]) / scale
-    return cache[okey], sd_hand
+        sd[near] = SignedDistance(hm.vertices, hm.faces, sign=HAND_SIGN)(queries_m[near]) / obj_data.scale_m
+    return sd
 
 
 def _ground_truth_surfaces(obj_data, hand_data, i: int, n: int, seed: int, cache: dict):
     """Object and posed-hand surface samples of scene i in normalised units (from the meshes)."""
-    from ngdata.hands import load_hand
-    from ngdata.objects import load_object, sample_surface
+    from ngdata.objects import sample_surface
 
-    key = ("obj", obj_data.name)
-    if key not in cache:
-        cache[key] = load_object(obj_data.attrs["source"].removeprefix("ycb:"))
-    hkey = ("hand", hand_data.name)
-    if hkey not in cache:
-        cache[hkey] = load_hand(hand_data.name)
-    obj, hand = cache[key], cache[hkey]
+    obj, hand = _meshes(obj_data, hand_data.name, cache)
     skey = ("obj_surface", obj_data.name, n, seed)
     if skey not in cache:  # the same for every scene of the object
         cache[skey] = obj_data.to_normalised(obj.sample_surface(n, seed=seed)[0])
@@ -231,6 +225,9 @@ def evaluate(conf: EvalConf) -> dict:
     cache: dict = {}
     per_scene, oracle_scene = [], []
     t0 = time.time()
+    if conf.chamfer.oracle:  # the exact object SDF is the same for every scene of the object
+        queries_m = obj.to_metres(queries)
+        exact_obj = _meshes(obj, hands[0], cache)[0].signed_distance(queries_m) / scale
     for k in range(len(test)):
         hname, i = test.hands[int(test.hand[k])], int(test.index[k])
         hd = obj.hand(hname)
@@ -240,7 +237,9 @@ def evaluate(conf: EvalConf) -> dict:
                            conf.infer.bf16)
         per_scene.append({"hand": hname, "index": i, **r})
         if conf.chamfer.oracle:
-            r = inside_chamfers(queries, *exact_sdfs(obj, hd, i, queries, cache), pts[lab == 0], pts[lab > 0])
+            exact_hand = exact_hand_sdf(obj, _meshes(obj, hname, cache)[1], hd.array("T_base", i), hd.array("q", i),
+                                        queries_m)
+            r = inside_chamfers(queries, exact_obj, exact_hand, pts[lab == 0], pts[lab > 0])
             oracle_scene.append({"hand": hname, "index": i, **r})
     t_chamfer = time.time() - t0
 

@@ -59,6 +59,7 @@ def best_training_codes(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tens
     T, N, _ = xyz.shape
     pick = torch.randint(N, (T, min(samples, N)), generator=generator)
     out = torch.empty(T, codes.shape[1])
+    w = torch.tensor([lossc.weight_object, lossc.weight_hand])
     for t in range(T):
         x = xyz[t, pick[t]]  # (n, 3)
         y = sdf[t, pick[t]]  # (n, 2)
@@ -69,7 +70,6 @@ def best_training_codes(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tens
             with torch.autocast("cpu" if x.device.type == "cpu" else "cuda", dtype=torch.bfloat16, enabled=bf16):
                 pred = module(zc, x[None].expand(len(zc), -1, -1)).float()  # (c, n, 2)
             err = (pred.clamp(-lossc.delta, lossc.delta) - torch.nan_to_num(y).clamp(-lossc.delta, lossc.delta)).abs()
-            w = torch.tensor([lossc.weight_object, lossc.weight_hand])
             scores.append((err * ok * w).sum((1, 2)))
         out[t] = codes[int(torch.cat(scores).argmin())]
     return out

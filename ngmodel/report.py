@@ -42,6 +42,12 @@ def write_tables(out: Path, rows: list[tuple[str, dict]]) -> None:
     (out / "table.tex").write_text("\n".join(lines) + "\n")
 
 
+def _table_markdown(rows: list[tuple[str, dict]]) -> list[str]:
+    """Markdown lines of a Table 1 layout: header, rule, one line per (name, row)."""
+    return (["| row | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
+            + [f"| {name} | " + " | ".join(_fmt(r.get(c)) for c in COLUMNS) + " |" for name, r in rows])
+
+
 def markdown(results: dict) -> str:
     rows = table_rows(results)
     md = [f"# Evaluation: {results['object']}", "",
@@ -54,9 +60,7 @@ def markdown(results: dict) -> str:
           "floor, since interior points are measured against surface clouds (a perfect reconstruction still pays "
           "for the object's thickness). Retrieval: contact-map similarity of the training grasp nearest (Near Z) / farthest "
           "(Far Z) in latent space, and of the nearest / farthest by contact map (the oracle, GT).", "",
-          "| row | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
-    for name, r in rows:
-        md.append(f"| {name} | " + " | ".join(_fmt(r.get(c)) for c in COLUMNS) + " |")
+          *_table_markdown(rows)]
     for label, key in (("test", "test"), ("train", "train")):
         empty = {k: v for k, v in results[key].get("empty", {}).items() if v}
         if empty:
@@ -126,9 +130,7 @@ def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_tables(out, rows)
-    md = ["| row | " + " | ".join(HEADERS) + " |", "|---" * (len(HEADERS) + 1) + "|"]
-    md += [f"| {name} | " + " | ".join(_fmt(r.get(c)) for c in COLUMNS) + " |" for name, r in rows]
-    (out / "table.md").write_text("\n".join(md) + "\n")
+    (out / "table.md").write_text("\n".join(_table_markdown(rows)) + "\n")
     return out / "table.md"
 
 

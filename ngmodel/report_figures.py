@@ -159,9 +159,7 @@ def transfer_figure(path: Path, obj, test, train, dz: np.ndarray, picks, target:
     """Each row: a demonstration (test grasp) and its top-1 transfer to every hand, one camera per row."""
     from ngdata.hands import load_hand
     from ngdata.render import save_png
-    from ngmodel.downstream import _object_mesh
-
-    om = _object_mesh(obj)
+    om = obj.load_object()
     hands = {h: load_hand(h) for h in train.hands}
     rows = []
     for k in picks:
@@ -184,9 +182,7 @@ def query_figure(path: Path, obj, conf, ranked: list[dict]) -> Path:
     """The ranked target-hand grasps of one transfer query."""
     from ngdata.hands import load_hand
     from ngdata.render import save_png
-    from ngmodel.downstream import _object_mesh
-
-    om = _object_mesh(obj)
+    om = obj.load_object()
     hand = load_hand(conf.target)
     tiles = [_tile(om, hand, np.array(r["T_base"]), np.array(r["q"]),
                    f"#{r['rank']} {conf.target}/{r['index']} d={r['latent_l1']:.2f}") for r in ranked]
