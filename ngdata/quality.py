@@ -174,10 +174,9 @@ def grasp_quality(points: np.ndarray, normals_in: np.ndarray, centre=(0.0, 0.0, 
     if not contains_origin(w.reshape(-1, 6)):  # cheap test first: no hull for non-closure grasps
         return Quality(0.0, _hull_epsilon_volume(w.reshape(-1, 6))[1] if volume_always else 0.0,
                        0.0 if linf else None)
-    eps1, vol1, _ = _hull_epsilon_volume(w.reshape(-1, 6))
+    eps1, vol1, hull = _hull_epsilon_volume(w.reshape(-1, 6))
     eps_inf = None
     if linf:
-        hull = _hull_epsilon_volume(w.reshape(-1, 6))[2]
         eps_inf = linf_epsilon(w, hull.equations[:, :-1] if hull is not None else None)
     return Quality(eps1, vol1, eps_inf)
 

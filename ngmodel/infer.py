@@ -33,8 +33,9 @@ class InferConf:
     samples: int = 512  # per scene per iteration (DeepSDF: 8,000 on a GPU; 512 keeps 25 grasps of the
     # paper decoder within ~5 minutes on 2 CPU cores, see bench/infer.py)
     decay_at: float = 0.5  # lr x0.1 after this fraction of the iterations
-    init: str = "random"  # random: z ~ N(0, sigma^2) (DeepSDF); train: each scene starts from the
-    # training code whose decoded SDFs fit its samples best (a multi-start on the decoder alone)
+    init: str = "train"  # train: each scene starts from the training code whose decoded SDFs fit its
+    # samples best (a multi-start on the decoder alone; Near Z 0.77 vs 0.74 on the cpu run, see
+    # bench/infer.py); random: z ~ N(0, sigma^2) (DeepSDF)
     init_samples: int = 256  # per scene, for scoring the training codes (init=train)
     bf16: bool = True  # autocast the decoder (CPU AMX / GPU)
     seed: int = 0
