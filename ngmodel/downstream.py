@@ -11,7 +11,8 @@ free-floating hand: standoff, 10 approach waypoints, close, lift 10 cm, hold 2 s
   restricted to the target) and the pick success of executing the transferred grasp. The object
   rests in whichever of its most stable poses leaves the grasp the most clearance from the table.
   :func:`transfer_query` answers one query (a store grasp or a posed cloud from a file).
-- :func:`run_pose`: seeded table-top poses of the object, one noisy single-view cloud each;
+- :func:`run_pose`: seeded table-top poses of the object (by default only resting poses from
+  which some held Fetch training grasp can be executed), one noisy single-view cloud each;
   baseline and with-contact estimates (:mod:`ngmodel.pose`); the Fetch training grasp nearest to
   the gripper's current position under the baseline estimate is executed through each estimate;
   the oracle applies the same rule with the true pose (how often the rule's grasp itself works).
@@ -78,6 +79,8 @@ class PoseRunConf:
     image_size: int = 160
     xy_range_m: float = 0.05  # object centre uniform in a square of this half-width
     stable_poses: int = 3  # resting poses drawn from (most probable first)
+    graspable_poses: bool = True  # draw only resting poses in which some held training grasp of
+    # grasp_hand clears the table (a pose no grasp can reach says nothing about pose estimation)
     home_m: list[float] = field(default_factory=lambda: [0.35, 0.0, 0.35])  # the gripper's current position
     grasp_hand: str = "fetch"
     clearance_m: float = 0.005  # a grasp whose hand comes closer to the table (under the estimate) is skipped
@@ -271,8 +274,16 @@ def transfer_query(conf: TransferConf) -> dict:
     return out
 
 
-def _scene_poses(mesh, conf: PoseRunConf, rng: np.random.Generator) -> list[np.ndarray]:
+def _scene_poses(mesh, conf: PoseRunConf, rng: np.random.Generator, graspable=None) -> list[np.ndarray]:
+    """``conf.poses`` table-top poses: a resting pose (of the ``conf.stable_poses`` most probable,
+    those passing ``graspable(T_world_object)`` if given), a random yaw and a random position."""
     stable = stable_poses(mesh, n=conf.stable_poses, seed=conf.seed)
+    if graspable is not None:
+        stable = [T for T in stable if graspable(place_on_table(mesh, T, 0.0))]
+        if not stable:
+            raise NgModelError(f"none of the object's {conf.stable_poses} most stable resting poses leaves a held "
+                               f"{conf.grasp_hand} training grasp clear of the table; raise stable_poses or set "
+                               "graspable_poses=false")
     out = []
     for _ in range(conf.poses):
         T0 = stable[int(rng.integers(len(stable)))]
@@ -332,7 +343,11 @@ def run_pose(conf: PoseRunConf) -> dict:
     trials, figs = [], []
     sim = PickSimulator(mesh, object_mass(om), hand, conf.pick)
     try:
-        for k, T_true in enumerate(tqdm(_scene_poses(mesh, conf, rng), desc="pose", disable=None)):
+        graspable = None
+        if conf.graspable_poses:  # table clearance does not depend on yaw or position
+            def graspable(T):
+                return choose_grasp(hand, T_base, q, ok, T, home, conf.clearance_m) is not None
+        for k, T_true in enumerate(tqdm(_scene_poses(mesh, conf, rng, graspable), desc="pose", disable=None)):
             t0 = time.time()
             cloud = render_partial(mesh, T_true, conf.camera_distance_m, conf.camera_elevation_deg, 0.0,
                                    conf.image_size, depth_noise_m=conf.depth_noise_m,

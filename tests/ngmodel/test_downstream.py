@@ -64,3 +64,23 @@ def test_pose_run_records_errors_and_pick_outcomes(smoke_run, tmp_path):
     assert "pick success" in (tmp_path / "pose.md").read_text()
     with pytest.raises(NgModelError, match="grasp_hand='human'"):
         run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), grasp_hand="human"))
+
+
+def test_scene_poses_keep_only_graspable_resting_poses():
+    import trimesh
+
+    from ngmodel.downstream import _scene_poses
+
+    mesh = trimesh.creation.box(extents=[0.04, 0.10, 0.20])
+    conf = PoseRunConf(poses=12, stable_poses=6)
+
+    def standing(T):  # the long (z) axis up
+        return abs(T[2, 2]) > 0.99
+
+    poses = _scene_poses(mesh, conf, np.random.default_rng(0), standing)
+    assert len(poses) == 12 and all(standing(T) for T in poses)
+    assert all(abs(np.min((np.asarray(mesh.vertices) @ T[:3, :3].T + T[:3, 3])[:, 2])) < 1e-9 for T in poses)
+    everything = _scene_poses(mesh, conf, np.random.default_rng(0))
+    assert not all(standing(T) for T in everything)  # lying flat is the most probable resting pose
+    with pytest.raises(NgModelError, match="graspable_poses=false"):
+        _scene_poses(mesh, conf, np.random.default_rng(0), lambda T: False)
