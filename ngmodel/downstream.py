@@ -5,10 +5,11 @@ free-floating hand: standoff, 10 approach waypoints, close, lift 10 cm, hold 2 s
 
 - :func:`run_transfer`: every test grasp of every hand is a demonstration; its latent code
   (inferred from its SDF samples, or read from ``ngmodel eval``'s ``codes_test.pt``) retrieves the
-  nearest training grasp of each target hand (L1 in latent space). Per (source, target) pair: the
+  nearest training grasp of each target hand (L1 in latent space), among those that held in the
+  store's physics check (``held_only``). Per (source, target) pair: the
   contact-map similarity of that top-1 grasp to the demonstration (1 - L1 distance normalised as in
   the retrieval table), the oracle's (the best target training grasp by contact map, Near GT@1
-  restricted to the target) and the pick success of executing the transferred grasp. The object
+  restricted to the same candidates) and the pick success of executing the transferred grasp. The object
   rests in whichever of its most stable poses leaves the grasp the most clearance from the table.
   :func:`transfer_query` answers one query (a store grasp or a posed cloud from a file).
 - :func:`run_pose`: seeded table-top poses of the object (by default only resting poses from
@@ -57,6 +58,8 @@ class TransferConf:
     cloud: str | None = None  # one query: .npz with points, normals (object frame, metres), labels (0 object)
     target: str = "fetch"  # target hand of a query
     top: int = 5  # grasps listed per query
+    held_only: bool = True  # retrieve among the target hand's grasps that held in the store's physics
+    # check (all of them where none did); false: among all, as the paper
     execute: bool = True  # pick test of every transferred grasp
     stable_poses: int = 4  # resting poses considered for execution
     infer: InferConf = field(default_factory=InferConf)
@@ -123,6 +126,19 @@ def _clearance_pose(rest_poses: np.ndarray, hand, T_base: np.ndarray, q: np.ndar
     return best
 
 
+def _candidates(train, t: int, tdata, held_only: bool, hand_name: str) -> np.ndarray:
+    """Rows of the training table that transfer may return for target hand ``t``: its grasps, only
+    those that held in the store's physics check if ``held_only`` (all of them where none held)."""
+    cand = np.flatnonzero(train.hand.numpy() == t)
+    if held_only:
+        held = tdata.array("sim_success")[train.index.numpy()[cand]].astype(bool)
+        if held.any():
+            return cand[held]
+        log.warning("no %s training grasp held in the store's physics check: transfer to it retrieves among all",
+                    hand_name)
+    return cand
+
+
 def _test_codes(conf: TransferConf, module, test, folder: Path) -> torch.Tensor:
     path = Path(conf.codes) if conf.codes else folder / "codes_test.pt"
     if path.exists():
@@ -152,7 +168,7 @@ def run_transfer(conf: TransferConf) -> dict:
     dz = l1_distances(z_test, z_train)
     dphi = l1_distances(test.contact.numpy(), train.contact.numpy())
     sim = 1.0 - dphi / max(dphi.max(), 1e-12)
-    ht, hb = test.hand.numpy(), train.hand.numpy()
+    ht = test.hand.numpy()
     mesh_obj = obj.load_object()
     mass = object_mass(mesh_obj)
     rest_poses = stable_poses(mesh_obj.mesh, n=conf.stable_poses, seed=conf.seed)
@@ -161,9 +177,9 @@ def run_transfer(conf: TransferConf) -> dict:
     cells, rows = {}, []
     bar = tqdm(total=len(hands) * len(test), desc="transfer", disable=None)
     for t, tname in enumerate(hands):
-        cand = np.flatnonzero(hb == t)
-        hand = load_hand(tname) if conf.execute else None
         tdata = obj.hand(tname)
+        cand = _candidates(train, t, tdata, conf.held_only, tname)
+        hand = load_hand(tname) if conf.execute else None
         sim_ctx = PickSimulator(mesh_obj.mesh, mass, hand, conf.pick) if conf.execute else None
         try:
             for q in range(len(test)):
@@ -252,10 +268,10 @@ def transfer_query(conf: TransferConf) -> dict:
         z, _ = infer_latents(module, torch.from_numpy(xyz)[None], torch.from_numpy(val)[None], conf.infer)
         label = f"{h} grasp {i}"
     t = hands.index(conf.target)
-    cand = np.flatnonzero(train.hand.numpy() == t)
+    tdata = obj.hand(conf.target)
+    cand = _candidates(train, t, tdata, conf.held_only, conf.target)
     d = l1_distances(z.numpy(), module.codes.weight.detach().float().numpy()[cand])[0]
     order = np.argsort(d, kind="stable")[:conf.top]
-    tdata = obj.hand(conf.target)
     ranked = []
     for rank, k in enumerate(order):
         i = int(train.index[cand[k]])

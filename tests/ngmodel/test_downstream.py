@@ -36,6 +36,16 @@ def test_transfer_query_ranks_the_target_hand_and_bad_requests_are_named(smoke_r
     r = run_transfer(_transfer(smoke_run, tmp_path, source="barrett:0", target="fetch", top=3))
     d = [g["latent_l1"] for g in r["ranked"]]
     assert len(d) == 3 and d == sorted(d)
+    # held_only (default): the ranking is the full ranking with the grasps that dropped left out
+    dropped = 0
+    for target in ("fetch", "panda", "barrett"):
+        kw = dict(source="fetch:0", target=target, top=1000)
+        held = run_transfer(_transfer(smoke_run, tmp_path, **kw))["ranked"]
+        every = run_transfer(_transfer(smoke_run, tmp_path, held_only=False, **kw))["ranked"]
+        dropped += sum(not g["sim_success"] for g in every)
+        if any(g["sim_success"] for g in every):
+            assert [g["index"] for g in held] == [g["index"] for g in every if g["sim_success"]]
+    assert dropped > 0  # the tiny store has dropped grasps to leave out
     assert np.asarray(r["ranked"][0]["T_base"]).shape == (4, 4)
     with pytest.raises(NgModelError, match="trained on hands"):
         run_transfer(_transfer(smoke_run, tmp_path, source="barrett:0", target="allegro"))
