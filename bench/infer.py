@@ -2,7 +2,10 @@
 iterations, 512 samples per grasp per iteration), bf16 autocast (``--precisions fp32,bf16`` for both).
 Each setting also reports what the codes are worth: retrieval of the test grasps against the trained
 codes (Near Z / Near GT at K = 1, Spearman of latent vs contact-map distances) and the codes' mean
-L2 norm beside the trained codes'. ``--lrs 0.005,0.05`` compares inference learning rates.
+L2 norm beside the trained codes'. ``--lrs 0.005,0.05`` compares inference learning rates,
+``--budgets 800x512,200x2048`` iterations x samples per iteration at the same cost, and
+``--split unused`` runs on the held-out grasps no evaluation uses (for choosing settings without
+looking at the test split).
 
     python bench/infer.py --checkpoint outputs/train/cpu/cracker_box --out bench/results/infer.json
 """
@@ -23,6 +26,10 @@ def main() -> None:
     ap.add_argument("--precisions", default="bf16")
     ap.add_argument("--lrs", default=None, help="comma-separated inference learning rates (default: InferConf's)")
     ap.add_argument("--inits", default=None, help="comma-separated: random, train (default: InferConf's)")
+    ap.add_argument("--budgets", default=None, help="comma-separated ITERATIONSxSAMPLES, e.g. 800x512,200x2048 "
+                    "(overrides --iterations and --samples)")
+    ap.add_argument("--decay-at", type=float, default=None, help="lr x0.1 after this fraction (default: InferConf's)")
+    ap.add_argument("--split", default="test", choices=["test", "unused"], help="grasps to infer")
     ap.add_argument("--out", default="bench/results/infer.json")
     args = ap.parse_args()
     from ngdata.store import open_dataset
@@ -35,27 +42,32 @@ def main() -> None:
     module = load_model(ckpt)
     ds = open_dataset(args.dataset or module.hparams["dataset"])
     hands = list(module.hparams["hands"])
-    test = load_scenes(ds, module.hparams["object"], "test", hands)
+    test = load_scenes(ds, module.hparams["object"], args.split, hands)
     train = load_scenes(ds, module.hparams["object"], "train", hands)
     z_train = module.codes.weight.detach().float()
     lrs = [float(v) for v in args.lrs.split(",")] if args.lrs else [InferConf().lr]
     inits = args.inits.split(",") if args.inits else [InferConf().init]
+    if args.budgets:
+        budgets = [tuple(int(v) for v in b.split("x")) for b in args.budgets.split(",")]
+    else:
+        budgets = [(args.iterations, args.samples or InferConf().samples)]
     rows = []
-    for bf16, lr, init in [(p == "bf16", lr, i) for p in args.precisions.split(",") for lr in lrs for i in inits]:
-        conf = InferConf(iterations=args.iterations, bf16=bf16, lr=lr, init=init)
-        if args.samples:
-            conf.samples = args.samples
+    for bf16, lr, init, (iterations, samples) in [(p == "bf16", lr, i, b) for p in args.precisions.split(",")
+                                                  for lr in lrs for i in inits for b in budgets]:
+        conf = InferConf(iterations=iterations, samples=samples, bf16=bf16, lr=lr, init=init)
+        if args.decay_at is not None:
+            conf.decay_at = args.decay_at
         t = time.perf_counter()
         z, rec = infer_latents(module, test.xyz, test.sdf, conf)
         dt = time.perf_counter() - t
         ret = retrieval(z.numpy(), z_train.numpy(), test.contact.numpy(), train.contact.numpy(), [1])
-        row = {"bf16": bf16, "lr": lr, "init": init, "scenes": len(test), "iterations": args.iterations,
+        row = {"bf16": bf16, "lr": lr, "init": init, "split": args.split, "decay_at": conf.decay_at, "scenes": len(test), "iterations": iterations,
                "samples": conf.samples, "seconds": dt,
-               "points_per_second": len(test) * conf.samples * args.iterations / dt, "final": rec["final"],
+               "points_per_second": len(test) * conf.samples * iterations / dt, "final": rec["final"],
                "near_z": ret[1]["near_z"], "near_gt": ret[1]["near_gt"], "spearman": ret["spearman"],
                "code_norm": float(z.norm(dim=1).mean()), "train_code_norm": float(z_train.norm(dim=1).mean())}
         rows.append(row)
-        print(f"{'bf16' if bf16 else 'fp32'} lr {lr:g} init {init}: {len(test)} test grasps, {args.iterations} iterations x "
+        print(f"{'bf16' if bf16 else 'fp32'} lr {lr:g} init {init}: {len(test)} {args.split} grasps, {iterations} iterations x "
               f"{conf.samples} samples in {dt:.1f} s (final clamped L1 object {rec['final']['sdf_object']:.4f}, "
               f"hand {rec['final']['sdf_hand']:.4f}); Near Z {row['near_z']:.3f} (Near GT {row['near_gt']:.3f}), "
               f"Spearman {row['spearman']:.3f}, code norm {row['code_norm']:.3f} (trained "

@@ -32,7 +32,10 @@ class InferConf:
     lr: float = 5e-2  # 10x the authors': the trained codes' scale is reached within the iterations
     samples: int = 512  # per scene per iteration (DeepSDF: 8,000 on a GPU; 512 keeps 25 grasps of the
     # paper decoder within ~5 minutes on 2 CPU cores, see bench/infer.py)
-    decay_at: float = 0.5  # lr x0.1 after this fraction of the iterations
+    decay_at: float = 0.125  # lr x0.1 every this fraction of the iterations (DeepSDF's step decay):
+    # from a training code's start the codes settle within ~100 steps, and many more at lr 5e-2 on
+    # 512 noisy samples only make them drift (Near Z on the unused split: 0.746 at 0.5, i.e. one
+    # decay at half, 0.790 at 0.125; bench/infer.py --split unused)
     init: str = "train"  # train: each scene starts from the training code whose decoded SDFs fit its
     # samples best (a multi-start on the decoder alone; Near Z 0.77 vs 0.74 on the cpu run, see
     # bench/infer.py); random: z ~ N(0, sigma^2) (DeepSDF)
