@@ -28,7 +28,7 @@ def main() -> None:
     ap.add_argument("--inits", default=None, help="comma-separated: random, train (default: InferConf's)")
     ap.add_argument("--budgets", default=None, help="comma-separated ITERATIONSxSAMPLES, e.g. 800x512,200x2048 "
                     "(overrides --iterations and --samples)")
-    ap.add_argument("--decay-at", type=float, default=None, help="lr x0.1 after this fraction (default: InferConf's)")
+    ap.add_argument("--decay-at", type=float, default=None, help="lr x0.1 every this fraction of the iterations (default: InferConf's)")
     ap.add_argument("--split", default="test", choices=["test", "unused"], help="grasps to infer")
     ap.add_argument("--out", default="bench/results/infer.json")
     args = ap.parse_args()
@@ -61,8 +61,8 @@ def main() -> None:
         z, rec = infer_latents(module, test.xyz, test.sdf, conf)
         dt = time.perf_counter() - t
         ret = retrieval(z.numpy(), z_train.numpy(), test.contact.numpy(), train.contact.numpy(), [1])
-        row = {"bf16": bf16, "lr": lr, "init": init, "split": args.split, "decay_at": conf.decay_at, "scenes": len(test), "iterations": iterations,
-               "samples": conf.samples, "seconds": dt,
+        row = {"bf16": bf16, "lr": lr, "init": init, "split": args.split, "decay_at": conf.decay_at,
+               "scenes": len(test), "iterations": iterations, "samples": conf.samples, "seconds": dt,
                "points_per_second": len(test) * conf.samples * iterations / dt, "final": rec["final"],
                "near_z": ret[1]["near_z"], "near_gt": ret[1]["near_gt"], "spearman": ret["spearman"],
                "code_norm": float(z.norm(dim=1).mean()), "train_code_norm": float(z_train.norm(dim=1).mean())}

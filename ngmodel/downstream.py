@@ -126,16 +126,17 @@ def _clearance_pose(rest_poses: np.ndarray, hand, T_base: np.ndarray, q: np.ndar
     return best
 
 
-def _candidates(train, t: int, tdata, held_only: bool, hand_name: str) -> np.ndarray:
-    """Rows of the training table that transfer may return for target hand ``t``: its grasps, only
-    those that held in the store's physics check if ``held_only`` (all of them where none held)."""
+def _candidates(train, t: int, tdata, held_only: bool) -> np.ndarray:
+    """Rows of the training table that transfer may return for target hand ``t`` (store data
+    ``tdata``): its grasps, only those that held in the store's physics check if ``held_only``
+    (all of them where none held)."""
     cand = np.flatnonzero(train.hand.numpy() == t)
     if held_only:
         held = tdata.array("sim_success")[train.index.numpy()[cand]].astype(bool)
         if held.any():
             return cand[held]
         log.warning("no %s training grasp held in the store's physics check: transfer to it retrieves among all",
-                    hand_name)
+                    tdata.name)
     return cand
 
 
@@ -178,7 +179,7 @@ def run_transfer(conf: TransferConf) -> dict:
     bar = tqdm(total=len(hands) * len(test), desc="transfer", disable=None)
     for t, tname in enumerate(hands):
         tdata = obj.hand(tname)
-        cand = _candidates(train, t, tdata, conf.held_only, tname)
+        cand = _candidates(train, t, tdata, conf.held_only)
         hand = load_hand(tname) if conf.execute else None
         sim_ctx = PickSimulator(mesh_obj.mesh, mass, hand, conf.pick) if conf.execute else None
         try:
@@ -269,7 +270,7 @@ def transfer_query(conf: TransferConf) -> dict:
         label = f"{h} grasp {i}"
     t = hands.index(conf.target)
     tdata = obj.hand(conf.target)
-    cand = _candidates(train, t, tdata, conf.held_only, conf.target)
+    cand = _candidates(train, t, tdata, conf.held_only)
     d = l1_distances(z.numpy(), module.codes.weight.detach().float().numpy()[cand])[0]
     order = np.argsort(d, kind="stable")[:conf.top]
     ranked = []
@@ -357,12 +358,11 @@ def run_pose(conf: PoseRunConf) -> dict:
     z_any = codes[int(rng.integers(len(codes)))]  # "an arbitrary training grasp" (the object SDF is shared)
     home = np.asarray(conf.home_m, float)
     trials, figs = [], []
+    # table clearance does not depend on yaw or position: one check per resting pose
+    graspable = ((lambda T: choose_grasp(hand, T_base, q, ok, T, home, conf.clearance_m) is not None)
+                 if conf.graspable_poses else None)
     sim = PickSimulator(mesh, object_mass(om), hand, conf.pick)
     try:
-        graspable = None
-        if conf.graspable_poses:  # table clearance does not depend on yaw or position
-            def graspable(T):
-                return choose_grasp(hand, T_base, q, ok, T, home, conf.clearance_m) is not None
         for k, T_true in enumerate(tqdm(_scene_poses(mesh, conf, rng, graspable), desc="pose", disable=None)):
             t0 = time.time()
             cloud = render_partial(mesh, T_true, conf.camera_distance_m, conf.camera_elevation_deg, 0.0,

@@ -227,7 +227,7 @@ def evaluate(conf: EvalConf) -> dict:
     t0 = time.time()
     if conf.chamfer.oracle:  # the exact object SDF is the same for every scene of the object
         queries_m = obj.to_metres(queries)
-        exact_obj = _meshes(obj, hands[0], cache)[0].signed_distance(queries_m) / scale
+        exact_obj = _cached(cache, ("obj", obj.name), obj.load_object).signed_distance(queries_m) / scale
     for k in range(len(test)):
         hname, i = test.hands[int(test.hand[k])], int(test.index[k])
         hd = obj.hand(hname)
