@@ -118,7 +118,10 @@ def find_results(paths: list[str | Path]) -> list[Path]:
 
 def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     """One Table 1 over several evaluations (a multirun over objects): per object our test row, the
-    exact-SDF row, the paper's row and our train row; written as ``table.md``, ``table.csv`` and ``table.tex``."""
+    exact-SDF row, the paper's row and our train row; written as ``table.md``, ``table.csv`` and ``table.tex``.
+    Where the evaluation folders also hold ``pose.json`` / ``transfer.json``, ``table.md`` goes on with the
+    Table 2 analog and the human -> Fetch transfer per object with pooled rows (also ``downstream.json``,
+    ``table2.tex``)."""
     import json
 
     rows = []
@@ -130,7 +133,15 @@ def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_tables(out, rows)
-    (out / "table.md").write_text("\n".join(_table_markdown(rows)) + "\n")
+    md = "\n".join(_table_markdown(rows)) + "\n"
+    pose, transfer = downstream_rows(paths)
+    if pose or transfer:  # the evaluations also ran `ngmodel pose` / `ngmodel transfer`
+        md += "\n" + downstream_markdown(pose, transfer)
+        with open(out / "downstream.json", "w") as f:
+            json.dump({"pose": pose, "transfer": transfer}, f, indent=2)
+    if pose:
+        (out / "table2.tex").write_text(downstream_latex(pose))
+    (out / "table.md").write_text(md)
     return out / "table.md"
 
 
@@ -258,3 +269,91 @@ def refresh_index(folder: Path) -> Path:
     parts = [p.read_text() for p in (folder / "report.md", folder / "transfer.md", folder / "pose.md") if p.exists()]
     (folder / "index.html").write_text(to_html("\n".join(parts), "NeuralGrasps evaluation"))
     return folder / "index.html"
+
+
+POSE_COLUMNS = [("trials", "trials"), ("success_baseline", "baseline"), ("success_contact", "with contact"),
+                ("success_true_pose", "true pose"), ("rotation_deg_median", "rot. err. (deg), base / contact"),
+                ("translation_mm_median", "transl. err. (mm), base / contact"),
+                ("adds_mm_median", "ADD-S (mm), base / contact")]
+
+
+def _pooled(rows: list[dict], key: str, weight: str) -> float:
+    """Weighted mean of ``key`` over rows (weights ``weight``), NaN where no row has it."""
+    pairs = [(r[key], r[weight]) for r in rows if r.get(key) is not None and r.get(weight)]
+    w = sum(n for _, n in pairs)
+    return sum(v * n for v, n in pairs) / w if w else float("nan")
+
+
+def downstream_rows(paths: list[str | Path]) -> tuple[list[dict], list[dict]]:
+    """Per-object rows of the Table 2 analog (from each evaluation folder's ``pose.json``) and of the
+    human -> Fetch transfer headline (from ``transfer.json``); folders without them are skipped."""
+    import json
+
+    pose, transfer = [], []
+    for f in find_results(paths):
+        folder = Path(f).parent
+        if (folder / "pose.json").exists():
+            p = json.loads((folder / "pose.json").read_text())
+            s = p["summary"]
+            row = {"object": p["object"], "trials": s["trials"], "success_baseline": s["success_baseline"],
+                   "success_contact": s["success_contact"], "success_true_pose": s["success_true_pose"]}
+            for m in ("rotation_deg_median", "translation_mm_median", "adds_mm_median"):
+                row[m] = (s.get("baseline", {}).get(m), s.get("contact", {}).get(m))
+            pose.append(row)
+        if (folder / "transfer.json").exists():
+            t = json.loads((folder / "transfer.json").read_text())
+            h = t.get("headline")
+            if h:
+                execs = [c["execution_success"] * c["n"] for c in t["matrix"].values() if "execution_success" in c]
+                n_all = sum(c["n"] for c in t["matrix"].values() if "execution_success" in c)
+                transfer.append({"object": t["object"], "n": h["n"], "similarity": h["similarity"],
+                                 "oracle_similarity": h["oracle_similarity"], "ratio_to_oracle": h["ratio_to_oracle"],
+                                 "execution_success": h.get("execution_success"),
+                                 "execution_all_pairs": sum(execs) / n_all if n_all else None, "n_all_pairs": n_all})
+    return pose, transfer
+
+
+def _pair(v) -> str:
+    return f"{_fmt(v[0])} / {_fmt(v[1])}" if isinstance(v, (tuple, list)) else _fmt(v)
+
+
+def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
+    """The Table 2 analog and the transfer headline per object, each with a pooled row (trial-weighted)."""
+    md = []
+    if pose:
+        md += ["## Pose + pick test per object (the paper's Table 2 analog)", "",
+               "Pick success of the Fetch grasp executed through the estimated pose; paper (real Fetch, 7 objects "
+               "x 5 trials): baseline 0.628, with contact 0.857.", "",
+               "| object | " + " | ".join(h for _, h in POSE_COLUMNS) + " |", "|---" * (len(POSE_COLUMNS) + 1) + "|"]
+        for r in pose:
+            md.append(f"| {r['object']} | {r['trials']} | " + " | ".join(_pair(r[k]) for k, _ in POSE_COLUMNS[1:]) + " |")
+        pooled = [_pooled(pose, k, "trials") for k in ("success_baseline", "success_contact", "success_true_pose")]
+        md.append(f"| all {len(pose)} objects | {sum(r['trials'] for r in pose)} | "
+                  + " | ".join(_fmt(v) for v in pooled) + " | | | |")
+    if transfer:
+        md += ["", "## Human -> Fetch transfer per object", "",
+               "Top-1 contact-map similarity of the transferred grasp, the oracle's, their ratio, and execution "
+               "success of the transferred grasp (and over all 25 hand pairs).", "",
+               "| object | grasps | similarity | oracle | ratio | execution | execution, all pairs |",
+               "|---|---|---|---|---|---|---|"]
+        for r in transfer:
+            md.append(f"| {r['object']} | {r['n']} | {_fmt(r['similarity'])} | {_fmt(r['oracle_similarity'])} | "
+                      f"{_fmt(r['ratio_to_oracle'])} | {_fmt(r['execution_success'])} | {_fmt(r['execution_all_pairs'])} |")
+        md.append(f"| all {len(transfer)} objects | {sum(r['n'] for r in transfer)} | "
+                  + " | ".join(_fmt(_pooled(transfer, k, "n")) for k in
+                               ("similarity", "oracle_similarity", "ratio_to_oracle", "execution_success"))
+                  + f" | {_fmt(_pooled(transfer, 'execution_all_pairs', 'n_all_pairs'))} |")
+    return "\n".join(md) + "\n" if md else ""
+
+
+def downstream_latex(pose: list[dict]) -> str:
+    lines = [r"\begin{tabular}{lrrrr}", r"\toprule", r"object & trials & baseline & with contact & true pose \\",
+             r"\midrule"]
+    for r in pose:
+        lines.append(r["object"].replace("_", r"\_") + f" & {r['trials']} & " + " & ".join(
+            _fmt(r[k]) for k in ("success_baseline", "success_contact", "success_true_pose")) + r" \\")
+    lines.append(r"\midrule")
+    lines.append("all & " + str(sum(r["trials"] for r in pose)) + " & " + " & ".join(
+        _fmt(_pooled(pose, k, "trials")) for k in ("success_baseline", "success_contact", "success_true_pose")) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    return "\n".join(lines) + "\n"

@@ -104,3 +104,32 @@ def test_train_init_starts_from_the_training_code_that_explains_the_samples(smok
     assert (z - codes[ks]).abs().max() < 0.05  # the optimisation starts there and stays close
     with pytest.raises(ValueError, match="infer.init='nearest'"):
         infer_latents(module, xyz, sdf, InferConf(iterations=1, init="nearest"))
+
+
+def test_joined_table_pools_the_downstream_results_by_trials(tmp_path):
+    from ngmodel.report import join_tables
+
+    def folder(name, trials, base, contact, n, sim, oracle, execution):
+        f = tmp_path / name
+        f.mkdir()
+        (f / "results.json").write_text(json.dumps({"object": name}))  # not an evaluation: no Table 1 rows
+        stats = {"rotation_deg_median": 5.0, "translation_mm_median": 4.0, "adds_mm_median": 3.0}
+        (f / "pose.json").write_text(json.dumps({"object": name, "summary": {
+            "trials": trials, "success_baseline": base, "success_contact": contact, "success_true_pose": 1.0,
+            "baseline": stats, "contact": stats}}))
+        cell = {"similarity": sim, "oracle_similarity": oracle, "n": n, "ratio_to_oracle": sim / oracle,
+                "execution_success": execution}
+        (f / "transfer.json").write_text(json.dumps({"object": name, "headline": cell,
+                                                     "matrix": {"human->fetch": cell, "fetch->fetch": dict(cell, n=n, execution_success=1.0)}}))
+
+    folder("box", trials=10, base=0.5, contact=1.0, n=4, sim=0.6, oracle=0.8, execution=0.5)
+    folder("can", trials=30, base=0.9, contact=0.8, n=6, sim=0.9, oracle=0.9, execution=1.0)
+    md = join_tables([tmp_path], tmp_path / "joined").read_text()
+    # trial-weighted: baseline (10 x 0.5 + 30 x 0.9) / 40 = 0.80, contact (10 + 24) / 40 = 0.85
+    assert "| all 2 objects | 40 | 0.80 | 0.85 | 1.00 |" in md
+    # transfer pooled by grasps: similarity (4 x 0.6 + 6 x 0.9) / 10 = 0.78; execution (2 + 6) / 10 = 0.80;
+    # all pairs: box (2 + 4) / 8, can 12 / 12 -> 18 / 20 = 0.90
+    assert "| all 2 objects | 10 | 0.78 |" in md and md.rstrip().endswith("| 0.80 | 0.90 |")
+    saved = json.loads((tmp_path / "joined" / "downstream.json").read_text())
+    assert [r["object"] for r in saved["pose"]] == ["box", "can"]
+    assert "all & 40 & 0.80 & 0.85 & 1.00" in (tmp_path / "joined" / "table2.tex").read_text()
