@@ -36,6 +36,9 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path) -> dict:
             "sim_success_rate", "seconds", "seconds_sampling", "seconds_physics", "candidates_per_second", "rejected",
             "balanced_accepted", "balanced_selected")
     r = {"object": obj, "hand": hand, **{k: s[k] for k in keys}}
+    # seconds to 60 selected grasps: sampled, selected, physics-checked and written; the contact
+    # sheet (a picture for people, `sheet=false` skips it) is timed on its own
+    r.update(seconds=s["seconds_to_selected"], seconds_sheet=s.get("seconds_sheet"), seconds_with_sheet=s["seconds"])
     r["accepted_per_minute"] = s["accepted"] / max(s["seconds_sampling"], 1e-9) * 60
     return r
 

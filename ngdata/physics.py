@@ -10,7 +10,11 @@ displacements are kept (and how far the squeeze moved the object while settling)
 
 Collision shapes: PyBullet uses the convex hull of each mesh for moving bodies, so every mesh is
 cut into a grid of pieces whose hulls form a compound shape that follows concave surfaces to
-within a piece's bulge: hand links 2 x 2 x 2 (concave palms), the object ``object_cells``.
+within a piece's bulge: hand links 2 x 2 x 2 (concave palms), the object ``object_cells``. Each
+piece's hull is then thinned to the vertices it needs to stay within ``HULL_TOLERANCE_M`` (1 mm,
+the sampler's contact tolerance) of the full hull: Bullet's convex collision cost grows with the
+vertex count, and the finely tessellated curved pieces made it ~1.4x slower for no contact that the
+sampler itself could tell apart (bench: bleach cleanser / Allegro).
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from ngdata.quality import GRAVITY_DIRECTIONS
-from ngdata.watertight import convex_pieces
+from ngdata.watertight import convex_pieces, simplify_hull
 
 log = logging.getLogger(__name__)
 
@@ -36,7 +40,8 @@ YCB_MASS_KG = {
 }
 DEFAULT_DENSITY = 400.0  # kg/m^3 for objects without a known mass
 LINK_CELLS = (2, 2, 2)  # each link collides as the hulls of a 2 x 2 x 2 grid of its pieces
-URDF_VERSION = 2  # bumped when the exported URDF changes
+URDF_VERSION = 3  # bumped when the exported URDF changes
+HULL_TOLERANCE_M = 1e-3  # how far a collision piece's thinned hull may fall inside its full hull
 DIRECTIONS = GRAVITY_DIRECTIONS
 
 
@@ -93,7 +98,7 @@ def hand_urdf(hand, folder: Path) -> Path:
             mesh_file = folder / f"{safe}.obj"
             hand.link_meshes[name].export(mesh_file)
             pieces_file = folder / f"{safe}_collision.obj"
-            write_pieces_obj(convex_pieces(hand.link_meshes[name], LINK_CELLS), pieces_file)
+            write_pieces_obj(collision_pieces(hand.link_meshes[name], LINK_CELLS), pieces_file)
             parts.append(f'<visual><geometry><mesh filename="{mesh_file.name}"/></geometry></visual>'
                          f'<collision><geometry><mesh filename="{pieces_file.name}"/></geometry></collision>')
         parts.append("</link>")
@@ -116,6 +121,13 @@ def hand_urdf(hand, folder: Path) -> Path:
         f.write("\n".join(parts))
     os.replace(tmp, path)
     return path
+
+
+def collision_pieces(mesh, cells) -> list:
+    """The convex pieces a body collides as: ``convex_pieces`` of the mesh on a grid of ``cells``, each
+    hull thinned to within ``HULL_TOLERANCE_M`` (see the module docstring)."""
+    pieces = convex_pieces(mesh, cells)
+    return [simplify_hull(p, HULL_TOLERANCE_M) for p in pieces] if HULL_TOLERANCE_M > 0 else pieces
 
 
 def write_pieces_obj(pieces, path: Path) -> None:
@@ -152,7 +164,7 @@ def _contact_dynamics(settings) -> tuple[float, float]:
 def object_body(pb, cid: int, mesh, mass_kg: float, pieces_file: Path, settings) -> int:
     """A dynamic object body: the mesh as a compound of ``settings.object_cells`` convex pieces
     (written to ``pieces_file``), with the settings' friction and collision margin."""
-    write_pieces_obj(convex_pieces(mesh, settings.object_cells), pieces_file)
+    write_pieces_obj(collision_pieces(mesh, settings.object_cells), pieces_file)
     mu, spin = _contact_dynamics(settings)
     col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(pieces_file), physicsClientId=cid)
     body = pb.createMultiBody(baseMass=float(mass_kg), baseCollisionShapeIndex=col, basePosition=[0, 0, 0],

@@ -218,11 +218,13 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         "candidates_per_second": result.candidates / max(t_sample, 1e-9),
         "settings": asdict(settings), "physics": asdict(physics),
     })
+    summary["seconds_to_selected"] = time.time() - t0  # sampled, selected, checked and written
     if sheet:
         from ngdata.sheet import grasp_sheet
 
+        t_sheet = time.time()
         grasp_sheet(obj, hand, selected, out / "sheet.png")
-        summary["sheet"] = str(out / "sheet.png")
+        summary.update({"sheet": str(out / "sheet.png"), "seconds_sheet": time.time() - t_sheet})
     summary["seconds"] = time.time() - t0
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary

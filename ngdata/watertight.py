@@ -185,3 +185,33 @@ def convex_pieces(mesh: trimesh.Trimesh, cells=(3, 3, 3)) -> list[trimesh.Trimes
             if part.volume() > 1e-12:
                 out.append(from_manifold(part.hull()))
     return out
+
+
+def _sphere_directions(k: int) -> np.ndarray:
+    """(k, 3) unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
+    i = np.arange(k) + 0.5
+    polar = np.arccos(1.0 - 2.0 * i / k)
+    azimuth = np.pi * (1.0 + 5.0 ** 0.5) * i
+    return np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)], axis=1)
+
+
+def simplify_hull(hull: trimesh.Trimesh, tol_m: float, start_directions: int = 16) -> trimesh.Trimesh:
+    """A convex hull with fewer vertices, inside ``hull`` and within ``tol_m`` of every vertex of it.
+
+    Keeps the extreme vertices of ``hull`` along a growing set of directions (16, 32, ...) until the
+    hull of the kept vertices comes within ``tol_m`` (metres, exact point-to-surface distance) of
+    every dropped vertex; returns ``hull`` itself when that would keep nearly all of them. A physics
+    engine's convex collision cost grows with the vertex count (support-point search), so the
+    sub-millimetre pieces of a tessellated curved surface cost time without changing the contact.
+    """
+    v = np.asarray(hull.vertices, float)
+    k = start_directions
+    while True:
+        keep = np.unique(np.argmax(v @ _sphere_directions(k).T, axis=0))
+        if len(keep) >= 0.75 * len(v) or len(keep) < 4:
+            return hull
+        reduced = trimesh.convex.convex_hull(v[keep])
+        _, dist, _ = trimesh.proximity.closest_point(reduced, v)
+        if float(dist.max()) <= tol_m:
+            return reduced
+        k *= 2

@@ -50,3 +50,18 @@ def test_deviation_of_a_known_offset():
     # inner-box points are all exactly 1 cm from the outer box; outer-box points 1 cm to sqrt(3) cm
     assert 0.01 - 1e-6 <= dev["max_m"] <= np.sqrt(3) * 0.01 + 1e-6
     assert 0.01 - 1e-6 <= dev["mean_m"] < 0.012
+
+
+def test_simplified_hull_keeps_a_box_and_thins_a_sphere_within_tolerance():
+    from ngdata.watertight import simplify_hull
+
+    box = trimesh.creation.box((0.04, 0.02, 0.01))
+    assert len(simplify_hull(box, 1e-3).vertices) == 8  # nothing to drop: every vertex is a corner
+    sphere = trimesh.creation.icosphere(subdivisions=4, radius=0.03)  # 2562 vertices
+    thin = simplify_hull(sphere, 1e-3)
+    assert len(thin.vertices) < len(sphere.vertices) / 5
+    _, dist, _ = trimesh.proximity.closest_point(thin, sphere.vertices)
+    assert dist.max() <= 1e-3  # every dropped vertex within the tolerance of the thinned hull
+    assert thin.volume <= sphere.volume and thin.is_convex  # from inside: never larger than the piece
+    finer = simplify_hull(sphere, 2e-4)
+    assert len(thin.vertices) < len(finer.vertices)  # a tighter tolerance keeps more vertices
