@@ -6,7 +6,10 @@ force; the object is a dynamic body with mass and friction. After a short settle
 gravity is applied from each of six directions (+-x, +-y, +-z of the object frame) for
 ``duration_s`` each, every test starting from the settled state. ``sim_success`` means the object
 moved less than ``max_displacement_m`` from its settled position in all six tests; the six
-displacements are kept (and how far the squeeze moved the object while settling).
+displacements are kept (and how far the squeeze moved the object while settling). With
+``stop_at_drop`` (default) a test ends once the object has moved that far (looked at every 0.1 s)
+and the grasp's check ends with it: the verdict is decided, and the directions not tested keep a
+NaN displacement. Held grasps still run all six tests in full.
 
 Collision shapes: PyBullet uses the convex hull of each mesh for moving bodies, so every mesh is
 cut into a grid of pieces whose hulls form a compound shape that follows concave surfaces to
@@ -41,6 +44,7 @@ YCB_MASS_KG = {
 DEFAULT_DENSITY = 400.0  # kg/m^3 for objects without a known mass
 LINK_CELLS = (2, 2, 2)  # each link collides as the hulls of a 2 x 2 x 2 grid of its pieces
 URDF_VERSION = 3  # bumped when the exported URDF changes
+DROP_CHECK_S = 0.1  # how often a gravity test looks whether the object has dropped
 HULL_TOLERANCE_M = 1e-3  # how far a collision piece's thinned hull may fall inside its full hull
 DIRECTIONS = GRAVITY_DIRECTIONS
 
@@ -64,6 +68,7 @@ class PhysicsSettings:
     max_torque_nm: float = 3.0
     max_force_n: float = 60.0
     object_cells: list[int] = field(default_factory=lambda: [3, 3, 3])  # convex pieces (grid cuts)
+    stop_at_drop: bool = True  # end a grasp's check at its first drop (2 cm): the rest is NaN
     collision_margin_m: float = 0.0002  # Bullet's default convex margin (mm) would make the
     # grasp's sub-millimetre clearances read as penetrations and eject the object
 
@@ -259,14 +264,23 @@ class GraspSimulator:
         settled = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
         self.last_settle_m = float(np.linalg.norm(settled))
         state = pb.saveState(physicsClientId=cid)
-        disp = np.zeros(len(DIRECTIONS))
+        disp = np.full(len(DIRECTIONS), np.nan)
         steps = int(round(self.s.duration_s / self.s.timestep_s))
+        every = max(1, int(round(DROP_CHECK_S / self.s.timestep_s))) if self.s.stop_at_drop else steps + 1
+
+        def moved() -> float:  # under gravity, from where the squeeze seated it
+            now = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
+            return float(np.linalg.norm(now - settled))
+
         for k, d in enumerate(DIRECTIONS):
             pb.restoreState(stateId=state, physicsClientId=cid)
             pb.setGravity(*(self.s.gravity * d), physicsClientId=cid)
-            for _ in range(steps):
+            for step in range(1, steps + 1):
                 pb.stepSimulation(physicsClientId=cid)
-            now = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
-            disp[k] = np.linalg.norm(now - settled)  # under gravity, from where the squeeze seated it
+                if step % every == 0 and step < steps and moved() >= self.s.max_displacement_m:
+                    break  # dropped: the rest of this test cannot bring it back within the limit
+            disp[k] = moved()
+            if self.s.stop_at_drop and disp[k] >= self.s.max_displacement_m:
+                break  # the verdict is decided; the directions not tested stay NaN
         pb.removeState(state, physicsClientId=cid)
         return bool((disp < self.s.max_displacement_m).all()), disp

@@ -23,7 +23,7 @@ epsilon_l1             (K,)               float64  Ferrari-Canny epsilon, L1 GWS
 volume_l1              (K,)               float64  GWS volume, L1
 epsilon_linf           (K,)               float64  Ferrari-Canny epsilon, L-infinity GWS
 sim_success            (K,)               bool     physics check verdict
-sim_displacement_m     (K, 6)             float32  object displacement per gravity direction
+sim_displacement_m     (K, 6)             float32  per gravity direction (NaN: not run, dropped before)
 sim_settle_m           (K,)               float32  displacement while the grip settled
 squeeze_balanced       (K,)               bool     the static squeeze test (quality.squeeze_balanced)
 candidate              (K,)               int64    candidate index (reproducible with the seed)

@@ -34,7 +34,15 @@ def test_a_good_grasp_holds_and_an_open_gripper_drops():
         held, disp = sim.check(T, q)
         assert held and disp.max() < 0.02 and disp.shape == (6,)
         dropped, disp_open = sim.check(T, hand.q_open)  # the same pose with the fingers wide open
-        assert not dropped and disp_open.max() > 0.05
+        # the check ends at the first drop: that direction moved >= 2 cm, the untested ones are NaN
+        tested = ~np.isnan(disp_open)
+        assert not dropped and disp_open[tested][-1] >= 0.02 and tested.sum() < 6
+    with GraspSimulator(obj, hand, PhysicsSettings(stop_at_drop=False)) as sim:
+        full_held, full = sim.check(T, q)
+        full_dropped, full_open = sim.check(T, hand.q_open)
+    assert full_held and not full_dropped  # the same verdicts, all six directions run in full
+    assert np.isfinite(full_open).all() and full_open.max() > 0.05
+    assert np.allclose(full, disp, atol=1e-4)  # a held grasp runs every test in full either way
 
 
 def test_object_masses():
