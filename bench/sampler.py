@@ -5,6 +5,10 @@ Prints tables and writes JSON. One core per sampling process (``NGDATA_THREADS=1
     python bench/sampler.py                      # 5 hands on the cracker box
     python bench/sampler.py --pairs --part 0/2   # half of the 35 pairs (run 0/2 and 1/2 in parallel)
     python bench/sampler.py --merge              # join the parts: sampler_pairs.json + per-hand table
+    python bench/sampler.py --pairs --hands allegro   # one hand on the seven objects (sampler_hands_allegro_0of1.json)
+
+"seconds" is the time to 60 selected grasps: sampling, selection, quality, physics check and writing
+(``seconds_with_sheet`` adds the contact sheet, timed on its own as ``seconds_sheet``).
 """
 
 from __future__ import annotations
@@ -92,12 +96,14 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="bench/results")
     ap.add_argument("--merge", action="store_true", help="join the --part files into sampler_pairs.json")
+    ap.add_argument("--hands", default=",".join(HANDS), help="comma-separated subset of the hands")
     args = ap.parse_args()
     out = Path(args.out)
     if args.merge:
         merge(out)
         return
-    pairs = [(o, h) for o in OBJECTS for h in HANDS] if args.pairs else [("cracker_box", h) for h in HANDS]
+    hands = [h for h in HANDS if h in args.hands.split(",")]
+    pairs = [(o, h) for o in OBJECTS for h in hands] if args.pairs else [("cracker_box", h) for h in hands]
     k, n = (int(x) for x in args.part.split("/"))
     pairs = pairs[k::n]
     rows = []
@@ -105,7 +111,9 @@ def main() -> None:
         r = run_pair(obj, hand, args.n, args.seed, out / "grasps")
         rows.append(r)
         print(table([r]).splitlines()[-1], flush=True)
-    name = f"sampler_pairs_{k}of{n}.json" if args.pairs else "sampler.json"
+    subset = "" if hands == HANDS else "_" + "-".join(hands)  # a subset never joins the 35-pair merge
+    name = (f"sampler_{'hands' + subset if subset else 'pairs'}_{k}of{n}.json" if args.pairs
+            else f"sampler{subset}.json")
     (out / name).write_text(json.dumps(rows, indent=2))
     print(table(rows))
     if not args.pairs:
