@@ -7,8 +7,8 @@ gravity is applied from each of six directions (+-x, +-y, +-z of the object fram
 ``duration_s`` each, every test starting from the settled state. ``sim_success`` means the object
 moved less than ``max_displacement_m`` from its settled position in all six tests; the six
 displacements are kept (and how far the squeeze moved the object while settling). With
-``stop_at_drop`` (default) a test ends once the object has moved that far (looked at every 0.1 s)
-and the grasp's check ends with it: the verdict is decided, and the directions not tested keep a
+``stop_at_drop`` (default) the limit must also hold at every look (each 0.1 s): a test ends once
+the object has moved that far, and the grasp's check ends with it: the verdict is decided, and the directions not tested keep a
 NaN displacement. Held grasps still run all six tests in full.
 
 Collision shapes: PyBullet uses the convex hull of each mesh for moving bodies, so every mesh is
@@ -16,8 +16,8 @@ cut into a grid of pieces whose hulls form a compound shape that follows concave
 within a piece's bulge: hand links 2 x 2 x 2 (concave palms), the object ``object_cells``. Each
 piece's hull is then thinned to the vertices it needs to stay within ``HULL_TOLERANCE_M`` (1 mm,
 the sampler's contact tolerance) of the full hull: Bullet's convex collision cost grows with the
-vertex count, and the finely tessellated curved pieces made it ~1.4x slower for no contact that the
-sampler itself could tell apart (bench: bleach cleanser / Allegro).
+vertex count, and the finely tessellated curved pieces made the Allegro's checks 1.1-1.75x slower
+for differences the sampler itself cannot tell apart (``bench/physics.py --tolerances 0,0.001``).
 """
 
 from __future__ import annotations
@@ -278,7 +278,7 @@ class GraspSimulator:
             for step in range(1, steps + 1):
                 pb.stepSimulation(physicsClientId=cid)
                 if step % every == 0 and step < steps and moved() >= self.s.max_displacement_m:
-                    break  # dropped: the rest of this test cannot bring it back within the limit
+                    break  # moved 2 cm: a drop (the limit holds at every look, not only at the end)
             disp[k] = moved()
             if self.s.stop_at_drop and disp[k] >= self.s.max_displacement_m:
                 break  # the verdict is decided; the directions not tested stay NaN
