@@ -41,6 +41,7 @@ from ngmodel.pose import (
     match_contacts,
     pose_errors,
     refine_with_contact,
+    rest_on_table,
 )
 
 log = logging.getLogger(__name__)
@@ -87,6 +88,8 @@ class PoseRunConf:
     home_m: list[float] = field(default_factory=lambda: [0.35, 0.0, 0.35])  # the gripper's current position
     grasp_hand: str = "fetch"
     clearance_m: float = 0.005  # a grasp whose hand comes closer to the table (under the estimate) is skipped
+    rest_on_table: bool = True  # both estimates are moved along z until the object touches the table
+    # (pose.rest_on_table; false: the fits as they come)
     figures: int = 3
     pose: PoseConf = field(default_factory=PoseConf)
     pick: PickSettings = field(default_factory=PickSettings)
@@ -372,6 +375,8 @@ def run_pose(conf: PoseRunConf) -> dict:
             base = estimate_baseline(module, z_any, cloud.points, obj.offset_m, obj.scale_m, centre, radius,
                                      conf.pose, np.random.default_rng([conf.seed, k, 1]),
                                      view_dir=cloud.points.mean(0) - eye)
+            if conf.rest_on_table:
+                base.T_world_object = rest_on_table(base.T_world_object, points_m)
             t_base = time.time() - t0
             g = choose_grasp(hand, T_base, q, ok, base.T_world_object, home, conf.clearance_m)
             row = {"trial": k, "points": len(cloud.points), "baseline": pose_errors(base.T_world_object, T_true,
@@ -396,6 +401,8 @@ def run_pose(conf: PoseRunConf) -> dict:
             matched = match_contacts(contacts, cloud.points, conf.pose.contact_match_m)
             refined = refine_with_contact(module, codes[train_rows[g]], cloud.points, matched, base, obj.offset_m,
                                           obj.scale_m, radius, conf.pose, np.random.default_rng([conf.seed, k, 2]))
+            if conf.rest_on_table:
+                refined.T_world_object = rest_on_table(refined.T_world_object, points_m)
             row.update(grasp=int(store_idx[g]), contact_points=len(matched), seconds_contact=time.time() - t1,
                        contact=pose_errors(refined.T_world_object, T_true, points_m, centre),
                        T_contact=refined.T_world_object.tolist())

@@ -254,6 +254,20 @@ def refine_with_contact(module, z_grasp: torch.Tensor, points_w: np.ndarray, mat
     return PoseEstimate(T, float(f[0]), 1, float(f[0]) < c.threshold)
 
 
+def rest_on_table(T_world_object: np.ndarray, object_points_m: np.ndarray, table_z_m: float = 0.0) -> np.ndarray:
+    """``T_world_object`` moved along the world z axis so that the object's lowest point (of
+    ``object_points_m``, (N, 3) in the object frame, metres) lies on the table plane z = ``table_z_m``.
+
+    A single view sees the object's top and near side only, so a fit to the cloud leaves its height
+    free by a few millimetres (and floats it when the rotation is wrong); the robot knows where its
+    table is, and an object standing on it touches it. Rotation and x, y are kept.
+    """
+    T = np.array(T_world_object, float)
+    lowest = float((np.asarray(object_points_m) @ T[:3, :3].T + T[:3, 3])[:, 2].min())
+    T[2, 3] += table_z_m - lowest
+    return T
+
+
 def pose_errors(T_est: np.ndarray, T_true: np.ndarray, object_points_m: np.ndarray, centre_m: np.ndarray) -> dict:
     """Rotation error (deg), centre translation error (mm), ADD and ADD-S (mm) of a pose estimate."""
     from scipy.spatial import cKDTree

@@ -101,3 +101,20 @@ def test_contact_points_are_matched_and_refinement_keeps_improving_a_perturbed_p
                               PoseConf(contact_iterations=100, bf16=False))
     after = pose_errors(out.T_world_object, T_true, surf, np.zeros(3))["adds_mm"]
     assert after < 0.5 * before, (before, after)
+
+
+def test_an_estimate_is_set_down_on_the_table_keeping_its_rotation_and_xy():
+    from scipy.spatial.transform import Rotation
+
+    from ngmodel.pose import rest_on_table
+
+    box = trimesh.creation.box((0.10, 0.06, 0.04)).vertices  # corners, object frame
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xyz", [0.3, -0.2, 1.0]).as_matrix()
+    T[:3, 3] = [0.40, -0.10, -0.007]  # sunk 7 mm below where it would touch
+    out = rest_on_table(T, box)
+    lowest = (box @ out[:3, :3].T + out[:3, 3])[:, 2].min()
+    assert abs(lowest) < 1e-12  # touches z = 0
+    assert np.allclose(out[:3, :3], T[:3, :3]) and np.allclose(out[:2, 3], T[:2, 3])
+    up = rest_on_table(out, box, table_z_m=0.75)  # a floating estimate comes down, a table elsewhere
+    assert abs((box @ up[:3, :3].T + up[:3, 3])[:, 2].min() - 0.75) < 1e-12
