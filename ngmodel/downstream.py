@@ -89,7 +89,7 @@ class PoseRunConf:
     grasp_hand: str = "fetch"
     clearance_m: float = 0.005  # a grasp whose hand comes closer to the table (under the estimate) is skipped
     rest_on_table: bool = True  # both estimates are moved along z until the object touches the table
-    # (pose.rest_on_table; false: the fits as they come)
+    # (ngmodel.pose.rest_on_table); false: the fits as they come
     figures: int = 3
     pose: PoseConf = field(default_factory=PoseConf)
     pick: PickSettings = field(default_factory=PickSettings)

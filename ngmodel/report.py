@@ -125,7 +125,8 @@ def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     import json
 
     rows = []
-    for f in find_results(paths):
+    found = find_results(paths)
+    for f in found:
         r = json.loads(Path(f).read_text())
         if "test" not in r or "object" not in r:  # a downstream results file, not an evaluation
             continue
@@ -134,7 +135,7 @@ def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     write_tables(out, rows)
     md = "\n".join(_table_markdown(rows)) + "\n"
-    pose, transfer = downstream_rows(paths)
+    pose, transfer = downstream_rows(found)
     if pose or transfer:  # the evaluations also ran `ngmodel pose` / `ngmodel transfer`
         md += "\n" + downstream_markdown(pose, transfer)
         with open(out / "downstream.json", "w") as f:
@@ -271,6 +272,7 @@ def refresh_index(folder: Path) -> Path:
     return folder / "index.html"
 
 
+SUCCESS_KEYS = ("success_baseline", "success_contact", "success_true_pose")
 POSE_COLUMNS = [("trials", "trials"), ("success_baseline", "baseline"), ("success_contact", "with contact"),
                 ("success_true_pose", "true pose"), ("rotation_deg_median", "rot. err. (deg), base / contact"),
                 ("translation_mm_median", "transl. err. (mm), base / contact"),
@@ -284,19 +286,19 @@ def _pooled(rows: list[dict], key: str, weight: str) -> float:
     return sum(v * n for v, n in pairs) / w if w else float("nan")
 
 
-def downstream_rows(paths: list[str | Path]) -> tuple[list[dict], list[dict]]:
-    """Per-object rows of the Table 2 analog (from each evaluation folder's ``pose.json``) and of the
-    human -> Fetch transfer headline (from ``transfer.json``); folders without them are skipped."""
+def downstream_rows(results_files: list[Path]) -> tuple[list[dict], list[dict]]:
+    """Per-object rows of the Table 2 analog (from the ``pose.json`` beside each evaluation's
+    ``results.json``) and of the human -> Fetch transfer headline (from ``transfer.json``); folders
+    without them are skipped."""
     import json
 
     pose, transfer = [], []
-    for f in find_results(paths):
+    for f in results_files:
         folder = Path(f).parent
         if (folder / "pose.json").exists():
             p = json.loads((folder / "pose.json").read_text())
             s = p["summary"]
-            row = {"object": p["object"], "trials": s["trials"], "success_baseline": s["success_baseline"],
-                   "success_contact": s["success_contact"], "success_true_pose": s["success_true_pose"]}
+            row = {"object": p["object"], "trials": s["trials"], **{k: s[k] for k in SUCCESS_KEYS}}
             for m in ("rotation_deg_median", "translation_mm_median", "adds_mm_median"):
                 row[m] = (s.get("baseline", {}).get(m), s.get("contact", {}).get(m))
             pose.append(row)
@@ -304,12 +306,13 @@ def downstream_rows(paths: list[str | Path]) -> tuple[list[dict], list[dict]]:
             t = json.loads((folder / "transfer.json").read_text())
             h = t.get("headline")
             if h:
-                execs = [c["execution_success"] * c["n"] for c in t["matrix"].values() if "execution_success" in c]
-                n_all = sum(c["n"] for c in t["matrix"].values() if "execution_success" in c)
+                cells = [c for c in t["matrix"].values() if "execution_success" in c]
+                n_all = sum(c["n"] for c in cells)
                 transfer.append({"object": t["object"], "n": h["n"], "similarity": h["similarity"],
                                  "oracle_similarity": h["oracle_similarity"], "ratio_to_oracle": h["ratio_to_oracle"],
                                  "execution_success": h.get("execution_success"),
-                                 "execution_all_pairs": sum(execs) / n_all if n_all else None, "n_all_pairs": n_all})
+                                 "execution_all_pairs": (sum(c["execution_success"] * c["n"] for c in cells) / n_all
+                                                         if n_all else None), "n_all_pairs": n_all})
     return pose, transfer
 
 
@@ -327,7 +330,7 @@ def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
                "| object | " + " | ".join(h for _, h in POSE_COLUMNS) + " |", "|---" * (len(POSE_COLUMNS) + 1) + "|"]
         for r in pose:
             md.append(f"| {r['object']} | {r['trials']} | " + " | ".join(_pair(r[k]) for k, _ in POSE_COLUMNS[1:]) + " |")
-        pooled = [_pooled(pose, k, "trials") for k in ("success_baseline", "success_contact", "success_true_pose")]
+        pooled = [_pooled(pose, k, "trials") for k in SUCCESS_KEYS]
         md.append(f"| all {len(pose)} objects | {sum(r['trials'] for r in pose)} | "
                   + " | ".join(_fmt(v) for v in pooled) + " | | | |")
     if transfer:
@@ -351,9 +354,9 @@ def downstream_latex(pose: list[dict]) -> str:
              r"\midrule"]
     for r in pose:
         lines.append(r["object"].replace("_", r"\_") + f" & {r['trials']} & " + " & ".join(
-            _fmt(r[k]) for k in ("success_baseline", "success_contact", "success_true_pose")) + r" \\")
+            _fmt(r[k]) for k in SUCCESS_KEYS) + r" \\")
     lines.append(r"\midrule")
     lines.append("all & " + str(sum(r["trials"] for r in pose)) + " & " + " & ".join(
-        _fmt(_pooled(pose, k, "trials")) for k in ("success_baseline", "success_contact", "success_true_pose")) + r" \\")
+        _fmt(_pooled(pose, k, "trials")) for k in SUCCESS_KEYS) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}"]
     return "\n".join(lines) + "\n"
