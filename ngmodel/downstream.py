@@ -62,7 +62,9 @@ class TransferConf:
     held_only: bool = True  # retrieve among the target hand's grasps that held in the store's physics
     # check (all of them where none did); false: among all, as the paper
     execute: bool = True  # pick test of every transferred grasp
-    stable_poses: int = 4  # resting poses considered for execution
+    stable_poses: int = 8  # resting poses considered for execution, most probable first
+    clearance_m: float = 0.01  # execution uses the first resting pose whose table the grasp's hand
+    # clears by this much (else the one it clears most)
     infer: InferConf = field(default_factory=InferConf)
     pick: PickSettings = field(default_factory=PickSettings)
     seed: int = 0
@@ -118,15 +120,19 @@ def _setup(checkpoint: str, dataset: str | None, out: str | None):
     return ckpt, module, ds, ds.object(name), train, hands, folder
 
 
-def _clearance_pose(rest_poses: np.ndarray, hand, T_base: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, float]:
-    """The resting pose (of ``rest_poses``) that leaves the grasp's hand highest above the table."""
+def _clearance_pose(rest_poses: np.ndarray, hand, T_base: np.ndarray, q: np.ndarray,
+                    clearance_m: float = 0.01) -> tuple[np.ndarray, float]:
+    """The resting pose to execute a grasp in, and the hand's height above the table in it (m).
+
+    ``rest_poses`` (k, 4, 4), most probable first: the first one in which the grasp's hand stays
+    ``clearance_m`` above the table; where none does, the one that leaves the hand highest."""
     pts = hand.pose(T_base, q).points[0]  # (N, 3) object frame
-    best = None
-    for T in rest_poses:
-        lo = float((pts @ T[:3, :3].T + T[:3, 3])[:, 2].min())
-        if best is None or lo > best[1]:
-            best = (T, lo)
-    return best
+    lows = [float((pts @ T[:3, :3].T + T[:3, 3])[:, 2].min()) for T in rest_poses]
+    for T, lo in zip(rest_poses, lows):
+        if lo >= clearance_m:
+            return T, lo
+    k = int(np.argmax(lows))
+    return rest_poses[k], lows[k]
 
 
 def _candidates(train, t: int, tdata, held_only: bool) -> np.ndarray:
@@ -195,7 +201,7 @@ def run_transfer(conf: TransferConf) -> dict:
                        "oracle_similarity": float(sim[q, oracle])}
                 if sim_ctx is not None:
                     T_base, qj = tdata.array("T_base", i), tdata.array("q", i)
-                    T_rest, clear = _clearance_pose(rest_poses, hand, T_base, qj)
+                    T_rest, clear = _clearance_pose(rest_poses, hand, T_base, qj, conf.clearance_m)
                     r = sim_ctx.pick(T_rest, T_rest @ T_base, qj)
                     row.update(executed=bool(r.success), reason=r.reason, table_clearance_m=clear)
                 rows.append(row)

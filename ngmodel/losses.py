@@ -6,6 +6,8 @@
   contact-map distance gap ``m = ||phi_a - phi_n|| - ||phi_a - phi_p||`` (positive = the scene whose
   contact map is closer to the anchor's, so ``m >= 0`` always; ties are dropped).
 - :func:`latent_prior`: the Gaussian prior ``||z||^2 / sigma^2`` on the codes.
+- :func:`inside_recall`: not a loss; the share of inside samples predicted inside, logged because a
+  thin hand can be fitted to a small L1 by an output that never turns negative.
 """
 
 from __future__ import annotations
@@ -25,6 +27,14 @@ def clamped_l1(pred: torch.Tensor, target: torch.Tensor, delta: float = 0.05) ->
     t = target.clamp(-delta, delta)
     p = torch.where(target >= delta, pred.clamp(max=delta), torch.where(target <= -delta, pred.clamp(min=-delta), pred))
     return (p - t).abs().mean()
+
+
+def inside_recall(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Share of the elements with ``target < 0`` whose ``pred < 0`` (NaN where none is inside)."""
+    inside = target < 0
+    if not bool(inside.any()):
+        return torch.full((), float("nan"), device=pred.device)
+    return (pred[inside] < 0).float().mean()
 
 
 def sample_triplets(n: int, k: int, generator: torch.Generator | None = None,

@@ -9,7 +9,7 @@ import lightning as L
 import torch
 from torch import nn
 
-from ngmodel.losses import clamped_l1, latent_prior, sample_triplets, variable_margin_triplet
+from ngmodel.losses import clamped_l1, inside_recall, latent_prior, sample_triplets, variable_margin_triplet
 from ngmodel.model import Decoder, DecoderConf
 
 log = logging.getLogger(__name__)
@@ -103,6 +103,9 @@ class NeuralGrasps(L.LightningModule):
         else:
             terms["triplet"] = torch.zeros((), device=z.device)
         terms["prior"] = latent_prior(z, self.c.latent.sigma)
+        with torch.no_grad():
+            terms["inside_object"] = inside_recall(pred[..., 0], sdf[..., 0])
+            terms["inside_hand"] = inside_recall(pred[..., 1], sdf[..., 1])
         terms["total"] = (c.weight_object * terms["sdf_object"] + c.weight_hand * terms["sdf_hand"]
                           + c.triplet_weight * terms["triplet"] + c.prior_weight * terms["prior"])
         return terms
@@ -111,8 +114,10 @@ class NeuralGrasps(L.LightningModule):
         terms = self.loss_terms(batch)
         B = len(batch["scene"])
         for k, v in terms.items():
-            self.log(f"loss/{k}", v.detach(), on_step=True, on_epoch=True, batch_size=B,
-                     prog_bar=k in ("total", "sdf_object", "sdf_hand"))
+            # inside_*: the share of inside samples predicted inside (a diagnostic, not in the total)
+            name = f"inside/{k[7:]}" if k.startswith("inside_") else f"loss/{k}"
+            self.log(name, v.detach(), on_step=True, on_epoch=True, batch_size=B,
+                     prog_bar=k in ("total", "sdf_object", "sdf_hand", "inside_hand"))
             self._epoch_terms.setdefault(k, []).append(float(v.detach()))
         return terms["total"]
 

@@ -156,7 +156,10 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
         "object": object_name, "dataset": str(cfg.dataset), "experiment": cfg.experiment, "scenes": len(table),
         "hands": table.hands, "epochs": trainer.current_epoch, "steps": trainer.global_step,
         "seconds": seconds, "points_per_second": points / max(seconds, 1e-9),
-        "final_losses": module.last_epoch_terms, "precision": cfg.trainer.precision,
+        "final_losses": {k: v for k, v in module.last_epoch_terms.items() if not k.startswith("inside_")},
+        # share of the last epoch's inside samples predicted inside, per output
+        "final_inside_recall": {k[7:]: v for k, v in module.last_epoch_terms.items() if k.startswith("inside_")},
+        "precision": cfg.trainer.precision,
         "checkpoint": str(out / "checkpoints" / "final.ckpt"),
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
@@ -166,6 +169,8 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
 def format_metrics(m: dict) -> str:
     f = m["final_losses"]
     terms = ", ".join(f"{k} {v:.5f}" for k, v in f.items())
+    inside = ", ".join(f"{k} {v:.0%}" for k, v in m.get("final_inside_recall", {}).items()) or "-"
     return (f"trained {m['object']} ({m['scenes']} scenes, {len(m['hands'])} hands) for {m['epochs']} epochs "
             f"in {m['seconds']:.0f} s ({m['points_per_second']:.0f} points/s, {m['precision']})\n"
-            f"  final losses: {terms}\n  checkpoint: {m['checkpoint']}")
+            f"  final losses: {terms}\n"
+            f"  inside samples predicted inside: {inside}\n  checkpoint: {m['checkpoint']}")

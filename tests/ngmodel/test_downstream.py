@@ -94,3 +94,26 @@ def test_scene_poses_keep_only_graspable_resting_poses():
     assert not all(standing(T) for T in everything)  # lying flat is the most probable resting pose
     with pytest.raises(NgModelError, match="graspable_poses=false"):
         _scene_poses(mesh, conf, np.random.default_rng(0), lambda T: False)
+
+
+def test_transfer_executes_in_the_most_probable_resting_pose_the_hand_clears():
+    from types import SimpleNamespace
+
+    from ngmodel.downstream import _clearance_pose
+
+    # a "hand" of two points at z = -0.02 and z = +0.03 in the object frame
+    hand = SimpleNamespace(pose=lambda T, q: SimpleNamespace(points=np.array([[[0, 0, -0.02], [0, 0, 0.03]]])))
+
+    def lifted(dz):
+        T = np.eye(4)
+        T[2, 3] = dz
+        return T
+
+    flip = np.diag([1.0, -1.0, -1.0, 1.0])  # upside down: the +0.03 point goes to -0.03
+    poses = np.stack([lifted(0.0), lifted(0.035), lifted(0.05)])  # most probable first
+    T, lo = _clearance_pose(poses, hand, np.eye(4), np.zeros(0), clearance_m=0.01)
+    assert T[2, 3] == pytest.approx(0.035) and lo == pytest.approx(0.015)  # the first to clear 1 cm, not the most
+    T, lo = _clearance_pose(poses, hand, np.eye(4), np.zeros(0), clearance_m=0.02)
+    assert T[2, 3] == pytest.approx(0.05) and lo == pytest.approx(0.03)
+    T, lo = _clearance_pose(np.stack([flip, lifted(0.0)]), hand, np.eye(4), np.zeros(0), clearance_m=0.01)
+    assert lo == pytest.approx(-0.02) and T[2, 3] == 0.0  # none clears: the one that leaves the hand highest

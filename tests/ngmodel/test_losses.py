@@ -1,3 +1,4 @@
+import pytest
 import torch
 
 from ngmodel.losses import clamped_l1, latent_prior, sample_triplets, variable_margin_triplet
@@ -55,3 +56,13 @@ def test_ties_carry_no_order_and_are_dropped():
 def test_latent_prior():
     z = torch.full((4, 2), 0.01)
     assert torch.isclose(latent_prior(z, 0.01), torch.tensor(2.0))
+
+
+def test_inside_recall_counts_inside_samples_predicted_inside():
+    from ngmodel.losses import inside_recall
+
+    target = torch.tensor([-0.02, -0.01, -0.003, 0.01, 0.05])
+    assert float(inside_recall(torch.tensor([-0.01, 0.001, -0.001, -0.2, 0.04]), target)) == pytest.approx(2 / 3)
+    # an output floored at zero has a small L1 near a thin hand but no interior at all
+    assert float(inside_recall(torch.tensor([0.0004, 0.0004, 0.0004, 0.01, 0.05]), target)) == 0.0
+    assert torch.isnan(inside_recall(torch.zeros(3), torch.ones(3)))

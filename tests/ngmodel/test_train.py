@@ -69,6 +69,9 @@ def test_two_scenes_overfit(tiny_store, tmp_path):
     m = run_train(cfg)
     assert m["scenes"] == 2
     assert m["final_losses"]["sdf_object"] < 0.005 and m["final_losses"]["sdf_hand"] < 0.005, m["final_losses"]
+    # the fit has the hand's interior, not just a small L1 (an output that never turns negative
+    # scores 0; this small decoder gets about half of the hand's mostly sub-millimetre-deep samples)
+    assert m["final_inside_recall"]["hand"] > 0.4 and m["final_inside_recall"]["object"] > 0.8, m["final_inside_recall"]
 
 
 def test_run_writes_checkpoints_metrics_and_tensorboard(tiny_store, tmp_path):
@@ -76,6 +79,8 @@ def test_run_writes_checkpoints_metrics_and_tensorboard(tiny_store, tmp_path):
     assert (tmp_path / "checkpoints" / "final.ckpt").exists() and (tmp_path / "checkpoints" / "last.ckpt").exists()
     saved = json.loads((tmp_path / "metrics.json").read_text())
     assert set(saved["final_losses"]) == {"sdf_object", "sdf_hand", "triplet", "prior", "total"}
+    assert set(saved["final_inside_recall"]) == {"object", "hand"}
+    assert all(0.0 <= v <= 1.0 for v in saved["final_inside_recall"].values())
     assert saved["epochs"] == 2 and m["scenes"] == 9
     events = list((tmp_path / "tb").rglob("events.out.tfevents*"))
     assert events and list((tmp_path / "tb").rglob("projector_config.pbtxt"))
