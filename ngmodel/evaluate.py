@@ -92,6 +92,28 @@ def predict_sdf(module, z: torch.Tensor, xyz: np.ndarray | torch.Tensor, chunk: 
     return torch.cat(out).numpy() if out else np.zeros((0, 2), np.float32)
 
 
+def inside_recalls(module, codes: torch.Tensor, xyz: torch.Tensor, sdf: torch.Tensor, samples: int = 4096,
+                   seed: int = 0, bf16: bool = True) -> dict[str, float]:
+    """Share of the scenes' inside samples predicted inside, per output (``object``, ``hand``).
+
+    ``codes`` (S, d), ``xyz`` (S, N, 3) and ``sdf`` (S, N, 2) in normalised units; ``samples`` of
+    each scene's N, drawn with ``seed``. A hand output that never turns negative scores 0 here
+    while its L1 can still be small (most inside-hand samples are within a millimetre of the skin).
+    """
+    from ngmodel.losses import inside_recall
+
+    g = torch.Generator().manual_seed(seed)
+    preds, targets = [], []
+    for k in range(len(codes)):
+        pick = torch.randperm(xyz.shape[1], generator=g)[:samples]
+        preds.append(torch.as_tensor(predict_sdf(module, codes[k], xyz[k, pick], bf16=bf16)))
+        targets.append(sdf[k, pick].float())
+    if not preds:
+        return {"object": float("nan"), "hand": float("nan")}
+    f, t = torch.cat(preds), torch.cat(targets)
+    return {"object": float(inside_recall(f[:, 0], t[:, 0])), "hand": float(inside_recall(f[:, 1], t[:, 1]))}
+
+
 def uniform_ball(n: int, seed: int) -> np.ndarray:
     from ngdata.sdf_samples import uniform_in_ball
 
@@ -298,6 +320,8 @@ def evaluate(conf: EvalConf) -> dict:
             **{name: finite_mean([s["surface_l1_mm_hand"] for s in per_scene if s["hand"] == name])
                for name in hands}},
         "retrieval": {"all": ret_all, "other_hands": ret_other, "per_hand": ret_hand, "train": ret_train},
+        "inside_recall": {"test": inside_recalls(module, z_test, test.xyz, test.sdf, bf16=conf.infer.bf16),
+                          "train": inside_recalls(module, z_train, train.xyz, train.sdf, bf16=conf.infer.bf16)},
         "per_scene": per_scene, "inference": {**record["final"], "seconds": t_infer, "scenes": len(test),
                                               "iterations": conf.infer.iterations},
         "seconds": {"inference": t_infer, "chamfer": t_chamfer},

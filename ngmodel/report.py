@@ -48,6 +48,17 @@ def _table_markdown(rows: list[tuple[str, dict]]) -> list[str]:
             + [f"| {name} | " + " | ".join(_fmt(r.get(c)) for c in COLUMNS) + " |" for name, r in rows])
 
 
+def _inside_lines(results: dict) -> list[str]:
+    """The inside-recall sentence of the report (empty for results written before it existed)."""
+    r = results.get("inside_recall")
+    if not r:
+        return []
+    cells = "; ".join(f"{label} codes: object {r[label]['object']:.0%}, hand {r[label]['hand']:.0%}"
+                      for label in ("test", "train") if label in r)
+    return [f"Inside samples predicted inside (SDF < 0), {cells}. A hand at 0 % has no interior: no hand "
+            "Chamfer distance is defined and the pose task's contact term has nothing to pull on.", ""]
+
+
 def markdown(results: dict) -> str:
     rows = table_rows(results)
     md = [f"# Evaluation: {results['object']}", "",
@@ -87,6 +98,7 @@ def markdown(results: dict) -> str:
         md.append(f"| {h} | {_fmt(v['near_z'])} | {_fmt(v['near_gt'])} | {_fmt(v['far_z'])} | {_fmt(v['far_gt'])} |")
     md += ["", f"Rank correlation (Spearman) of latent vs contact-map distances, test vs train: "
                f"{results['retrieval']['all']['spearman']:.3f}.", "",
+           *_inside_lines(results),
            f"Latent inference: {results['inference']['scenes']} scenes at once, "
            f"{results['inference']['iterations']} iterations, {results['inference']['seconds']:.1f} s; final "
            f"clamped L1 object {results['inference']['sdf_object']:.4f}, hand {results['inference']['sdf_hand']:.4f}."]

@@ -30,6 +30,8 @@ def test_report_from_smoke_outputs(smoke_run, tmp_path):
     # the exact SDFs through the same protocol: a floor the model cannot beat by much
     assert "| cracker_box (exact SDF, test) |" in md
     assert 0 < saved["oracle"]["cd_object"] < t["cd_object"] + 1.0
+    assert all(0 <= saved["inside_recall"][k][o] <= 1 for k in ("test", "train") for o in ("object", "hand"))
+    assert "Inside samples predicted inside" in md
 
 
 def test_joined_table_over_evaluations(smoke_run, tmp_path):
@@ -133,3 +135,17 @@ def test_joined_table_pools_the_downstream_results_by_trials(tmp_path):
     saved = json.loads((tmp_path / "joined" / "downstream.json").read_text())
     assert [r["object"] for r in saved["pose"]] == ["box", "can"]
     assert "all & 40 & 0.80 & 0.85 & 1.00" in (tmp_path / "joined" / "table2.tex").read_text()
+
+
+def test_inside_recalls_find_a_hand_output_that_never_turns_negative():
+    from ngmodel.evaluate import inside_recalls
+
+    class SphereNoHand(torch.nn.Module):  # object: the sphere of radius 0.5; hand: +0.001 everywhere
+        def forward(self, z, x):
+            return torch.stack([x.norm(dim=-1) - 0.5, torch.full(x.shape[:-1], 1e-3)], dim=-1)
+
+    g = torch.Generator().manual_seed(0)
+    xyz = torch.rand(3, 500, 3, generator=g) * 2 - 1
+    sdf = torch.stack([xyz.norm(dim=-1) - 0.5, torch.rand(3, 500, generator=g) * 0.02 - 0.01], dim=-1)
+    r = inside_recalls(SphereNoHand(), torch.zeros(3, 4), xyz, sdf, samples=200, bf16=False)
+    assert r == {"object": 1.0, "hand": 0.0}
