@@ -8,10 +8,11 @@ data:
   samples: 2048
   scenes_per_batch: 16
 optim:
-  # 30x the paper's: each code gets one update per epoch, and 160 epochs are few. At 1e-2 (the cracker
-  # box, soup can and mustard bottle runs) the pudding box's hand output never turned negative by
-  # epoch 24 (0 % of inside-hand samples; the mustard bottle's never did); at 3e-2, 67 % by epoch 25.
-  lr_codes: 3.0e-2
+  # 10x the paper's: each code gets one update per epoch, and 160 epochs are few. Neither 1e-2 nor
+  # 3e-2 gets the hands right on every object (docs/results.md): at 1e-2 the mustard bottle's and a
+  # first pudding-box run's hand output never turned negative; at 3e-2 (the pudding box) the hand
+  # was predicted inside almost everywhere around the object. Watch inside/hand.
+  lr_codes: 1.0e-2
   step_epochs: 64
 trainer:
   max_epochs: 160
