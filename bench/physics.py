@@ -42,7 +42,7 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float) -> dict:
         t = time.time()
         with physics.GraspSimulator(obj, hand, physics.PhysicsSettings()) as sim:
             t_setup = time.time() - t
-            held = np.array([sim.check(T, q)[0] for T, q in zip(g["T_base"][:], g["q"][:])])
+            held = np.array([sim.check(T, q)[0] for T, q in zip(g["T_base"][:], g["q"][:], strict=True)])
         seconds = time.time() - t
     finally:
         physics.cached_hand_urdf = cached

@@ -128,7 +128,7 @@ def _clearance_pose(rest_poses: np.ndarray, hand, T_base: np.ndarray, q: np.ndar
     ``clearance_m`` above the table; where none does, the one that leaves the hand highest."""
     pts = hand.pose(T_base, q).points[0]  # (N, 3) object frame
     lows = [float((pts @ T[:3, :3].T + T[:3, 3])[:, 2].min()) for T in rest_poses]
-    for T, lo in zip(rest_poses, lows):
+    for T, lo in zip(rest_poses, lows, strict=True):
         if lo >= clearance_m:
             return T, lo
     k = int(np.argmax(lows))

@@ -9,7 +9,13 @@ import lightning as L
 import torch
 from torch import nn
 
-from ngmodel.losses import clamped_l1, inside_recall, latent_prior, sample_triplets, variable_margin_triplet
+from ngmodel.losses import (
+    clamped_l1,
+    inside_recall,
+    latent_prior,
+    sample_triplets,
+    variable_margin_triplet,
+)
 from ngmodel.model import Decoder, DecoderConf
 
 log = logging.getLogger(__name__)
@@ -61,6 +67,17 @@ class ModuleConf:
     optim: OptimConf = field(default_factory=OptimConf)
 
 
+INSIDE = "inside_"  # prefix of the loss_terms entries that are diagnostics (inside_recall), not losses
+
+
+def split_inside(terms: dict) -> tuple[dict, dict]:
+    """``loss_terms``-style entries split into the losses and the inside recalls (keys without
+    the ``inside_`` prefix: ``object``, ``hand``)."""
+    losses = {k: v for k, v in terms.items() if not k.startswith(INSIDE)}
+    inside = {k[len(INSIDE):]: v for k, v in terms.items() if k.startswith(INSIDE)}
+    return losses, inside
+
+
 class NeuralGrasps(L.LightningModule):
     """Auto-decoder over ``num_scenes`` grasp scenes; ``labels`` name them (``hand/index``)."""
 
@@ -104,8 +121,8 @@ class NeuralGrasps(L.LightningModule):
             terms["triplet"] = torch.zeros((), device=z.device)
         terms["prior"] = latent_prior(z, self.c.latent.sigma)
         with torch.no_grad():
-            terms["inside_object"] = inside_recall(pred[..., 0], sdf[..., 0])
-            terms["inside_hand"] = inside_recall(pred[..., 1], sdf[..., 1])
+            terms[INSIDE + "object"] = inside_recall(pred[..., 0], sdf[..., 0])
+            terms[INSIDE + "hand"] = inside_recall(pred[..., 1], sdf[..., 1])
         terms["total"] = (c.weight_object * terms["sdf_object"] + c.weight_hand * terms["sdf_hand"]
                           + c.triplet_weight * terms["triplet"] + c.prior_weight * terms["prior"])
         return terms
@@ -113,11 +130,12 @@ class NeuralGrasps(L.LightningModule):
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         terms = self.loss_terms(batch)
         B = len(batch["scene"])
+        losses, inside = split_inside(terms)
+        for group, items in (("loss", losses), ("inside", inside)):
+            for k, v in items.items():
+                self.log(f"{group}/{k}", v.detach(), on_step=True, on_epoch=True, batch_size=B,
+                         prog_bar=f"{group}/{k}" in ("loss/total", "loss/sdf_object", "loss/sdf_hand", "inside/hand"))
         for k, v in terms.items():
-            # inside_*: the share of inside samples predicted inside (a diagnostic, not in the total)
-            name = f"inside/{k[7:]}" if k.startswith("inside_") else f"loss/{k}"
-            self.log(name, v.detach(), on_step=True, on_epoch=True, batch_size=B,
-                     prog_bar=k in ("total", "sdf_object", "sdf_hand", "inside_hand"))
             self._epoch_terms.setdefault(k, []).append(float(v.detach()))
         return terms["total"]
 

@@ -23,7 +23,7 @@ from ngdata.config import ObjectConf, object_label
 from ngmodel.data import DataConf, GraspDataModule
 from ngmodel.errors import NgModelError
 from ngmodel.model import DecoderConf
-from ngmodel.module import LatentConf, LossConf, NeuralGrasps, OptimConf
+from ngmodel.module import LatentConf, LossConf, NeuralGrasps, OptimConf, split_inside
 from ngmodel.speed import tune_allocator
 
 log = logging.getLogger(__name__)
@@ -152,13 +152,13 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
     seconds = time.time() - t0
     trainer.save_checkpoint(out / "checkpoints" / "final.ckpt")
     points = len(table) * cfg.data.samples * max(trainer.current_epoch - start_epoch, 1)  # this call's epochs
+    final_losses, final_inside = split_inside(module.last_epoch_terms)
     metrics = {
         "object": object_name, "dataset": str(cfg.dataset), "experiment": cfg.experiment, "scenes": len(table),
         "hands": table.hands, "epochs": trainer.current_epoch, "steps": trainer.global_step,
         "seconds": seconds, "points_per_second": points / max(seconds, 1e-9),
-        "final_losses": {k: v for k, v in module.last_epoch_terms.items() if not k.startswith("inside_")},
-        # share of the last epoch's inside samples predicted inside, per output
-        "final_inside_recall": {k[7:]: v for k, v in module.last_epoch_terms.items() if k.startswith("inside_")},
+        "final_losses": final_losses,
+        "final_inside_recall": final_inside,  # share of the last epoch's inside samples predicted inside
         "precision": cfg.trainer.precision,
         "checkpoint": str(out / "checkpoints" / "final.ckpt"),
     }
