@@ -166,10 +166,12 @@ def _contact_dynamics(settings) -> tuple[float, float]:
     return float(np.sqrt(settings.friction)), float(np.sqrt(settings.spinning_friction))
 
 
-def object_body(pb, cid: int, mesh, mass_kg: float, pieces_file: Path, settings) -> int:
+def object_body(pb, cid: int, mesh, mass_kg: float, pieces_file: Path, settings, write: bool = True) -> int:
     """A dynamic object body: the mesh as a compound of ``settings.object_cells`` convex pieces
-    (written to ``pieces_file``), with the settings' friction and collision margin."""
-    write_pieces_obj(collision_pieces(mesh, settings.object_cells), pieces_file)
+    (written to ``pieces_file``; ``write=False`` reuses that file), with the settings' friction and
+    collision margin."""
+    if write:
+        write_pieces_obj(collision_pieces(mesh, settings.object_cells), pieces_file)
     mu, spin = _contact_dynamics(settings)
     col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(pieces_file), physicsClientId=cid)
     body = pb.createMultiBody(baseMass=float(mass_kg), baseCollisionShapeIndex=col, basePosition=[0, 0, 0],

@@ -87,10 +87,19 @@ class PickSimulator:
         if mass_kg <= 0:
             raise ValueError(f"mass_kg must be > 0, got {mass_kg}")
         self.pb, self.hand, self.s = pb, hand, settings or PickSettings()
-        self.cid = cid = pb.connect(pb.DIRECT)
+        self.cid = pb.connect(pb.DIRECT)
         self.urdf = cached_hand_urdf(hand)
         self._tmp = Path(tempfile.mkdtemp(prefix="ngdata-pick-"))
-        self.obj_id = object_body(pb, cid, mesh, mass_kg, self._tmp / "object.obj", self.s)
+        self._mesh, self._mass = mesh, float(mass_kg)
+        self._build(write=True)
+
+    def _build(self, write: bool = False) -> None:
+        """A fresh world: table, object, hand. Each pick gets one: Bullet keeps contact caches,
+        pair orders and solver warm starts across steps (restoring a saved state keeps some of
+        them), and a marginal pick's verdict changed with the picks run before it."""
+        pb, cid = self.pb, self.cid
+        pb.resetSimulation(physicsClientId=cid)
+        self.obj_id = object_body(pb, cid, self._mesh, self._mass, self._tmp / "object.obj", self.s, write=write)
         table = pb.createCollisionShape(pb.GEOM_BOX, halfExtents=[1.0, 1.0, 0.02], physicsClientId=cid)
         self.table_id = pb.createMultiBody(0, table, basePosition=[0, 0, -0.02], physicsClientId=cid)
         mu = float(np.sqrt(self.s.friction))  # Bullet multiplies the two bodies' friction values
@@ -144,6 +153,7 @@ class PickSimulator:
         if q_grasp.shape != (hand.dof,):
             raise ValueError(f"q_grasp has shape {q_grasp.shape}; {hand.name} has {hand.dof} joints")
         pos, orn = _pose7(np.asarray(T_world_object, float))
+        self._build()
         pb.setGravity(0, 0, -s.gravity, physicsClientId=cid)
         pb.resetBasePositionAndOrientation(self.obj_id, pos, orn, physicsClientId=cid)
         pb.resetBaseVelocity(self.obj_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)

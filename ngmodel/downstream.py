@@ -42,6 +42,7 @@ from ngmodel.pose import (
     pose_errors,
     refine_with_contact,
     rest_on_table,
+    typical_code,
 )
 
 log = logging.getLogger(__name__)
@@ -334,6 +335,17 @@ def choose_grasp(hand, T_base: np.ndarray, q: np.ndarray, ok: np.ndarray, T_worl
     return best
 
 
+def first_reachable(hypotheses: list, choose) -> tuple[int, int | None]:
+    """(hypothesis index, grasp) of the first pose hypothesis for which ``choose(T_world_object)``
+    finds a grasp; (0, None) when none does. The hypotheses come best first, so a twin is used
+    only when the best estimate leaves no reachable grasp."""
+    for h, T in enumerate(hypotheses):
+        g = choose(T)
+        if g is not None:
+            return h, g
+    return 0, None
+
+
 def run_pose(conf: PoseRunConf) -> dict:
     """Pose estimation (baseline, with contact) and the pick test on seeded table-top scenes."""
     from tqdm import tqdm
@@ -348,6 +360,8 @@ def run_pose(conf: PoseRunConf) -> dict:
         raise NgModelError(f"grasp_hand={conf.grasp_hand!r}: the model was trained on hands {', '.join(hands)}")
     if conf.poses < 1:
         raise NgModelError(f"poses={conf.poses}: need at least one")
+    if conf.pose.code not in ("typical", "random"):
+        raise NgModelError(f"pose.code={conf.pose.code!r}: expected 'typical' or 'random'")
     om = obj.load_object()
     mesh = om.mesh
     rng = np.random.default_rng(conf.seed)
@@ -364,7 +378,11 @@ def run_pose(conf: PoseRunConf) -> dict:
     points_m = obj.to_metres(obj.points)
     centre = 0.5 * (mesh.bounds[0] + mesh.bounds[1])
     radius = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]) / 2)
+    axes = np.asarray(mesh.principal_inertia_vectors, float)  # (3, 3) rows: the twins' turning axes
     z_any = codes[int(rng.integers(len(codes)))]  # "an arbitrary training grasp" (the object SDF is shared)
+    if conf.pose.code == "typical":
+        probe = points_m + np.random.default_rng([conf.seed, 7]).normal(0.0, 0.01, points_m.shape)  # near the surface
+        z_any = codes[typical_code(module, codes, probe, obj.offset_m, obj.scale_m, conf.pose.bf16)]
     home = np.asarray(conf.home_m, float)
     trials, figs = [], []
     # table clearance does not depend on yaw or position: one check per resting pose
@@ -380,14 +398,17 @@ def run_pose(conf: PoseRunConf) -> dict:
             eye = -cloud.extrinsics[:3, :3].T @ cloud.extrinsics[:3, 3]  # camera position (world)
             base = estimate_baseline(module, z_any, cloud.points, obj.offset_m, obj.scale_m, centre, radius,
                                      conf.pose, np.random.default_rng([conf.seed, k, 1]),
-                                     view_dir=cloud.points.mean(0) - eye)
+                                     view_dir=cloud.points.mean(0) - eye, axes_o=axes)
+            hyps = [T for T, _ in base.alternatives] or [base.T_world_object]
             if conf.rest_on_table:
-                base.T_world_object = rest_on_table(base.T_world_object, points_m)
+                hyps = [rest_on_table(T, points_m) for T in hyps]
             t_base = time.time() - t0
-            g = choose_grasp(hand, T_base, q, ok, base.T_world_object, home, conf.clearance_m)
+            h, g = first_reachable(hyps, lambda T: choose_grasp(hand, T_base, q, ok, T, home, conf.clearance_m))
+            base.T_world_object = hyps[h]
             row = {"trial": k, "points": len(cloud.points), "baseline": pose_errors(base.T_world_object, T_true,
                                                                                       points_m, centre),
                    "baseline_objective": base.objective, "baseline_runs": base.runs, "seconds_baseline": t_base,
+                   "hypotheses": len(hyps), "hypothesis": h,
                    "T_true": T_true.tolist(), "T_baseline": base.T_world_object.tolist()}
             # the oracle: the same rule with a perfect pose (for a symmetric object the estimate may be
             # a symmetric twin of the truth, so the grasp is chosen again under the true pose)
@@ -449,6 +470,7 @@ def summarise_pose(trials: list[dict]) -> dict:
                         "adds_below_10mm": float((a["adds_mm"] < 10).mean()),
                         "adds_below_20mm": float((a["adds_mm"] < 20).mean())}
     reach = [t for t in trials if t["grasp"] is not None]
+    out["twin_used"] = sum(t.get("hypothesis", 0) > 0 for t in trials)  # trials executed through a twin
     for key in ("baseline", "contact", "true_pose"):
         out[f"success_{key}"] = float(np.mean([t.get(f"success_{key}", False) for t in trials]))
         # among the trials where the estimate left a reachable grasp

@@ -10,6 +10,12 @@ points ``(x_o - offset) / scale``; objectives are in normalised SDF units.
   starts with the centre pushed back along the viewing direction), ``R`` at a random pick among
   the five best rotations of a 45-degree yaw / pitch / roll grid; if the objective ends above a
   threshold, the next pick is tried (bounded restarts); the best result is kept.
+- Symmetric twins (``twins``): a single view of a box, a can or a bottle fits the object turned
+  180 degrees about one of its principal axes about as well as the truth. The best estimate's three
+  twins are refined briefly and kept, with the estimate, as :attr:`PoseEstimate.alternatives`
+  while their objective stays within ``twin_tolerance`` x the best: the
+  observation cannot tell them apart, so the pick test executes the first of them, in objective
+  order, that leaves a reachable grasp (``ngmodel.downstream.first_reachable``).
 - :func:`refine_with_contact`: from the baseline pose, add mean |f_h(x_g, z*)| over the observed
   points ``x_g`` matched to the chosen grasp's contact points (object points with a high contact
   map value, moved by the baseline pose, nearest observed point within a radius).
@@ -53,6 +59,12 @@ class PoseConf:
     contact_iterations: int = 100
     domain_radius: float = 0.9  # observed points beyond this (normalised) radius are penalised by their
     # distance: the decoder is trained inside the unit ball only
+    code: str = "random"  # the object SDF's code: "random", an arbitrary training code (the paper);
+    # "typical", the one whose object SDF is nearest the per-point median over all codes (typical_code)
+    twins: bool = True  # also keep the estimate's 180-degree twins about the object's principal axes
+    twin_iterations: int = 50  # refinement of the twins (Adam), kept where it lowers the objective
+    twin_lr_factor: float = 0.25  # the twins' learning rate, x lr
+    twin_tolerance: float = 1.5  # a twin is kept while its objective <= this x the best
     bf16: bool = True
     seed: int = 0
 
@@ -63,6 +75,43 @@ class PoseEstimate:
     objective: float  # mean |f_o| (plus the contact term for refine_with_contact), normalised
     runs: int
     accepted: bool  # objective below the threshold
+    # (T_world_object (4, 4), objective) of the hypotheses the observation cannot tell apart, best
+    # first (the estimate itself and its kept symmetric twins); empty when twins were not searched
+    alternatives: list = field(default_factory=list)
+
+
+def typical_code(module, codes: torch.Tensor, probe_m: np.ndarray, offset_m: np.ndarray, scale_m: float,
+                 bf16: bool = True, chunk: int = 32) -> int:
+    """Index of the code (of ``codes`` (K, D)) whose object SDF is nearest, in mean |difference|, to
+    the per-point median over all K codes at ``probe_m`` (P, 3) object-frame points (metres).
+
+    The object SDF should not depend on the grasp, but a trained decoder leaks some of the hand
+    into it, differently per code: on the cracker box one code read ~0 for 5 cm beyond the box's
+    end where the median over codes reads the true +17 mm. The median is the consensus shape; its
+    nearest code gives that shape at the cost of one code.
+    """
+    obj = _Objective(module, codes[0], offset_m, scale_m, bf16)  # (freezes the module, eval mode)
+    xn = (torch.as_tensor(np.asarray(probe_m, float), dtype=torch.float32) - obj.offset) / obj.scale
+    f = []
+    with torch.no_grad():
+        for s in range(0, len(codes), chunk):
+            z = codes[s:s + chunk].detach().float()
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                f.append(module(z, xn[None].expand(len(z), -1, -1)).float()[..., 0])
+    f = torch.cat(f)  # (K, P)
+    return int((f - f.median(0).values).abs().mean(1).argmin())
+
+
+def twin_flips(axes_o: np.ndarray, centre_m: np.ndarray) -> np.ndarray:
+    """(3, 4, 4) object-frame transforms turning the object 180 degrees about each axis (rows of
+    ``axes_o`` (3, 3), unit, object frame) through ``centre_m`` (3,): ``T_twin = T_world_object @ F``."""
+    a = np.asarray(axes_o, float)
+    a = a / np.linalg.norm(a, axis=1, keepdims=True)
+    c = np.asarray(centre_m, float)
+    F = np.tile(np.eye(4), (len(a), 1, 1))
+    F[:, :3, :3] = 2 * np.einsum("ki,kj->kij", a, a) - np.eye(3)  # rotation by pi about a
+    F[:, :3, 3] = c - np.einsum("kij,j->ki", F[:, :3, :3], c)
+    return F
 
 
 def rotvec_to_matrix(w: torch.Tensor) -> torch.Tensor:
@@ -182,9 +231,12 @@ def _observed(points_w: np.ndarray, radius_m: float, conf: PoseConf, rng: np.ran
 
 def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: np.ndarray, scale_m: float,
                       centre_m: np.ndarray, radius_m: float, conf: PoseConf | None = None,
-                      rng: np.random.Generator | None = None, view_dir: np.ndarray | None = None) -> PoseEstimate:
+                      rng: np.random.Generator | None = None, view_dir: np.ndarray | None = None,
+                      axes_o: np.ndarray | None = None) -> PoseEstimate:
     """The baseline pose of the paper (object SDF only). ``centre_m``: the object's centre in its frame;
-    ``view_dir``: unit direction from the camera towards the cloud (world), for ``depth_shifts``."""
+    ``view_dir``: unit direction from the camera towards the cloud (world), for ``depth_shifts``;
+    ``axes_o``: (3, 3) rows, the object's principal axes (object frame) for the twins (default: the
+    frame's own axes)."""
     c = conf or PoseConf()
     rng = rng if rng is not None else np.random.default_rng(c.seed)
     cen, xc = _observed(points_w, radius_m, c, rng)
@@ -215,7 +267,30 @@ def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: n
         if best[2] < c.threshold:
             break
     R, u, f = best
-    return PoseEstimate(_to_T(R, u, cen), f, runs, f < c.threshold)
+    if not c.twins:
+        return PoseEstimate(_to_T(R, u, cen), f, runs, f < c.threshold)
+    alternatives = _twins(obj, R, u, f, cen, xc, np.eye(3) if axes_o is None else axes_o, centre_m, c)
+    T, f = alternatives[0]
+    return PoseEstimate(T, f, runs, f < c.threshold, alternatives)
+
+
+def _twins(obj: _Objective, R: np.ndarray, u: np.ndarray, f: float, cen: np.ndarray, xc: torch.Tensor,
+           axes_o: np.ndarray, centre_m: np.ndarray, c: PoseConf) -> list:
+    """The estimate (R, u) and its three 180-degree twins, the twins refined for ``twin_iterations``
+    (where that lowers their objective);
+    those within ``twin_tolerance`` x the best objective, best first."""
+    F = twin_flips(axes_o, centre_m)  # x_o' = F x_o for T' = T F (F is its own inverse)
+    R_tw = np.einsum("kij,jl->kil", F[:, :3, :3], R)
+    u_tw = np.einsum("kij,j->ki", F[:, :3, :3], u) + F[:, :3, 3]
+    R0, u0 = torch.as_tensor(R_tw, dtype=torch.float32), torch.as_tensor(u_tw, dtype=torch.float32)
+    _, _, f_0 = _optimise(obj, R0, u0, xc, 0, 0.0, domain=c.domain_radius)  # as turned
+    R_t, u_t, f_t = _optimise(obj, R0, u0, xc, c.twin_iterations, c.twin_lr_factor * c.lr, domain=c.domain_radius)
+    worse = f_t > f_0  # Adam's first steps (about lr each) can leave an exact twin's optimum: keep it then
+    R_t[worse], u_t[worse], f_t[worse] = R0[worse], u0[worse], f_0[worse]
+    hyps = [(_to_T(R, u, cen), f)] + [(_to_T(R_t[k].numpy().astype(float), u_t[k].numpy().astype(float), cen), float(f_t[k]))
+                                      for k in range(len(F))]
+    hyps.sort(key=lambda h: h[1])
+    return [h for h in hyps if h[1] <= c.twin_tolerance * hyps[0][1]]
 
 
 def contact_points_world(contact_map: np.ndarray, object_points_m: np.ndarray, T_world_object: np.ndarray,

@@ -269,8 +269,10 @@ def pose_markdown(results: dict) -> str:
             c = s.get("contact", {}).get(m)
             md.append(f"| {label} | {_fmt(s['baseline'][m])} | {_fmt(c)} | |")
     md += ["", f"Paper (real Fetch, 7 objects x 5 trials): baseline 0.628, with contact 0.857. "
-           f"Trials with a reachable grasp: {s['with_grasp']} of {s['trials']}; {s['seconds_per_trial']:.1f} s of "
-           "pose estimation per trial."]
+           f"Trials with a reachable grasp: {s['with_grasp']} of {s['trials']}"
+           + (f" ({s['twin_used']} through a symmetric twin of the best estimate, the best leaving none)"
+              if s.get("twin_used") else "")
+           + f"; {s['seconds_per_trial']:.1f} s of pose estimation per trial."]
     if results.get("figure"):
         md += ["", "![pose](fig/pose.png)"]
     return "\n".join(md) + "\n"

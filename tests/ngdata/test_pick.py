@@ -11,12 +11,12 @@ def fetch():
     return load_hand("fetch")
 
 
-def side_grasp(hand, dy=0.0):
+def side_grasp(hand, dy=0.0, z=0.05):
     """Fetch palm 5 mm from the -x face of an upright 5 x 5 x 10 cm box, closing along y."""
     R = np.column_stack([[0, 0, -1], [0, 1, 0], [1, 0, 0]]).astype(float)
     T_palm = np.eye(4)
     T_palm[:3, :3] = R
-    T_palm[:3, 3] = [-0.030, dy, 0.05]
+    T_palm[:3, 3] = [-0.030, dy, z]
     return T_palm @ np.linalg.inv(hand.T_base_palm)
 
 
@@ -46,3 +46,24 @@ def test_table_pose_rests_on_the_table():
     assert np.allclose(placed.bounds.mean(0)[:2], [0.1, 0.0], atol=1e-9)
     with pytest.raises(ValueError, match="mass_kg"):
         PickSimulator(box, 0.0, load_hand("fetch"))
+
+
+def test_a_pick_does_not_depend_on_the_picks_before_it(fetch):
+    """Each pick gets a fresh world, so one arm of an experiment (baseline, with contact, true
+    pose) cannot change another's verdict through the simulator's leftovers (in one world,
+    Bullet's contact caches and warm starts moved this pick's lift by up to 1.6 mm)."""
+    post = trimesh.creation.box([0.05, 0.05, 0.10])
+    ledge = trimesh.creation.box([0.05, 0.08, 0.03])
+    ledge.apply_translation([0, 0.04, 0.035])
+    L = trimesh.boolean.union([post, ledge], engine="manifold")  # concave: a compound of pieces
+    T_obj = np.eye(4)
+    T_obj[2, 3] = 0.05
+    grasp = side_grasp(fetch, 0.02, 0.03)
+    with PickSimulator(L, 0.1, fetch) as sim:
+        fresh = sim.pick(T_obj, grasp, np.array([0.025]))
+    with PickSimulator(L, 0.1, fetch) as sim:
+        sim.pick(T_obj, side_grasp(fetch), np.array([0.025]))
+        sim.pick(T_obj, side_grasp(fetch, 0.03, 0.06), np.array([0.025]))
+        after = sim.pick(T_obj, grasp, np.array([0.025]))
+    assert fresh.success and fresh == after  # to the last bit of the lift
+

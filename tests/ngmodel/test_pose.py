@@ -11,6 +11,8 @@ from ngmodel.pose import (
     euler_grid,
     pose_errors,
     rotvec_to_matrix,
+    twin_flips,
+    typical_code,
 )
 
 HALF = torch.tensor([0.04, 0.03, 0.08])  # a 8 x 6 x 16 cm box, metres
@@ -58,6 +60,77 @@ def test_baseline_recovers_a_known_box_pose_from_a_noiseless_partial_cloud():
     assert err["adds_mm"] < 3.0, err  # symmetric box: ADD-S, not the rotation angle
     assert err["translation_mm"] < 5.0, err
     assert est.accepted
+
+
+class CappedBoxSDF(BoxSDF):
+    """The box with a ball on its +z end: turning it about x or y moves the ball, about z does not."""
+
+    def forward(self, z, xyz):
+        box = super().forward(z, xyz)[..., 0]
+        ball = ((xyz * self.scale) - torch.tensor([0.0, 0.0, 0.08])).norm(dim=-1) - 0.03
+        d = torch.minimum(box, ball / self.scale)
+        return torch.stack([d, d], -1)
+
+
+def test_twin_flips_turn_half_way_about_the_axes_through_the_centre():
+    c = np.array([0.01, -0.02, 0.03])
+    F = twin_flips(np.eye(3), c)
+    for k in range(3):
+        assert np.allclose(F[k] @ F[k], np.eye(4))  # a half turn is its own inverse
+        assert np.isclose(np.linalg.det(F[k][:3, :3]), 1.0)
+        assert np.allclose(F[k][:3, :3] @ c + F[k][:3, 3], c)  # the centre stays put
+        assert np.isclose(np.trace(F[k][:3, :3]), -1.0)  # 180 degrees
+        assert np.isclose(F[k][k, k], 1.0)  # about axis k
+
+
+@pytest.mark.parametrize("sdf, kept", [(BoxSDF, 4), (CappedBoxSDF, 2)])
+def test_baseline_keeps_only_the_twins_the_view_cannot_tell_apart(sdf, kept):
+    from scipy.spatial.transform import Rotation
+
+    from ngdata.views import render_partial
+
+    box = trimesh.creation.box(extents=(2 * HALF).numpy())
+    if sdf is CappedBoxSDF:
+        ball = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
+        ball.apply_translation([0, 0, 0.08])
+        box = trimesh.util.concatenate([box, ball])
+    T_true = np.eye(4)
+    T_true[:3, :3] = Rotation.from_euler("z", 30, degrees=True).as_matrix()
+    T_true[:3, 3] = [0.05, -0.02, 0.08]  # standing on the table, the ball (if any) on top
+    cloud = render_partial(box, T_true, depth_noise_m=0.0, size=96)
+    scale = 0.2
+    est = estimate_baseline(sdf(scale), torch.zeros(4), cloud.points, np.zeros(3), scale, np.zeros(3), 0.12,
+                            PoseConf(iterations=150, bf16=False, threshold=0.005), np.random.default_rng(0))
+    assert len(est.alternatives) == kept, [f for _, f in est.alternatives]
+    assert np.allclose(est.alternatives[0][0], est.T_world_object) and est.alternatives[0][1] == est.objective
+    fs = [f for _, f in est.alternatives]
+    assert fs == sorted(fs)  # best first
+    pts = np.asarray(box.sample(2000, seed=0))
+    for T, _ in est.alternatives:  # every kept twin is a pose of the shape that fits the cloud
+        assert pose_errors(T, T_true, pts, np.zeros(3))["adds_mm"] < 3.0
+
+
+class LeakySDF(BoxSDF):
+    """The box's SDF shifted by each code's first entry: codes disagree about the object."""
+
+    def forward(self, z, xyz):
+        d = super().forward(z, xyz) + z[:, None, :1]
+        return d
+
+
+def test_typical_code_is_the_one_nearest_the_median_shape():
+    codes = torch.tensor([[0.0], [0.012], [-0.01], [0.5], [0.02]])  # median shift 0.012; one code far off
+    probe = np.random.default_rng(0).normal(0.0, 0.05, (300, 3))
+    assert typical_code(LeakySDF(0.2), codes, probe, np.zeros(3), 0.2, bf16=False, chunk=2) == 1
+
+
+def test_first_reachable_takes_a_twin_only_when_the_best_leaves_no_grasp():
+    from ngmodel.downstream import first_reachable
+
+    hyps = [np.eye(4) * k for k in (1, 2, 3)]
+    assert first_reachable(hyps, lambda T: 7) == (0, 7)
+    assert first_reachable(hyps, lambda T: 5 if T[0, 0] == 3 else None) == (2, 5)
+    assert first_reachable(hyps, lambda T: None) == (0, None)
 
 
 def test_bad_clouds_are_named():
