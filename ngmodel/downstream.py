@@ -431,6 +431,7 @@ def run_pose(conf: PoseRunConf) -> dict:
             if conf.rest_on_table:
                 refined.T_world_object = rest_on_table(refined.T_world_object, points_m)
             row.update(grasp=int(store_idx[g]), contact_points=len(matched), seconds_contact=time.time() - t1,
+                       contact_kept=refined.contact_kept,
                        contact=pose_errors(refined.T_world_object, T_true, points_m, centre),
                        T_contact=refined.T_world_object.tolist())
             for key, T_est in (("baseline", base.T_world_object), ("contact", refined.T_world_object)):

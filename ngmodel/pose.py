@@ -57,6 +57,8 @@ class PoseConf:
     contact_match_m: float = 0.03  # a contact point without an observed point this close is dropped
     contact_weight: float = 1.0
     contact_iterations: int = 100
+    contact_guard: float = 1.25  # the contact refinement is kept only while the object term (mean |f_o|)
+    # stays within this x its value at the start pose; otherwise the start pose stands (0: always keep)
     domain_radius: float = 0.9  # observed points beyond this (normalised) radius are penalised by their
     # distance: the decoder is trained inside the unit ball only
     code: str = "random"  # the object SDF's code: "random", an arbitrary training code (the paper);
@@ -78,6 +80,7 @@ class PoseEstimate:
     # (T_world_object (4, 4), objective) of the hypotheses the observation cannot tell apart, best
     # first (the estimate itself and its kept symmetric twins); empty when twins were not searched
     alternatives: list = field(default_factory=list)
+    contact_kept: bool = True  # refine_with_contact: False when the guard returned the start pose
 
 
 def typical_code(module, codes: torch.Tensor, probe_m: np.ndarray, offset_m: np.ndarray, scale_m: float,
@@ -323,9 +326,15 @@ def refine_with_contact(module, z_grasp: torch.Tensor, points_w: np.ndarray, mat
     R0, u0 = _from_T(start.T_world_object, cen)
     obj = _Objective(module, z_grasp, offset_m, scale_m, c.bf16)
     xg = torch.as_tensor(np.asarray(matched_w, float).reshape(-1, 3) - cen, dtype=torch.float32)
-    R, u, f = _optimise(obj, torch.as_tensor(R0[None], dtype=torch.float32), torch.as_tensor(u0[None], dtype=torch.float32),
-                        xc, c.contact_iterations, c.lr * 0.25, xg, c.contact_weight, c.domain_radius)
+    R0t, u0t = torch.as_tensor(R0[None], dtype=torch.float32), torch.as_tensor(u0[None], dtype=torch.float32)
+    R, u, f = _optimise(obj, R0t, u0t, xc, c.contact_iterations, c.lr * 0.25, xg, c.contact_weight, c.domain_radius)
     T = _to_T(R[0].numpy().astype(float), u[0].numpy().astype(float), cen)
+    if c.contact_guard > 0:  # the object term alone, before and after, with the same code
+        f_start = float(_optimise(obj, R0t, u0t, xc, 0, 0.0, domain=c.domain_radius)[2][0])
+        f_end = float(_optimise(obj, R, u, xc, 0, 0.0, domain=c.domain_radius)[2][0])
+        if f_end > c.contact_guard * f_start:
+            return PoseEstimate(start.T_world_object.copy(), float(f[0]), 1, float(f[0]) < c.threshold,
+                                contact_kept=False)
     return PoseEstimate(T, float(f[0]), 1, float(f[0]) < c.threshold)
 
 

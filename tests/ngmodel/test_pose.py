@@ -176,6 +176,33 @@ def test_contact_points_are_matched_and_refinement_keeps_improving_a_perturbed_p
     assert after < 0.5 * before, (before, after)
 
 
+class OffsetHandSDF(BoxSDF):
+    """Object channel: the box. Hand channel: the box 3 cm further along x, a hand that lies."""
+
+    def forward(self, z, xyz):
+        obj = super().forward(z, xyz)[..., 0]
+        hand = super().forward(z, xyz - torch.tensor([0.03, 0.0, 0.0]) / self.scale)[..., 0]
+        return torch.stack([obj, hand], -1)
+
+
+def test_the_contact_guard_keeps_the_start_pose_when_the_hand_term_ruins_the_object_fit():
+    from ngdata.views import render_partial
+    from ngmodel.pose import PoseEstimate, refine_with_contact
+
+    box = trimesh.creation.box(extents=(2 * HALF).numpy())
+    T_true = np.eye(4)
+    T_true[:3, 3] = [0.0, 0.0, 0.08]
+    cloud = render_partial(box, T_true, depth_noise_m=0.0, size=96)
+    matched = cloud.points[np.argsort(cloud.points[:, 0])[:40]]  # "contacts" on the box's -x side
+    start = PoseEstimate(T_true.copy(), 1.0, 1, True)
+    surf = np.asarray(box.sample(2000, seed=0))
+    args = (OffsetHandSDF(0.2), torch.zeros(4), cloud.points, matched, start, np.zeros(3), 0.2, 0.1)
+    free = refine_with_contact(*args, PoseConf(contact_iterations=100, bf16=False, contact_weight=5.0, contact_guard=0))
+    assert free.contact_kept and pose_errors(free.T_world_object, T_true, surf, np.zeros(3))["adds_mm"] > 3.0
+    guarded = refine_with_contact(*args, PoseConf(contact_iterations=100, bf16=False, contact_weight=5.0))
+    assert not guarded.contact_kept and np.allclose(guarded.T_world_object, T_true)
+
+
 def test_an_estimate_is_set_down_on_the_table_keeping_its_rotation_and_xy():
     from scipy.spatial.transform import Rotation
 
