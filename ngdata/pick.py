@@ -168,8 +168,6 @@ class PickSimulator:
         p0, o0 = _pose7(T_stand)
         pb.resetBasePositionAndOrientation(self.hand_id, p0, o0, physicsClientId=cid)
         pb.resetBaseVelocity(self.hand_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
-        if self._constraint is not None:
-            pb.removeConstraint(self._constraint, physicsClientId=cid)
         self._constraint = pb.createConstraint(self.hand_id, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
                                                p0, childFrameOrientation=o0, physicsClientId=cid)
         self._move_base(T_stand)

@@ -93,15 +93,11 @@ def typical_code(module, codes: torch.Tensor, probe_m: np.ndarray, offset_m: np.
     end where the median over codes reads the true +17 mm. The median is the consensus shape; its
     nearest code gives that shape at the cost of one code.
     """
-    obj = _Objective(module, codes[0], offset_m, scale_m, bf16)  # (freezes the module, eval mode)
-    xn = (torch.as_tensor(np.asarray(probe_m, float), dtype=torch.float32) - obj.offset) / obj.scale
-    f = []
+    obj = _Objective(module, codes[0], offset_m, scale_m, bf16)
+    x = torch.as_tensor(np.asarray(probe_m, float), dtype=torch.float32)[None]
     with torch.no_grad():
-        for s in range(0, len(codes), chunk):
-            z = codes[s:s + chunk].detach().float()
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
-                f.append(module(z, xn[None].expand(len(z), -1, -1)).float()[..., 0])
-    f = torch.cat(f)  # (K, P)
+        f = torch.cat([obj.sdf(x.expand(len(z), -1, -1), z.detach().float())[..., 0]
+                       for z in torch.split(codes, chunk)])  # (K, P)
     return int((f - f.median(0).values).abs().mean(1).argmin())
 
 
@@ -166,11 +162,13 @@ class _Objective:
             p.requires_grad_(False)
         module.eval()
 
-    def sdf(self, x_o: torch.Tensor) -> torch.Tensor:
-        """(H, n, 2) predicted SDFs at object-frame points (H, n, 3) in metres."""
+    def sdf(self, x_o: torch.Tensor, z: torch.Tensor | None = None) -> torch.Tensor:
+        """(H, n, 2) predicted SDFs at object-frame points (H, n, 3) in metres, with the objective's
+        code or one code per hypothesis (``z`` (H, d))."""
         xn = (x_o - self.offset) / self.scale
+        z = self.z[None].expand(len(xn), -1) if z is None else z
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
-            return self.module(self.z[None].expand(len(xn), -1), xn).float()
+            return self.module(z, xn).float()
 
     def outside(self, x_o: torch.Tensor, radius: float) -> torch.Tensor:
         """(H,) mean distance (normalised) of points beyond ``radius`` of the normalised frame's origin:
@@ -193,12 +191,7 @@ def _optimise(obj: _Objective, R0: torch.Tensor, u0: torch.Tensor, xc: torch.Ten
 
     def value():
         R = rotvec_to_matrix(w) @ R0
-        xo = torch.einsum("hij,hnj->hni", R, xc[None].expand(H, -1, -1)) + u[:, None]
-        f = obj.sdf(xo)[..., 0].abs().mean(1) + obj.outside(xo, domain)
-        if xg is not None and len(xg) and w_contact > 0:
-            xgo = torch.einsum("hij,hnj->hni", R, xg[None].expand(H, -1, -1)) + u[:, None]
-            f = f + w_contact * obj.sdf(xgo)[..., 1].abs().mean(1)
-        return f, R
+        return _value(obj, R, u, xc, domain, xg, w_contact), R
 
     for _ in range(iterations):
         f, _ = value()
@@ -209,6 +202,19 @@ def _optimise(obj: _Objective, R0: torch.Tensor, u0: torch.Tensor, xc: torch.Ten
     with torch.no_grad():
         f, R = value()
     return R.detach(), u.detach(), f.detach()
+
+
+def _value(obj: _Objective, R: torch.Tensor, u: torch.Tensor, xc: torch.Tensor, domain: float,
+           xg: torch.Tensor | None = None, w_contact: float = 0.0) -> torch.Tensor:
+    """(H,) objective of H poses (R (H, 3, 3), u (H, 3)) over the centred cloud ``xc``: mean |f_o| plus
+    the out-of-domain penalty, plus ``w_contact`` x mean |f_h| at the contact points ``xg``."""
+    H = len(R)
+    xo = torch.einsum("hij,hnj->hni", R, xc[None].expand(H, -1, -1)) + u[:, None]
+    f = obj.sdf(xo)[..., 0].abs().mean(1) + obj.outside(xo, domain)
+    if xg is not None and len(xg) and w_contact > 0:
+        xgo = torch.einsum("hij,hnj->hni", R, xg[None].expand(H, -1, -1)) + u[:, None]
+        f = f + w_contact * obj.sdf(xgo)[..., 1].abs().mean(1)
+    return f
 
 
 def _to_T(R: np.ndarray, u: np.ndarray, c: np.ndarray) -> np.ndarray:
@@ -286,7 +292,8 @@ def _twins(obj: _Objective, R: np.ndarray, u: np.ndarray, f: float, cen: np.ndar
     R_tw = np.einsum("kij,jl->kil", F[:, :3, :3], R)
     u_tw = np.einsum("kij,j->ki", F[:, :3, :3], u) + F[:, :3, 3]
     R0, u0 = torch.as_tensor(R_tw, dtype=torch.float32), torch.as_tensor(u_tw, dtype=torch.float32)
-    _, _, f_0 = _optimise(obj, R0, u0, xc, 0, 0.0, domain=c.domain_radius)  # as turned
+    with torch.no_grad():
+        f_0 = _value(obj, R0, u0, xc, c.domain_radius)  # as turned
     R_t, u_t, f_t = _optimise(obj, R0, u0, xc, c.twin_iterations, c.twin_lr_factor * c.lr, domain=c.domain_radius)
     worse = f_t > f_0  # Adam's first steps (about lr each) can leave an exact twin's optimum: keep it then
     R_t[worse], u_t[worse], f_t[worse] = R0[worse], u0[worse], f_0[worse]
@@ -330,8 +337,8 @@ def refine_with_contact(module, z_grasp: torch.Tensor, points_w: np.ndarray, mat
     R, u, f = _optimise(obj, R0t, u0t, xc, c.contact_iterations, c.lr * 0.25, xg, c.contact_weight, c.domain_radius)
     T = _to_T(R[0].numpy().astype(float), u[0].numpy().astype(float), cen)
     if c.contact_guard > 0:  # the object term alone, before and after, with the same code
-        f_start = float(_optimise(obj, R0t, u0t, xc, 0, 0.0, domain=c.domain_radius)[2][0])
-        f_end = float(_optimise(obj, R, u, xc, 0, 0.0, domain=c.domain_radius)[2][0])
+        with torch.no_grad():
+            f_start, f_end = (float(_value(obj, Rk, uk, xc, c.domain_radius)[0]) for Rk, uk in ((R0t, u0t), (R, u)))
         if f_end > c.contact_guard * f_start:
             return PoseEstimate(start.T_world_object.copy(), float(f[0]), 1, float(f[0]) < c.threshold,
                                 contact_kept=False)

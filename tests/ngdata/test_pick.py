@@ -66,4 +66,3 @@ def test_a_pick_does_not_depend_on_the_picks_before_it(fetch):
         sim.pick(T_obj, side_grasp(fetch, 0.03, 0.06), np.array([0.025]))
         after = sim.pick(T_obj, grasp, np.array([0.025]))
     assert fresh.success and fresh == after  # to the last bit of the lift
-
