@@ -11,6 +11,19 @@ displacements are kept (and how far the squeeze moved the object while settling)
 the object has moved that far, and the grasp's check ends with it: the verdict is decided, and the directions not tested keep a
 NaN displacement. Held grasps still run all six tests in full.
 
+Finger control (``controller``): prismatic joints (the parallel grippers) are Bullet's force-limited
+position motors, driven ``squeeze_m`` past the grasp. Revolute joints are, by default
+(``"impedance"``), torque controlled about the seated grasp: ``tau = K (q_ref - q) - D qdot``, capped at
+``max_torque_nm``, with ``q_ref`` set ``preload_nm / K`` past the grasp along the closing synergy. A
+finger the object pushes open pushes back harder, so an unbalanced squeeze finds an equilibrium a few
+millimetres away instead of sliding the object out of the hand: a saturated position motor
+(``"position"``: ``squeeze_rad`` past the grasp, force ``max_torque_nm``) pushes with a fixed torque
+however the object moves, and most human-hand grasps slid out while the grip settled (docs/results.md).
+The torques are explicit (computed from the last step's state), which is stable at 240 Hz only for
+``sqrt(K / I) dt`` well below 1: the hand links' rotational inertia is raised to
+``link_inertia_kgm2`` (1e-3; a quasi-static test, the verdicts were the same at 3e-3 and with 2
+sub-steps, and damping alone holds nothing).
+
 Collision shapes: PyBullet uses the convex hull of each mesh for moving bodies, so every mesh is
 cut into a grid of pieces whose hulls form a compound shape that follows concave surfaces to
 within a piece's bulge: hand links 2 x 2 x 2 (concave palms), the object ``object_cells``. Each
@@ -67,6 +80,11 @@ class PhysicsSettings:
     squeeze_m: float = 0.01  # prismatic targets beyond the grasp
     max_torque_nm: float = 3.0
     max_force_n: float = 60.0
+    controller: str = "impedance"  # revolute joints: "impedance" (torque control) or "position" (motors)
+    stiffness_nm_per_rad: float = 20.0  # impedance: K
+    damping_nms_per_rad: float = 0.1  # impedance: D
+    preload_nm: float = 1.5  # impedance: the seated grip's torque per joint (q_ref = grasp + preload / K)
+    link_inertia_kgm2: float = 1e-3  # impedance: hand links' inertia, for a stable explicit stiffness
     object_cells: list[int] = field(default_factory=lambda: [3, 3, 3])  # convex pieces (grid cuts)
     stop_at_drop: bool = True  # end a grasp's check at its first drop (2 cm): the rest is NaN
     collision_margin_m: float = 0.0002  # Bullet's default convex margin (mm) would make the
@@ -204,12 +222,18 @@ class GraspSimulator:
 
         self.pb, self.obj, self.hand = pb, obj, hand
         self.s = settings or PhysicsSettings()
+        if self.s.controller not in ("impedance", "position"):
+            raise ValueError(f"physics.controller: {self.s.controller!r} is not 'impedance' or 'position'")
         self.cid = pb.connect(pb.DIRECT)
         self.urdf = cached_hand_urdf(hand)
         self._obj_file = Path(tempfile.mkdtemp(prefix="ngdata-obj-")) / "object.obj"
         self.obj_id = object_body(pb, self.cid, obj.mesh, object_mass(obj), self._obj_file, self.s)
         # no self-collision: neighbouring segments overlap at their joints by construction
         self.hand_id, self._joints = hand_body(pb, self.cid, self.urdf, self.s, fixed_base=True)
+        if self.s.controller == "impedance":
+            for idx, _ in self._joints.values():
+                pb.changeDynamics(self.hand_id, idx, localInertiaDiagonal=[self.s.link_inertia_kgm2] * 3,
+                                  physicsClientId=self.cid)
         pb.setTimeStep(self.s.timestep_s, physicsClientId=self.cid)
 
     def close(self) -> None:
@@ -227,10 +251,12 @@ class GraspSimulator:
         self.close()
 
     def _joint_targets(self, q: np.ndarray):
-        """(bullet joint index, value at grasp, squeezed target, force limit) for moving joints."""
-        hand = self.hand
+        """(bullet joint index, value at grasp, squeezed target, force limit, prismatic) for moving
+        joints. Revolute targets are ``preload_nm / K`` past the grasp under impedance control."""
+        hand, s = self.hand, self.s
         rate = hand.synergy_vector()
-        squeeze = np.array([self.s.squeeze_m if j.kind == "prismatic" else self.s.squeeze_rad for j in hand.tree.dof_joints])
+        revolute = s.preload_nm / s.stiffness_nm_per_rad if s.controller == "impedance" else s.squeeze_rad
+        squeeze = np.array([s.squeeze_m if j.kind == "prismatic" else revolute for j in hand.tree.dof_joints])
         q_target = np.clip(q + np.sign(rate) * squeeze, hand.lower, hand.upper)
         values = hand.tree.joint_values(q[None])
         targets = hand.tree.joint_values(q_target[None])
@@ -239,9 +265,39 @@ class GraspSimulator:
             if j.kind == "fixed":
                 continue
             idx, _ = self._joints[j.name.replace(":", "_")]
-            limit = self.s.max_force_n if j.kind == "prismatic" else self.s.max_torque_nm
-            out.append((idx, float(values[j.name][0]), float(targets[j.name][0]), limit))
+            limit = s.max_force_n if j.kind == "prismatic" else s.max_torque_nm
+            out.append((idx, float(values[j.name][0]), float(targets[j.name][0]), limit, j.kind == "prismatic"))
         return out
+
+    def _controls(self, targets):
+        """A function of the blend ``a`` (0: grasp, 1: squeezed) that sets the joints' controls for one
+        step: position motors for prismatic joints (and all joints under ``controller=position``),
+        capped impedance torques for the revolute ones."""
+        pb, cid, s, hid = self.pb, self.cid, self.s, self.hand_id
+        torque = [t for t in targets if s.controller == "impedance" and not t[4]]
+        motors = [t for t in targets if not (s.controller == "impedance" and not t[4])]
+        t_idx = [t[0] for t in torque]
+        t_val, t_tgt, t_lim = (np.array([t[k] for t in torque]) for k in (1, 2, 3))
+        if t_idx:  # free the joints of Bullet's default velocity motors: torques drive them alone
+            pb.setJointMotorControlArray(hid, t_idx, pb.VELOCITY_CONTROL, forces=[0.0] * len(t_idx),
+                                         physicsClientId=cid)
+        last = [None]
+
+        def apply(a: float) -> None:
+            if a != last[0]:  # position motors keep their target until it changes
+                for idx, value, target, limit, _ in motors:
+                    pb.setJointMotorControl2(hid, idx, pb.POSITION_CONTROL, force=limit,
+                                             targetPosition=(1 - a) * value + a * target, physicsClientId=cid)
+                last[0] = a
+            if t_idx:
+                state = pb.getJointStates(hid, t_idx, physicsClientId=cid)
+                q = np.array([x[0] for x in state])
+                qd = np.array([x[1] for x in state])
+                ref = (1 - a) * t_val + a * t_tgt
+                tau = np.clip(s.stiffness_nm_per_rad * (ref - q) - s.damping_nms_per_rad * qd, -t_lim, t_lim)
+                pb.setJointMotorControlArray(hid, t_idx, pb.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=cid)
+
+        return apply
 
     def check(self, T_base: np.ndarray, q: np.ndarray) -> tuple[bool, np.ndarray]:
         """(sim_success, displacements (6,) in metres) of one grasp."""
@@ -251,17 +307,14 @@ class GraspSimulator:
         pb.resetBasePositionAndOrientation(self.obj_id, [0, 0, 0], [0, 0, 0, 1], physicsClientId=cid)
         pb.resetBaseVelocity(self.obj_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
         targets = self._joint_targets(np.asarray(q, float))
-        for idx, value, _, _ in targets:
+        for idx, value, *_ in targets:
             pb.resetJointState(self.hand_id, idx, value, physicsClientId=cid)
+        control = self._controls(targets)
         pb.setGravity(0, 0, 0, physicsClientId=cid)
         settle = int(round(self.s.settle_s / self.s.timestep_s))
         ramp = max(1, int(round(self.s.ramp_fraction * settle)))
         for step in range(settle):  # the squeeze ramps up, then holds
-            if step <= ramp:
-                a = step / ramp
-                for idx, value, target, limit in targets:
-                    pb.setJointMotorControl2(self.hand_id, idx, pb.POSITION_CONTROL, force=limit,
-                                             targetPosition=(1 - a) * value + a * target, physicsClientId=cid)
+            control(min(1.0, step / ramp))
             pb.stepSimulation(physicsClientId=cid)
         settled = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
         self.last_settle_m = float(np.linalg.norm(settled))
@@ -278,6 +331,7 @@ class GraspSimulator:
             pb.restoreState(stateId=state, physicsClientId=cid)
             pb.setGravity(*(self.s.gravity * d), physicsClientId=cid)
             for step in range(1, steps + 1):
+                control(1.0)
                 pb.stepSimulation(physicsClientId=cid)
                 if step % every == 0 and step < steps and moved() >= self.s.max_displacement_m:
                     break  # moved 2 cm: a drop (the limit holds at every look, not only at the end)

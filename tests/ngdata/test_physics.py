@@ -50,3 +50,31 @@ def test_object_masses():
 
     assert abs(object_mass(load_object("cracker_box")) - 0.411) < 1e-9
     assert abs(object_mass(_box([0.1, 0.1, 0.1])) - 0.4) < 1e-9  # 400 kg/m^3 by default
+
+
+def test_impedance_fingers_hold_a_barrett_grasp_and_settle_at_their_reference():
+    hand = load_hand("barrett")
+    obj = _box([0.06, 0.04, 0.1])
+    T, q = _centred_grasp(hand, obj, depth=0.04)
+    with GraspSimulator(obj, hand, PhysicsSettings()) as sim:  # impedance by default
+        held, disp = sim.check(T, q)
+        assert held and disp.max() < 0.002  # stiff fingers: under a millimetre of give per direction
+        far = T.copy()
+        far[:3, 3] += [1.0, 0.0, 0.0]  # nothing to touch: each joint comes to rest at its reference
+        assert not sim.check(far, q)[0]
+        targets = sim._joint_targets(q)
+        idx = [t[0] for t in targets if not t[4]]
+        ref = np.array([t[2] for t in targets if not t[4]])
+        grasp = np.array([t[1] for t in targets if not t[4]])
+        now = np.array([s[0] for s in sim.pb.getJointStates(sim.hand_id, idx, physicsClientId=sim.cid)])
+    s = PhysicsSettings()
+    moved = np.abs(ref - grasp) > 1e-9  # joints at a limit keep their grasp value
+    assert moved.any() and np.allclose(np.abs(ref - grasp)[moved], s.preload_nm / s.stiffness_nm_per_rad)
+    assert np.abs(now - ref).max() < 0.01  # the spring's rest point, not a motor pushing past it
+
+
+def test_unknown_controller_is_a_clear_error():
+    import pytest
+
+    with pytest.raises(ValueError, match="physics.controller"):
+        GraspSimulator(_box([0.05, 0.05, 0.05]), load_hand("fetch"), PhysicsSettings(controller="pid"))
