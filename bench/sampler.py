@@ -6,6 +6,7 @@ Prints tables and writes JSON. One core per sampling process (``NGDATA_THREADS=1
     python bench/sampler.py --pairs --part 0/2   # half of the 35 pairs (run 0/2 and 1/2 in parallel)
     python bench/sampler.py --merge              # join the parts: sampler_pairs.json + per-hand table
     python bench/sampler.py --pairs --hands allegro   # one hand on the seven objects (sampler_hands_allegro_0of1.json)
+    python bench/sampler.py --pairs --objects bleach_cleanser --hands fetch,panda   # any subset of the pairs
 
 "seconds" is the time to 60 selected grasps: sampling, selection, quality, physics check and writing
 (``seconds_with_sheet`` adds the contact sheet, timed on its own as ``seconds_sheet``).
@@ -97,13 +98,15 @@ def main() -> None:
     ap.add_argument("--out", default="bench/results")
     ap.add_argument("--merge", action="store_true", help="join the --part files into sampler_pairs.json")
     ap.add_argument("--hands", default=",".join(HANDS), help="comma-separated subset of the hands")
+    ap.add_argument("--objects", default=",".join(OBJECTS), help="comma-separated subset of the objects (--pairs)")
     args = ap.parse_args()
     out = Path(args.out)
     if args.merge:
         merge(out)
         return
     hands = [h for h in HANDS if h in args.hands.split(",")]
-    pairs = [(o, h) for o in OBJECTS for h in hands] if args.pairs else [("cracker_box", h) for h in hands]
+    objects = [o for o in OBJECTS if o in args.objects.split(",")]
+    pairs = [(o, h) for o in objects for h in hands] if args.pairs else [("cracker_box", h) for h in hands]
     k, n = (int(x) for x in args.part.split("/"))
     pairs = pairs[k::n]
     rows = []
@@ -111,7 +114,8 @@ def main() -> None:
         r = run_pair(obj, hand, args.n, args.seed, out / "grasps")
         rows.append(r)
         print(table([r]).splitlines()[-1], flush=True)
-    subset = "" if hands == HANDS else "_" + "-".join(hands)  # a subset never joins the 35-pair merge
+    subset = ("" if hands == HANDS else "_" + "-".join(hands)) + (
+        "" if objects == OBJECTS else "_" + "-".join(objects))  # a subset never joins the 35-pair merge
     name = (f"sampler_{'hands' + subset if subset else 'pairs'}_{k}of{n}.json" if args.pairs
             else f"sampler{subset}.json")
     (out / name).write_text(json.dumps(rows, indent=2))

@@ -21,8 +21,8 @@ millimetres away instead of sliding the object out of the hand: a saturated posi
 however the object moves, and most human-hand grasps slid out while the grip settled (docs/results.md).
 The torques are explicit (computed from the last step's state), which is stable at 240 Hz only for
 ``sqrt(K / I) dt`` well below 1: the hand links' rotational inertia is raised to
-``link_inertia_kgm2`` (1e-3; a quasi-static test, the verdicts were the same at 3e-3 and with 2
-sub-steps, and damping alone holds nothing).
+``link_inertia_kgm2`` (1e-3; the test is quasi-static: on three 30-grasp pairs the held rates were
+the same at 3e-3 and with 2 sub-steps, and damping alone held nothing).
 
 Collision shapes: PyBullet uses the convex hull of each mesh for moving bodies, so every mesh is
 cut into a grid of pieces whose hulls form a compound shape that follows concave surfaces to

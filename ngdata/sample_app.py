@@ -110,7 +110,7 @@ def read_grasps(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def mark_balanced(grasps, obj, hand, settings, gravity: float) -> np.ndarray:
-    """Run :func:`ngdata.quality.squeeze_balanced` on every grasp (sets ``g.squeeze_balanced``):
+    """Run :func:`ngdata.quality.squeeze_balanced` on every grasp not yet tested (sets ``g.squeeze_balanced``):
     each non-palm link pushes with ``settings.squeeze_force_n``, the palm reacts, the weight is the
     object's mass (as in the physics check) at its centre of mass. Returns the flags (N,)."""
     from ngdata.physics import object_mass
@@ -120,6 +120,8 @@ def mark_balanced(grasps, obj, hand, settings, gravity: float) -> np.ndarray:
     com = np.asarray(obj.mesh.center_mass, float)
     weight = object_mass(obj) * gravity
     for g in grasps:
+        if g.squeeze_balanced is not None:
+            continue
         links = np.asarray(g.contact_links)
         g.squeeze_balanced = squeeze_balanced(g.contact_points, g.contact_normals, ~np.isin(links, palm), links, com,
                                               weight, settings.squeeze_force_n, mu=settings.friction,
@@ -153,16 +155,27 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     target = int(np.ceil(settings.accept_factor * n))
     bar = tqdm(total=target, desc=f"{obj.name}/{hand.name} accepted", unit="grasp", disable=not show_progress,
                leave=False)
-    seen = {"candidates": 0}
+    seen = {"candidates": 0, "balanced": 0, "seconds_balance": 0.0}
+    want_balanced = int(np.ceil(settings.balanced_factor * n)) if settings.select_balanced else 0
 
     def progress(batch: int, accepted: int) -> None:
         seen["candidates"] += batch
         bar.update(min(accepted, target) - bar.n)
-        bar.set_postfix(candidates=f"{seen['candidates']}/{settings.max_candidates}")
+        post = {"candidates": f"{seen['candidates']}/{settings.max_candidates}"}
+        if want_balanced:
+            post["balanced"] = f"{seen['balanced']}/{want_balanced}"
+        bar.set_postfix(post)
 
-    result = sample_grasps(obj, hand_name, n, rng, settings, progress=progress)
+    def enough(grasps) -> bool:  # the squeeze test on the new grasps only, once the accept target is met
+        t = time.time()
+        seen["balanced"] = int(mark_balanced(grasps, obj, hand, settings, physics.gravity).sum())
+        seen["seconds_balance"] += time.time() - t
+        return seen["balanced"] >= want_balanced
+
+    result = sample_grasps(obj, hand_name, n, rng, settings, progress=progress,
+                           enough=enough if want_balanced else None)
     bar.close()
-    t_sample = time.time() - t0
+    t_sample = time.time() - t0 - seen["seconds_balance"]
     summary = {
         "object": obj.name, "object_source": obj.source, "hand": hand.name, "seed": seed, "requested": n,
         "candidates": result.candidates, "accepted": result.accepted,
@@ -182,7 +195,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     Q = np.array([g.q for g in result.grasps])
     t_bal = time.time()
     balanced = mark_balanced(result.grasps, obj, hand, settings, physics.gravity)
-    t_bal = time.time() - t_bal
+    t_bal = time.time() - t_bal + seen["seconds_balance"]
     order = farthest_point_selection(T, Q, n, metric=select_metric, lower=hand.lower, upper=hand.upper,
                                      preferred=balanced if settings.select_balanced else None)
     selected = [result.grasps[i] for i in order]

@@ -66,6 +66,9 @@ class SamplerSettings:
     soft_contacts: bool = True  # soft-finger contacts (torsional friction)
     torsion_m: float = 0.005  # soft-contact torsion radius, metres
     select_balanced: bool = True  # selection prefers grasps that pass the static squeeze test
+    balanced_factor: float = 1.0  # with select_balanced: sample on (within max_candidates) until this
+    # x n accepted grasps pass the squeeze test, so that a pair whose balanced grasps are rare (the
+    # heavy bleach bottle) still selects from them
     squeeze_force_n: float = 20.0  # normal force per pushing link in that test (newtons)
 
 
@@ -353,9 +356,10 @@ def evaluate(obj, hand_fine, T_base: np.ndarray, q: np.ndarray, settings: Sample
 
 
 def sample_grasps(obj, hand_name: str, n_wanted: int, rng: np.random.Generator, settings: SamplerSettings,
-                  grid=None, progress=None) -> SampleResult:
-    """Sample candidates in batches until ``accept_factor x n_wanted`` are accepted or the
-    candidate budget is spent. ``progress`` is an optional callable(candidates, accepted)."""
+                  grid=None, progress=None, enough=None) -> SampleResult:
+    """Sample candidates in batches until ``accept_factor x n_wanted`` are accepted (and, if given,
+    ``enough(grasps)`` is true) or the candidate budget is spent. ``progress`` is an optional
+    callable(candidates, accepted)."""
     from ngdata.hands import load_hand
     from ngdata.sdfgrid import SDFGrid
 
@@ -365,7 +369,8 @@ def sample_grasps(obj, hand_name: str, n_wanted: int, rng: np.random.Generator, 
         grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=settings.grid_spacing_m)
     target = int(np.ceil(settings.accept_factor * n_wanted))
     result = SampleResult([], 0)
-    while result.candidates < settings.max_candidates and result.accepted < target:
+    while result.candidates < settings.max_candidates and (
+            result.accepted < target or (enough is not None and not enough(result.grasps))):
         B = min(settings.batch, settings.max_candidates - result.candidates)
         R, aim, q_pre = candidate_poses(obj, coarse, B, rng, settings)
         c, status = approach(grid, coarse, R, aim, q_pre, obj.max_radius_m, settings, rng)

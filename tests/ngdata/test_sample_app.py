@@ -33,6 +33,20 @@ def test_run_sample_writes_grasps_and_summary(tmp_path):
     np.testing.assert_array_equal(g["q"], g2["q"])
 
 
+def test_sampling_goes_on_until_enough_grasps_pass_the_squeeze_test(tmp_path):
+    """balanced_factor: the accept target alone stops at 3 x 2 accepted; asking for 3 x 2 balanced
+    grasps samples on (same seed, so the same first grasps) until that many pass or the budget ends."""
+    off = SamplerSettings(max_candidates=2048, batch=128, accept_factor=3, balanced_factor=0.0)
+    on = SamplerSettings(max_candidates=2048, batch=128, accept_factor=3, balanced_factor=3.0)
+    a = run_sample("cracker_box", "human", 2, 3, tmp_path / "off", off, PhysicsSettings(enabled=False), sheet=False)
+    b = run_sample("cracker_box", "human", 2, 3, tmp_path / "on", on, PhysicsSettings(enabled=False), sheet=False)
+    n_bal_a = round(a["balanced_accepted"] * a["accepted"])
+    n_bal_b = round(b["balanced_accepted"] * b["accepted"])
+    assert n_bal_a < 6  # the premise: the accept target alone leaves too few balanced grasps
+    assert b["candidates"] > a["candidates"] and (n_bal_b >= 6 or b["candidates"] == 2048)
+    assert b["accepted"] >= a["accepted"] and b["balanced_selected"] == 1.0 and n_bal_b > n_bal_a
+
+
 def test_zero_accepted_is_a_clear_error_with_a_summary(tmp_path):
     import trimesh
 
