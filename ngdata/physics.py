@@ -83,7 +83,7 @@ class PhysicsSettings:
     controller: str = "impedance"  # revolute joints: "impedance" (torque control) or "position" (motors)
     stiffness_nm_per_rad: float = 20.0  # impedance: K
     damping_nms_per_rad: float = 0.1  # impedance: D
-    preload_nm: float = 1.5  # impedance: the seated grip's torque per joint (q_ref = grasp + preload / K)
+    preload_nm: float = 2.5  # impedance: the seated grip's torque per joint (q_ref = grasp + preload / K)
     link_inertia_kgm2: float = 1e-3  # impedance: hand links' inertia, for a stable explicit stiffness
     object_cells: list[int] = field(default_factory=lambda: [3, 3, 3])  # convex pieces (grid cuts)
     stop_at_drop: bool = True  # end a grasp's check at its first drop (2 cm): the rest is NaN
@@ -213,6 +213,80 @@ def hand_body(pb, cid: int, urdf: Path, settings, fixed_base: bool) -> tuple[int
     return body, joints
 
 
+CONTROLLERS = ("impedance", "position")
+
+
+class FingerControl:
+    """The hand's joint controls in one PyBullet world (the physics check's and the pick test's).
+
+    ``settings`` carries ``controller``, ``stiffness_nm_per_rad``, ``damping_nms_per_rad``,
+    ``max_torque_nm``, ``max_force_n`` and ``link_inertia_kgm2``. Prismatic joints (and every joint
+    under ``controller="position"``) are Bullet's force-limited position motors; under
+    ``"impedance"`` revolute joints are torque controlled, ``tau = K (ref - q) - D qdot`` capped at
+    ``max_torque_nm`` (see the module docstring). ``set(q)`` gives new references (hand dof order);
+    ``apply()`` must run before every ``stepSimulation``: the torques are recomputed each step.
+    """
+
+    def __init__(self, pb, cid: int, body: int, hand, joints: dict[str, tuple[int, int]], settings):
+        if settings.controller not in CONTROLLERS:
+            raise ValueError(f"controller: {settings.controller!r} is not one of {CONTROLLERS}")
+        self.pb, self.cid, self.body, self.hand, self.s = pb, cid, body, hand, settings
+        self.moving = [j for j in hand.tree.joints if j.kind != "fixed"]
+        self.index = [joints[j.name.replace(":", "_")][0] for j in self.moving]
+        self.torque = np.array([settings.controller == "impedance" and j.kind != "prismatic" for j in self.moving])
+        self.limit = np.array([settings.max_force_n if j.kind == "prismatic" else settings.max_torque_nm
+                               for j in self.moving])
+        self.t_idx = [i for i, t in zip(self.index, self.torque, strict=True) if t]
+        if self.t_idx:  # free these joints of Bullet's default velocity motors: torques alone drive them
+            for i in self.t_idx:
+                pb.changeDynamics(body, i, localInertiaDiagonal=[settings.link_inertia_kgm2] * 3, physicsClientId=cid)
+            pb.setJointMotorControlArray(body, self.t_idx, pb.VELOCITY_CONTROL, forces=[0.0] * len(self.t_idx),
+                                         physicsClientId=cid)
+        self.ref = np.zeros(int(self.torque.sum()))
+
+    def joint_values(self, q: np.ndarray) -> np.ndarray:
+        """Values (J,) of the moving joints (mimic joints included) for dof values ``q``."""
+        values = self.hand.tree.joint_values(np.asarray(q, float)[None])
+        return np.array([float(values[j.name][0]) for j in self.moving])
+
+    def reset(self, q: np.ndarray) -> None:
+        """Teleport the joints to ``q`` (at rest) and make it the reference."""
+        for i, v in zip(self.index, self.joint_values(q), strict=True):
+            self.pb.resetJointState(self.body, i, v, physicsClientId=self.cid)
+        self.set(q)
+
+    def set(self, q: np.ndarray) -> None:
+        """New references ``q`` (dof,): motor targets now, torque references from the next ``apply``."""
+        v = self.joint_values(q)
+        for i, value, limit, t in zip(self.index, v, self.limit, self.torque, strict=True):
+            if not t:
+                self.pb.setJointMotorControl2(self.body, i, self.pb.POSITION_CONTROL, targetPosition=value,
+                                              force=limit, physicsClientId=self.cid)
+        self.ref = v[self.torque]
+
+    def apply(self) -> None:
+        """This step's impedance torques (nothing under position control)."""
+        if not self.t_idx:
+            return
+        pb, s = self.pb, self.s
+        state = pb.getJointStates(self.body, self.t_idx, physicsClientId=self.cid)
+        q = np.array([x[0] for x in state])
+        qd = np.array([x[1] for x in state])
+        lim = self.limit[self.torque]
+        tau = np.clip(s.stiffness_nm_per_rad * (self.ref - q) - s.damping_nms_per_rad * qd, -lim, lim)
+        pb.setJointMotorControlArray(self.body, self.t_idx, pb.TORQUE_CONTROL, forces=tau.tolist(),
+                                     physicsClientId=self.cid)
+
+
+def squeeze_offsets(hand, settings) -> np.ndarray:
+    """(dof,) how far past the grasp each joint's reference goes along the closing synergy: the
+    prismatic ``squeeze_m``; revolute ``preload_nm / K`` under impedance, else ``squeeze_rad``."""
+    revolute = (settings.preload_nm / settings.stiffness_nm_per_rad if settings.controller == "impedance"
+                else settings.squeeze_rad)
+    return np.sign(hand.synergy_vector()) * np.array(
+        [settings.squeeze_m if j.kind == "prismatic" else revolute for j in hand.tree.dof_joints])
+
+
 class GraspSimulator:
     """One PyBullet world for one (object, hand) pair; ``check`` tests one grasp at a time."""
 
@@ -222,18 +296,15 @@ class GraspSimulator:
 
         self.pb, self.obj, self.hand = pb, obj, hand
         self.s = settings or PhysicsSettings()
-        if self.s.controller not in ("impedance", "position"):
-            raise ValueError(f"physics.controller: {self.s.controller!r} is not 'impedance' or 'position'")
+        if self.s.controller not in CONTROLLERS:
+            raise ValueError(f"physics.controller: {self.s.controller!r} is not one of {CONTROLLERS}")
         self.cid = pb.connect(pb.DIRECT)
         self.urdf = cached_hand_urdf(hand)
         self._obj_file = Path(tempfile.mkdtemp(prefix="ngdata-obj-")) / "object.obj"
         self.obj_id = object_body(pb, self.cid, obj.mesh, object_mass(obj), self._obj_file, self.s)
         # no self-collision: neighbouring segments overlap at their joints by construction
         self.hand_id, self._joints = hand_body(pb, self.cid, self.urdf, self.s, fixed_base=True)
-        if self.s.controller == "impedance":
-            for idx, _ in self._joints.values():
-                pb.changeDynamics(self.hand_id, idx, localInertiaDiagonal=[self.s.link_inertia_kgm2] * 3,
-                                  physicsClientId=self.cid)
+        self.control = FingerControl(pb, self.cid, self.hand_id, hand, self._joints, self.s)
         pb.setTimeStep(self.s.timestep_s, physicsClientId=self.cid)
 
     def close(self) -> None:
@@ -250,71 +321,28 @@ class GraspSimulator:
     def __exit__(self, *exc):
         self.close()
 
-    def _joint_targets(self, q: np.ndarray):
-        """(bullet joint index, value at grasp, squeezed target, force limit, prismatic) for moving
-        joints. Revolute targets are ``preload_nm / K`` past the grasp under impedance control."""
-        hand, s = self.hand, self.s
-        rate = hand.synergy_vector()
-        revolute = s.preload_nm / s.stiffness_nm_per_rad if s.controller == "impedance" else s.squeeze_rad
-        squeeze = np.array([s.squeeze_m if j.kind == "prismatic" else revolute for j in hand.tree.dof_joints])
-        q_target = np.clip(q + np.sign(rate) * squeeze, hand.lower, hand.upper)
-        values = hand.tree.joint_values(q[None])
-        targets = hand.tree.joint_values(q_target[None])
-        out = []
-        for j in hand.tree.joints:
-            if j.kind == "fixed":
-                continue
-            idx, _ = self._joints[j.name.replace(":", "_")]
-            limit = s.max_force_n if j.kind == "prismatic" else s.max_torque_nm
-            out.append((idx, float(values[j.name][0]), float(targets[j.name][0]), limit, j.kind == "prismatic"))
-        return out
-
-    def _controls(self, targets):
-        """A function of the blend ``a`` (0: grasp, 1: squeezed) that sets the joints' controls for one
-        step: position motors for prismatic joints (and all joints under ``controller=position``),
-        capped impedance torques for the revolute ones."""
-        pb, cid, s, hid = self.pb, self.cid, self.s, self.hand_id
-        torque = [t for t in targets if s.controller == "impedance" and not t[4]]
-        motors = [t for t in targets if not (s.controller == "impedance" and not t[4])]
-        t_idx = [t[0] for t in torque]
-        t_val, t_tgt, t_lim = (np.array([t[k] for t in torque]) for k in (1, 2, 3))
-        if t_idx:  # free the joints of Bullet's default velocity motors: torques drive them alone
-            pb.setJointMotorControlArray(hid, t_idx, pb.VELOCITY_CONTROL, forces=[0.0] * len(t_idx),
-                                         physicsClientId=cid)
-        last = [None]
-
-        def apply(a: float) -> None:
-            if a != last[0]:  # position motors keep their target until it changes
-                for idx, value, target, limit, _ in motors:
-                    pb.setJointMotorControl2(hid, idx, pb.POSITION_CONTROL, force=limit,
-                                             targetPosition=(1 - a) * value + a * target, physicsClientId=cid)
-                last[0] = a
-            if t_idx:
-                state = pb.getJointStates(hid, t_idx, physicsClientId=cid)
-                q = np.array([x[0] for x in state])
-                qd = np.array([x[1] for x in state])
-                ref = (1 - a) * t_val + a * t_tgt
-                tau = np.clip(s.stiffness_nm_per_rad * (ref - q) - s.damping_nms_per_rad * qd, -t_lim, t_lim)
-                pb.setJointMotorControlArray(hid, t_idx, pb.TORQUE_CONTROL, forces=tau.tolist(), physicsClientId=cid)
-
-        return apply
+    def squeezed(self, q: np.ndarray) -> np.ndarray:
+        """(dof,) the squeeze references of grasp ``q``: ``squeeze_offsets`` past it, within the limits."""
+        return np.clip(q + squeeze_offsets(self.hand, self.s), self.hand.lower, self.hand.upper)
 
     def check(self, T_base: np.ndarray, q: np.ndarray) -> tuple[bool, np.ndarray]:
         """(sim_success, displacements (6,) in metres) of one grasp."""
         pb, cid = self.pb, self.cid
+        q = np.asarray(q, float)
         pos, orn = _pose7(T_base)
         pb.resetBasePositionAndOrientation(self.hand_id, pos, orn, physicsClientId=cid)
         pb.resetBasePositionAndOrientation(self.obj_id, [0, 0, 0], [0, 0, 0, 1], physicsClientId=cid)
         pb.resetBaseVelocity(self.obj_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
-        targets = self._joint_targets(np.asarray(q, float))
-        for idx, value, *_ in targets:
-            pb.resetJointState(self.hand_id, idx, value, physicsClientId=cid)
-        control = self._controls(targets)
+        q_squeeze = self.squeezed(q)
+        self.control.reset(q)
         pb.setGravity(0, 0, 0, physicsClientId=cid)
         settle = int(round(self.s.settle_s / self.s.timestep_s))
         ramp = max(1, int(round(self.s.ramp_fraction * settle)))
         for step in range(settle):  # the squeeze ramps up, then holds
-            control(min(1.0, step / ramp))
+            if step <= ramp:
+                a = step / ramp
+                self.control.set((1 - a) * q + a * q_squeeze)
+            self.control.apply()
             pb.stepSimulation(physicsClientId=cid)
         settled = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
         self.last_settle_m = float(np.linalg.norm(settled))
@@ -331,7 +359,7 @@ class GraspSimulator:
             pb.restoreState(stateId=state, physicsClientId=cid)
             pb.setGravity(*(self.s.gravity * d), physicsClientId=cid)
             for step in range(1, steps + 1):
-                control(1.0)
+                self.control.apply()
                 pb.stepSimulation(physicsClientId=cid)
                 if step % every == 0 and step < steps and moved() >= self.s.max_displacement_m:
                     break  # moved 2 cm: a drop (the limit holds at every look, not only at the end)

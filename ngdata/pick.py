@@ -7,8 +7,9 @@ moved by a fixed constraint with bounded force (a "free-floating" hand, no arm):
 1. the hand appears at the *standoff* pose, the grasp pose backed off along the palm's approach
    axis by ``standoff_m``, fingers opened along the closing synergy;
 2. it approaches the grasp pose in ``waypoints`` straight-line steps;
-3. the fingers close (position control with bounded force) to the grasp configuration plus a
-   squeeze, as in the physics check of the sampler (:mod:`ngdata.physics`);
+3. the fingers close to the grasp configuration plus a squeeze, controlled as in the physics check
+   of the sampler (:class:`ngdata.physics.FingerControl`: impedance-controlled revolute joints,
+   force-limited position motors for prismatic ones);
 4. the hand lifts by ``lift_m`` and holds for ``hold_s``.
 
 ``success``: at the end the object is at least ``success_lift_fraction * lift_m`` above where it
@@ -25,7 +26,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ngdata.physics import _pose7, cached_hand_urdf, hand_body, object_body
+from ngdata.physics import (
+    FingerControl,
+    _pose7,
+    cached_hand_urdf,
+    hand_body,
+    object_body,
+    squeeze_offsets,
+)
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +57,11 @@ class PickSettings:
     squeeze_m: float = 0.01
     max_torque_nm: float = 3.0
     max_force_n: float = 60.0
+    controller: str = "impedance"  # revolute joints, as in ngdata.physics.PhysicsSettings
+    stiffness_nm_per_rad: float = 20.0
+    damping_nms_per_rad: float = 0.1
+    preload_nm: float = 2.5
+    link_inertia_kgm2: float = 1e-3
     base_force_n: float = 400.0  # the constraint that carries the hand
     friction: float = 0.8
     spinning_friction: float = 0.004
@@ -105,6 +118,7 @@ class PickSimulator:
         mu = float(np.sqrt(self.s.friction))  # Bullet multiplies the two bodies' friction values
         pb.changeDynamics(self.table_id, -1, lateralFriction=self.s.table_friction / mu, physicsClientId=cid)
         self.hand_id, self._joints = hand_body(pb, cid, self.urdf, self.s, fixed_base=False)
+        self.control = FingerControl(pb, cid, self.hand_id, self.hand, self._joints, self.s)
         pb.setTimeStep(self.s.timestep_s, physicsClientId=cid)
         self._constraint = None
 
@@ -120,19 +134,10 @@ class PickSimulator:
     def __exit__(self, *exc):
         self.close()
 
-    def _set_joints(self, q: np.ndarray, reset: bool = False) -> None:
-        pb, cid, hand = self.pb, self.cid, self.hand
-        values = hand.tree.joint_values(np.asarray(q, float)[None])
-        for j in hand.tree.joints:
-            if j.kind == "fixed":
-                continue
-            idx, _ = self._joints[j.name.replace(":", "_")]
-            v = float(values[j.name][0])
-            if reset:
-                pb.resetJointState(self.hand_id, idx, v, physicsClientId=cid)
-            limit = self.s.max_force_n if j.kind == "prismatic" else self.s.max_torque_nm
-            pb.setJointMotorControl2(self.hand_id, idx, pb.POSITION_CONTROL, targetPosition=v, force=limit,
-                                     physicsClientId=cid)
+    def _step(self, n: int = 1) -> None:
+        for _ in range(n):
+            self.control.apply()
+            self.pb.stepSimulation(physicsClientId=self.cid)
 
     def _move_base(self, T: np.ndarray) -> None:
         pos, orn = _pose7(T)
@@ -160,8 +165,7 @@ class PickSimulator:
         rate = np.sign(hand.synergy_vector())
         opening = np.array([s.open_m if j.kind == "prismatic" else s.open_rad for j in hand.tree.dof_joints])
         q_open = np.clip(q_grasp - rate * opening, hand.lower, hand.upper)
-        q_close = np.clip(q_grasp + rate * np.array([s.squeeze_m if j.kind == "prismatic" else s.squeeze_rad
-                                                     for j in hand.tree.dof_joints]), hand.lower, hand.upper)
+        q_close = np.clip(q_grasp + squeeze_offsets(hand, s), hand.lower, hand.upper)
         T_grasp = np.asarray(T_world_base, float)
         T_stand = standoff_pose(T_grasp, hand.approach_axis_base, s.standoff_m)
         # park the hand at the standoff while the object settles
@@ -171,32 +175,29 @@ class PickSimulator:
         self._constraint = pb.createConstraint(self.hand_id, -1, -1, -1, pb.JOINT_FIXED, [0, 0, 0], [0, 0, 0],
                                                p0, childFrameOrientation=o0, physicsClientId=cid)
         self._move_base(T_stand)
-        self._set_joints(q_open, reset=True)
-        for _ in range(self._steps(s.settle_s)):
-            pb.stepSimulation(physicsClientId=cid)
+        self.control.reset(q_open)
+        self._step(self._steps(s.settle_s))
         rest = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
         # approach in straight-line waypoints
         for k in range(1, s.waypoints + 1):
             T = T_grasp.copy()
             T[:3, 3] = T_stand[:3, 3] + (k / s.waypoints) * (T_grasp[:3, 3] - T_stand[:3, 3])
             self._move_base(T)
-            for _ in range(self._steps(s.waypoint_s)):
-                pb.stepSimulation(physicsClientId=cid)
+            self._step(self._steps(s.waypoint_s))
         # close with a ramp
         n = self._steps(s.close_s)
         for step in range(n):
             a = min(1.0, (step + 1) / (0.7 * n))
-            self._set_joints((1 - a) * q_open + a * q_close)
-            pb.stepSimulation(physicsClientId=cid)
+            self.control.set((1 - a) * q_open + a * q_close)
+            self._step()
         # lift and hold
         n = self._steps(s.lift_s)
         for step in range(n):
             T = T_grasp.copy()
             T[2, 3] += s.lift_m * (step + 1) / n
             self._move_base(T)
-            pb.stepSimulation(physicsClientId=cid)
-        for _ in range(self._steps(s.hold_s)):
-            pb.stepSimulation(physicsClientId=cid)
+            self._step()
+        self._step(self._steps(s.hold_s))
         now = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
         lift = float(now[2] - rest[2])
         hand_c, table_c = self._touching(self.hand_id), self._touching(self.table_id)

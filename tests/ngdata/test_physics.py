@@ -62,12 +62,12 @@ def test_impedance_fingers_hold_a_barrett_grasp_and_settle_at_their_reference():
         far = T.copy()
         far[:3, 3] += [1.0, 0.0, 0.0]  # nothing to touch: each joint comes to rest at its reference
         assert not sim.check(far, q)[0]
-        targets = sim._joint_targets(q)
-        idx = [t[0] for t in targets if not t[4]]
-        ref = np.array([t[2] for t in targets if not t[4]])
-        grasp = np.array([t[1] for t in targets if not t[4]])
-        now = np.array([s[0] for s in sim.pb.getJointStates(sim.hand_id, idx, physicsClientId=sim.cid)])
+        c = sim.control
+        ref = c.joint_values(sim.squeezed(q))[c.torque]
+        grasp = c.joint_values(q)[c.torque]
+        now = np.array([s[0] for s in sim.pb.getJointStates(sim.hand_id, c.t_idx, physicsClientId=sim.cid)])
     s = PhysicsSettings()
+    assert c.torque.all()  # the Barrett's joints are all revolute: all torque controlled
     moved = np.abs(ref - grasp) > 1e-9  # joints at a limit keep their grasp value
     assert moved.any() and np.allclose(np.abs(ref - grasp)[moved], s.preload_nm / s.stiffness_nm_per_rad)
     assert np.abs(now - ref).max() < 0.01  # the spring's rest point, not a motor pushing past it
