@@ -201,9 +201,9 @@ def _sample_app(argv: list[str]) -> int:
 
     @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="sample")
     def main(cfg: DictConfig) -> None:
-        settings = SamplerSettings(**OmegaConf.to_container(cfg.sampler))
-        physics = PhysicsSettings(**OmegaConf.to_container(cfg.physics))
         try:
+            settings = SamplerSettings(**OmegaConf.to_container(cfg.sampler))
+            physics = PhysicsSettings(**OmegaConf.to_container(cfg.physics))
             summary = run_sample(cfg.object.name_or_path, cfg.hand.name, cfg.n, cfg.seed, cfg.out, settings, physics,
                                  object_unit=cfg.object.unit, select_metric=cfg.select_metric, sheet=cfg.sheet)
         except NgDataError as exc:

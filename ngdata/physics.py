@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ngdata.errors import NgDataError
 from ngdata.quality import GRAVITY_DIRECTIONS
 from ngdata.watertight import convex_pieces, simplify_hull
 
@@ -60,6 +61,13 @@ URDF_VERSION = 3  # bumped when the exported URDF changes
 DROP_CHECK_S = 0.1  # how often a gravity test looks whether the object has dropped
 HULL_TOLERANCE_M = 1e-3  # how far a collision piece's thinned hull may fall inside its full hull
 DIRECTIONS = GRAVITY_DIRECTIONS
+CONTROLLERS = ("impedance", "position")
+
+
+def check_controller(name: str, setting: str) -> None:
+    """A clear error for a finger controller that does not exist (``setting`` names the input)."""
+    if name not in CONTROLLERS:
+        raise NgDataError(f"{setting}={name!r}: not a finger controller; use one of {', '.join(CONTROLLERS)}")
 
 
 @dataclass
@@ -89,6 +97,9 @@ class PhysicsSettings:
     stop_at_drop: bool = True  # end a grasp's check at its first drop (2 cm): the rest is NaN
     collision_margin_m: float = 0.0002  # Bullet's default convex margin (mm) would make the
     # grasp's sub-millimetre clearances read as penetrations and eject the object
+
+    def __post_init__(self):
+        check_controller(self.controller, "physics.controller")
 
 
 def object_mass(obj) -> float:
@@ -213,9 +224,6 @@ def hand_body(pb, cid: int, urdf: Path, settings, fixed_base: bool) -> tuple[int
     return body, joints
 
 
-CONTROLLERS = ("impedance", "position")
-
-
 class FingerControl:
     """The hand's joint controls in one PyBullet world (the physics check's and the pick test's).
 
@@ -228,8 +236,7 @@ class FingerControl:
     """
 
     def __init__(self, pb, cid: int, body: int, hand, joints: dict[str, tuple[int, int]], settings):
-        if settings.controller not in CONTROLLERS:
-            raise ValueError(f"controller: {settings.controller!r} is not one of {CONTROLLERS}")
+        check_controller(settings.controller, "controller")
         self.pb, self.cid, self.body, self.hand, self.s = pb, cid, body, hand, settings
         self.moving = [j for j in hand.tree.joints if j.kind != "fixed"]
         self.index = [joints[j.name.replace(":", "_")][0] for j in self.moving]
@@ -296,8 +303,6 @@ class GraspSimulator:
 
         self.pb, self.obj, self.hand = pb, obj, hand
         self.s = settings or PhysicsSettings()
-        if self.s.controller not in CONTROLLERS:
-            raise ValueError(f"physics.controller: {self.s.controller!r} is not one of {CONTROLLERS}")
         self.cid = pb.connect(pb.DIRECT)
         self.urdf = cached_hand_urdf(hand)
         self._obj_file = Path(tempfile.mkdtemp(prefix="ngdata-obj-")) / "object.obj"

@@ -30,6 +30,7 @@ from ngdata.physics import (
     FingerControl,
     _pose7,
     cached_hand_urdf,
+    check_controller,
     hand_body,
     object_body,
     squeeze_offsets,
@@ -70,6 +71,9 @@ class PickSettings:
     gravity: float = 9.81
     object_cells: list[int] = field(default_factory=lambda: [3, 3, 3])
     collision_margin_m: float = 0.0002
+
+    def __post_init__(self):
+        check_controller(self.controller, "pick.controller")
 
 
 @dataclass

@@ -76,5 +76,10 @@ def test_impedance_fingers_hold_a_barrett_grasp_and_settle_at_their_reference():
 def test_unknown_controller_is_a_clear_error():
     import pytest
 
-    with pytest.raises(ValueError, match="physics.controller"):
-        GraspSimulator(_box([0.05, 0.05, 0.05]), load_hand("fetch"), PhysicsSettings(controller="pid"))
+    from ngdata.errors import NgDataError
+    from ngdata.pick import PickSettings
+
+    with pytest.raises(NgDataError, match="physics.controller='pid'.*impedance, position"):
+        PhysicsSettings(controller="pid")
+    with pytest.raises(NgDataError, match="pick.controller"):
+        PickSettings(controller="torque")
