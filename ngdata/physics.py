@@ -84,7 +84,7 @@ class PhysicsSettings:
     friction: float = 0.8  # Coulomb friction (Bullet multiplies the two bodies' values: both get sqrt)
     spinning_friction: float = 0.004  # torsional friction, metres (torque / normal force): friction
     # x a 5 mm soft-contact radius, as in the sampler's quality measure
-    squeeze_rad: float = 0.25  # revolute targets beyond the grasp along the synergy
+    squeeze_rad: float = 0.25  # controller=position: revolute targets beyond the grasp along the synergy
     squeeze_m: float = 0.01  # prismatic targets beyond the grasp
     max_torque_nm: float = 3.0
     max_force_n: float = 60.0

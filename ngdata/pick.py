@@ -54,7 +54,7 @@ class PickSettings:
     success_lift_fraction: float = 0.5
     open_rad: float = 0.6  # revolute joints open this far against the synergy before the approach
     open_m: float = 0.05  # prismatic joints likewise (clipped to the joint limits)
-    squeeze_rad: float = 0.25
+    squeeze_rad: float = 0.25  # controller=position only (impedance: preload_nm / stiffness)
     squeeze_m: float = 0.01
     max_torque_nm: float = 3.0
     max_force_n: float = 60.0
