@@ -105,6 +105,9 @@ def main() -> None:
         merge(out)
         return
     hands = [h for h in HANDS if h in args.hands.split(",")]
+    unknown = sorted(set(args.objects.split(",")) - set(OBJECTS)) + sorted(set(args.hands.split(",")) - set(HANDS))
+    if unknown:
+        raise SystemExit(f"--objects / --hands: unknown {unknown}; objects {OBJECTS}, hands {HANDS}")
     objects = [o for o in OBJECTS if o in args.objects.split(",")]
     pairs = [(o, h) for o in objects for h in hands] if args.pairs else [("cracker_box", h) for h in hands]
     k, n = (int(x) for x in args.part.split("/"))

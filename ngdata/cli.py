@@ -226,17 +226,23 @@ def _build_app(argv: list[str]) -> int:
     from ngdata.config import CONF_DIR, register_configs
 
     register_configs()
+    status = {"rc": 0}
 
     @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="build")
     def main(cfg: DictConfig) -> None:
-        plan = OmegaConf.to_object(cfg)
-        summary = run_build(plan, config=OmegaConf.to_container(cfg, resolve=True))
+        try:
+            plan = OmegaConf.to_object(cfg)
+            summary = run_build(plan, config=OmegaConf.to_container(cfg, resolve=True))
+        except NgDataError as exc:
+            print(f"ngdata build: error: {exc}", file=sys.stderr)
+            status["rc"] = 3
+            return
         print(format_build_summary(summary))
         print(f"  check it: ngdata validate {summary['store']}   describe it: ngdata info {summary['store']}")
 
     sys.argv = ["ngdata build", *argv]
     main()
-    return 0
+    return status["rc"]
 
 
 def cmd_validate(args) -> int:

@@ -20,7 +20,8 @@ millimetres away instead of sliding the object out of the hand: a saturated posi
 (``"position"``: ``squeeze_rad`` past the grasp, force ``max_torque_nm``) pushes with a fixed torque
 however the object moves, and most human-hand grasps slid out while the grip settled (docs/results.md).
 The torques are explicit (computed from the last step's state), which is stable at 240 Hz only for
-``sqrt(K / I) dt`` well below 1: the hand links' rotational inertia is raised to
+``sqrt(K / I) dt`` below about 0.6 (K = 40 at I = 1e-3, 0.83, threw objects): the hand links'
+rotational inertia is raised to
 ``link_inertia_kgm2`` (1e-3; the test is quasi-static: on three 30-grasp pairs the held rates were
 the same at 3e-3 and with 2 sub-steps, and damping alone held nothing).
 

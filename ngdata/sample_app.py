@@ -146,6 +146,9 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
 
     if n < 1:
         raise NgDataError(f"n={n}: ask for at least one grasp")
+    if not np.isfinite(settings.balanced_factor) or settings.balanced_factor < 0:
+        raise NgDataError(f"sampler.balanced_factor={settings.balanced_factor}: must be a number >= 0 "
+                          "(0: stop at the accept target)")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -170,6 +173,8 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         t = time.time()
         seen["balanced"] = int(mark_balanced(grasps, obj, hand, settings, physics.gravity).sum())
         seen["seconds_balance"] += time.time() - t
+        bar.set_postfix(candidates=f"{seen['candidates']}/{settings.max_candidates}",
+                        balanced=f"{seen['balanced']}/{want_balanced}")
         return seen["balanced"] >= want_balanced
 
     result = sample_grasps(obj, hand_name, n, rng, settings, progress=progress,

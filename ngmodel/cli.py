@@ -63,9 +63,17 @@ def _downstream_app(name: str):
 
         register_configs()
 
+        status = {"rc": 0}
+
         @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name=name)
         def main(cfg: DictConfig) -> None:
-            conf = OmegaConf.to_object(cfg)
+            try:  # bad input (a setting, a checkpoint that does not match): one line, not a traceback
+                run(OmegaConf.to_object(cfg))
+            except NgDataError as exc:
+                print(f"ngmodel {name}: error: {exc}", file=sys.stderr)
+                status["rc"] = 3
+
+        def run(conf) -> None:
             if name == "pose":
                 s = run_pose(conf)["summary"]
                 print(f"pick success over {s['trials']} trials: baseline {s['success_baseline']:.3f}, with contact "
@@ -88,7 +96,7 @@ def _downstream_app(name: str):
 
         sys.argv = [f"ngmodel {name}", *argv]
         main()
-        return 0
+        return status["rc"]
 
     return app
 

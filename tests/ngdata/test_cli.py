@@ -59,3 +59,14 @@ def test_demo_writes_facts_and_pictures(tmp_path):
     assert (out / "hands" / "fetch_closed.png").exists() and (out / "index.html").exists()
     assert summary["grasps"]["fetch"]["selected"] == 2 and (out / "grasps" / "fetch" / "sheet.png").exists()
     assert "grasps/fetch/sheet.png" in (out / "index.html").read_text()
+
+
+def test_a_bad_setting_is_one_clear_line_from_the_hydra_apps(tmp_path, capsys):
+    """ngdata build and ngmodel pose report a setting the schema cannot check with one error line
+    and exit code 3, not a traceback."""
+    from ngmodel.cli import main as ngmodel_main
+
+    assert main(["build", "physics.controller=pid", f"out={tmp_path / 'store'}"]) == 3
+    assert "ngdata build: error: physics.controller='pid'" in capsys.readouterr().err
+    assert ngmodel_main(["pose", "pick.controller=torque"]) == 3
+    assert "ngmodel pose: error: pick.controller='torque'" in capsys.readouterr().err

@@ -45,6 +45,9 @@ def test_sampling_goes_on_until_enough_grasps_pass_the_squeeze_test(tmp_path):
     assert n_bal_a < 6  # the premise: the accept target alone leaves too few balanced grasps
     assert b["candidates"] > a["candidates"] and (n_bal_b >= 6 or b["candidates"] == 2048)
     assert b["accepted"] >= a["accepted"] and b["balanced_selected"] == 1.0 and n_bal_b > n_bal_a
+    with pytest.raises(NgDataError, match="balanced_factor"):
+        run_sample("cracker_box", "human", 2, 3, tmp_path / "bad", SamplerSettings(balanced_factor=-1),
+                   PhysicsSettings(enabled=False), sheet=False)
 
 
 def test_zero_accepted_is_a_clear_error_with_a_summary(tmp_path):
