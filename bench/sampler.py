@@ -39,7 +39,7 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path) -> dict:
         return {"object": obj, "hand": hand, "error": str(exc), "seconds": time.time() - t}
     keys = ("candidates", "accepted", "acceptance_rate", "selected", "epsilon_l1", "epsilon_median",
             "sim_success_rate", "seconds", "seconds_sampling", "seconds_physics", "candidates_per_second", "rejected",
-            "balanced_accepted", "balanced_selected")
+            "balanced_accepted", "balanced_selected", "quality_share", "top_quality_selected")
     r = {"object": obj, "hand": hand, **{k: s[k] for k in keys}}
     # seconds to 60 selected grasps: sampled, selected, physics-checked and written; the contact
     # sheet (a picture for people, `sheet=false` skips it) is timed on its own

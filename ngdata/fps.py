@@ -32,22 +32,25 @@ def farthest_point_selection(T: np.ndarray, q: np.ndarray, k: int, metric: str =
                              start: int = 0, preferred: np.ndarray | None = None) -> np.ndarray:
     """Indices of ``k`` diverse grasps among N (T (N, 4, 4) object frame, q (N, dof)).
 
-    ``preferred`` (N,) bool: farthest-point picks come from the preferred grasps while any are
-    left (starting at the first of them), then from the rest, every pick still the farthest from
-    all picked so far. Returns all N indices (in selection order) when ``k >= N``.
+    ``preferred`` (N,) bool, or (N,) int tiers (0 first): farthest-point picks come from the
+    preferred grasps (the lowest tier) while any are left, starting at the first of them, then from
+    the next tier, and so on, every pick still the farthest from all picked so far. Returns all N
+    indices (in selection order) when ``k >= N``.
     """
     N = len(T)
     if N == 0 or k <= 0:
         return np.zeros(0, dtype=np.int64)
     k = min(k, N)
+    tier = None
     if preferred is not None:
-        preferred = np.asarray(preferred, bool)
+        preferred = np.asarray(preferred)
         if preferred.shape != (N,):
             raise ValueError(f"preferred has shape {preferred.shape}, expected ({N},)")
-        if preferred.all() or not preferred.any():
-            preferred = None
+        tier = (~preferred).astype(np.int64) if preferred.dtype == bool else preferred.astype(np.int64)
+        if (tier == tier[0]).all():
+            tier = None
         else:
-            start = int(np.flatnonzero(preferred)[0])
+            start = int(np.flatnonzero(tier == tier.min())[0])
             if metric == "position":  # the same translation-only distance, with the preference
                 metric, w_rot, w_joint = "pose", 0.0, 0.0
     if metric == "position":
@@ -63,15 +66,15 @@ def farthest_point_selection(T: np.ndarray, q: np.ndarray, k: int, metric: str =
     q_norm = (q - lo) / np.where(hi - lo > 0, hi - lo, 1.0)
     chosen = [start]
     dist = pose_distance(T, q_norm, start, w_rot, w_joint)
-    left = preferred.copy() if preferred is not None else None
-    if left is not None:
-        left[start] = False
+    left = np.ones(N, bool)
+    left[start] = False
     for _ in range(k - 1):
-        if left is not None and left.any():
-            nxt = int(np.argmax(np.where(left, dist, -np.inf)))
-            left[nxt] = False
+        if tier is not None:  # the farthest of the best tier with grasps left
+            best = tier[left].min()
+            nxt = int(np.argmax(np.where(left & (tier == best), dist, -np.inf)))
         else:
-            nxt = int(np.argmax(dist))
+            nxt = int(np.argmax(np.where(left, dist, -np.inf)))
+        left[nxt] = False
         chosen.append(nxt)
         dist = np.minimum(dist, pose_distance(T, q_norm, nxt, w_rot, w_joint))
     return np.asarray(chosen, dtype=np.int64)

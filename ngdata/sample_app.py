@@ -109,6 +109,28 @@ def read_grasps(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
+def hand_quality_share(settings, hand_name: str) -> float:
+    """The hand's ``sampler.quality_share`` (1: no quality preference); a clear error if out of (0, 1]."""
+    for name, share in settings.quality_share.items():
+        if not (np.isfinite(share) and 0 < share <= 1):
+            raise NgDataError(f"sampler.quality_share.{name}={share}: must be in (0, 1] (1: no preference)")
+    return float(settings.quality_share.get(hand_name, 1.0))
+
+
+def selection_tiers(balanced: np.ndarray, epsilon: np.ndarray, share: float) -> np.ndarray:
+    """Selection tiers (N,) for :func:`ngdata.fps.farthest_point_selection`: 0 = balanced and among
+    the ``ceil(share x balanced count)`` balanced grasps of highest epsilon, 1 = the other balanced
+    grasps, 2 = the rest. ``balanced`` (N,) bool, ``epsilon`` (N,)."""
+    balanced = np.asarray(balanced, bool)
+    tiers = np.where(balanced, 1, 2)
+    idx = np.flatnonzero(balanced)
+    if len(idx):
+        keep = int(np.ceil(share * len(idx)))
+        top = idx[np.argsort(-np.asarray(epsilon, float)[idx], kind="stable")[:keep]]
+        tiers[top] = 0
+    return tiers
+
+
 def mark_balanced(grasps, obj, hand, settings, gravity: float) -> np.ndarray:
     """Run :func:`ngdata.quality.squeeze_balanced` on every grasp not yet tested (sets ``g.squeeze_balanced``):
     each non-palm link pushes with ``settings.squeeze_force_n``, the palm reacts, the weight is the
@@ -149,6 +171,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     if not np.isfinite(settings.balanced_factor) or settings.balanced_factor < 0:
         raise NgDataError(f"sampler.balanced_factor={settings.balanced_factor}: must be a number >= 0 "
                           "(0: stop at the accept target)")
+    share = hand_quality_share(settings, hand_name)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -159,7 +182,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     bar = tqdm(total=target, desc=f"{obj.name}/{hand.name} accepted", unit="grasp", disable=not show_progress,
                leave=False)
     seen = {"candidates": 0, "balanced": 0, "seconds_balance": 0.0}
-    want_balanced = int(np.ceil(settings.balanced_factor * n)) if settings.select_balanced else 0
+    want_balanced = int(np.ceil(settings.balanced_factor * n / share)) if settings.select_balanced else 0
 
     def progress(batch: int, accepted: int) -> None:
         seen["candidates"] += batch
@@ -201,8 +224,9 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     t_bal = time.time()
     balanced = mark_balanced(result.grasps, obj, hand, settings, physics.gravity)
     t_bal = time.time() - t_bal + seen["seconds_balance"]
+    tiers = selection_tiers(balanced, [g.epsilon_l1 for g in result.grasps], share)
     order = farthest_point_selection(T, Q, n, metric=select_metric, lower=hand.lower, upper=hand.upper,
-                                     preferred=balanced if settings.select_balanced else None)
+                                     preferred=tiers if settings.select_balanced else None)
     selected = [result.grasps[i] for i in order]
     for g in selected:
         qual = grasp_quality(g.contact_points, g.contact_normals, rho=obj.max_radius_m, mu=settings.friction,
@@ -231,6 +255,8 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         "sim_success_rate": float(np.mean(sim)) if sim else None,
         "balanced_accepted": float(np.mean(balanced)),
         "balanced_selected": float(np.mean([g.squeeze_balanced for g in selected])),
+        "quality_share": share,
+        "top_quality_selected": float(np.mean(tiers[order] == 0)),
         "seconds_balance_test": t_bal,
         "seconds_sampling": t_sample, "seconds_physics": t_phys,
         "candidates_per_second": result.candidates / max(t_sample, 1e-9),
@@ -261,6 +287,9 @@ def format_summary(s: dict) -> str:
         if s.get("balanced_accepted") is not None:
             lines.append(f"  squeeze balanced: {100 * s['balanced_accepted']:.0f} % of the accepted, "
                          f"{100 * s['balanced_selected']:.0f} % of the selected")
+        if s.get("quality_share", 1.0) < 1:
+            lines.append(f"  top {100 * s['quality_share']:.0f} % of the balanced by epsilon: "
+                         f"{100 * s['top_quality_selected']:.0f} % of the selected")
         if s.get("sim_success_rate") is not None:
             lines.append(f"  physics: {100 * s['sim_success_rate']:.0f} % held in all six gravity directions")
         lines.append(f"  time {s['seconds']:.1f} s (sampling {s['seconds_sampling']:.1f} s at "

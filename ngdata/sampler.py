@@ -70,6 +70,12 @@ class SamplerSettings:
     # x n accepted grasps pass the squeeze test, so that a pair whose balanced grasps are rare (the
     # heavy bleach bottle) still selects from them
     squeeze_force_n: float = 20.0  # normal force per pushing link in that test (newtons)
+    quality_share: dict[str, float] = field(default_factory=lambda: {
+        "fetch": 1.0, "panda": 1.0, "barrett": 1.0, "allegro": 1.0, "human": 0.25})  # per hand: the
+    # selection prefers this top share by epsilon of the balanced grasps (1: no preference; hands not
+    # named: 1), and sampling goes on until balanced_factor x n / share grasps are balanced. The
+    # human hand's held rate follows its epsilon (docs/grasps.md); GraspIt's planner, which
+    # optimises quality, likewise keeps the best grasps it finds
 
 
 @dataclass

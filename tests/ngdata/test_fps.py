@@ -49,3 +49,16 @@ def test_preferred_grasps_are_picked_first_then_the_rest_farthest_first(metric):
     assert list(idx[3:]) == [10, 0]  # then the rest, farthest from everything picked
     with pytest.raises(ValueError, match="preferred has shape"):
         farthest_point_selection(_poses(t), np.zeros((11, 1)), 3, preferred=np.ones(4, bool))
+
+
+def test_tiers_are_exhausted_in_order_each_farthest_first():
+    t = np.zeros((11, 3))
+    t[:, 0] = np.linspace(0, 1, 11)
+    tier = np.full(11, 2)
+    tier[[5, 7]] = 0  # the best tier
+    tier[[0, 1, 9]] = 1
+    idx = farthest_point_selection(_poses(t), np.zeros((11, 1)), 7, preferred=tier)
+    assert list(idx[:2]) == [5, 7]
+    assert list(idx[2:5]) == [0, 9, 1]  # tier 1: farthest from {5, 7} first (0), then 9, then 1
+    assert set(idx[5:]) <= set(np.flatnonzero(tier == 2)) and idx[5] in (2, 3)  # farthest of the rest
+    assert len(set(idx)) == 7

@@ -36,8 +36,9 @@ def test_run_sample_writes_grasps_and_summary(tmp_path):
 def test_sampling_goes_on_until_enough_grasps_pass_the_squeeze_test(tmp_path):
     """balanced_factor: the accept target alone stops at 3 x 2 accepted; asking for 3 x 2 balanced
     grasps samples on (same seed, so the same first grasps) until that many pass or the budget ends."""
-    off = SamplerSettings(max_candidates=2048, batch=128, accept_factor=3, balanced_factor=0.0)
-    on = SamplerSettings(max_candidates=2048, batch=128, accept_factor=3, balanced_factor=3.0)
+    plain = {"human": 1.0}  # no quality preference
+    off = SamplerSettings(max_candidates=2048, batch=128, accept_factor=3, balanced_factor=0.0, quality_share=plain)
+    on = SamplerSettings(max_candidates=2048, batch=128, accept_factor=3, balanced_factor=3.0, quality_share=plain)
     a = run_sample("cracker_box", "human", 2, 3, tmp_path / "off", off, PhysicsSettings(enabled=False), sheet=False)
     b = run_sample("cracker_box", "human", 2, 3, tmp_path / "on", on, PhysicsSettings(enabled=False), sheet=False)
     n_bal_a = round(a["balanced_accepted"] * a["accepted"])
@@ -48,6 +49,27 @@ def test_sampling_goes_on_until_enough_grasps_pass_the_squeeze_test(tmp_path):
     with pytest.raises(NgDataError, match="balanced_factor"):
         run_sample("cracker_box", "human", 2, 3, tmp_path / "bad", SamplerSettings(balanced_factor=-1),
                    PhysicsSettings(enabled=False), sheet=False)
+    # a quality share of 1/2 at half the factor asks for as many balanced grasps (the same stop, the
+    # same candidates), and selects the better half of them by epsilon
+    half = SamplerSettings(max_candidates=2048, batch=128, accept_factor=3, balanced_factor=1.5,
+                           quality_share={"human": 0.5})
+    c = run_sample("cracker_box", "human", 2, 3, tmp_path / "half", half, PhysicsSettings(enabled=False), sheet=False)
+    assert c["candidates"] == b["candidates"] and c["quality_share"] == 0.5
+    if n_bal_b >= 4:  # two of the better half to pick from
+        assert c["top_quality_selected"] == 1.0
+    with pytest.raises(NgDataError, match="quality_share.human"):
+        run_sample("cracker_box", "human", 2, 3, tmp_path / "bad", SamplerSettings(quality_share={"human": 0.0}),
+                   PhysicsSettings(enabled=False), sheet=False)
+
+
+def test_selection_tiers_put_the_best_balanced_grasps_first():
+    from ngdata.sample_app import selection_tiers
+
+    balanced = np.array([True, True, False, True, True, False])
+    eps = np.array([0.1, 0.5, 0.9, 0.3, 0.2, 0.05])
+    np.testing.assert_array_equal(selection_tiers(balanced, eps, 0.5), [1, 0, 2, 0, 1, 2])  # not the unbalanced 0.9
+    np.testing.assert_array_equal(selection_tiers(balanced, eps, 1.0), [0, 0, 2, 0, 0, 2])
+    np.testing.assert_array_equal(selection_tiers(np.zeros(3, bool), eps[:3], 0.5), [2, 2, 2])
 
 
 def test_zero_accepted_is_a_clear_error_with_a_summary(tmp_path):
