@@ -334,6 +334,11 @@ def _pair(v) -> str:
     return f"{_fmt(v[0])} / {_fmt(v[1])}" if isinstance(v, (tuple, list)) else _fmt(v)
 
 
+def _all_objects(n: int) -> str:
+    """The pooled row's label: "all 3 objects", "1 object"."""
+    return "1 object" if n == 1 else f"all {n} objects"
+
+
 def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
     """The Table 2 analog and the transfer headline per object, each with a pooled row (trial-weighted)."""
     md = []
@@ -345,7 +350,7 @@ def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
         for r in pose:
             md.append(f"| {r['object']} | {r['trials']} | " + " | ".join(_pair(r[k]) for k, _ in POSE_COLUMNS[1:]) + " |")
         pooled = [_pooled(pose, k, "trials") for k in SUCCESS_KEYS]
-        md.append(f"| all {len(pose)} objects | {sum(r['trials'] for r in pose)} | "
+        md.append(f"| {_all_objects(len(pose))} | {sum(r['trials'] for r in pose)} | "
                   + " | ".join(_fmt(v) for v in pooled) + " | | | |")
     if transfer:
         md += ["", "## Human -> Fetch transfer per object", "",
@@ -356,7 +361,7 @@ def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
         for r in transfer:
             md.append(f"| {r['object']} | {r['n']} | {_fmt(r['similarity'])} | {_fmt(r['oracle_similarity'])} | "
                       f"{_fmt(r['ratio_to_oracle'])} | {_fmt(r['execution_success'])} | {_fmt(r['execution_all_pairs'])} |")
-        md.append(f"| all {len(transfer)} objects | {sum(r['n'] for r in transfer)} | "
+        md.append(f"| {_all_objects(len(transfer))} | {sum(r['n'] for r in transfer)} | "
                   + " | ".join(_fmt(_pooled(transfer, k, "n")) for k in
                                ("similarity", "oracle_similarity", "ratio_to_oracle", "execution_success"))
                   + f" | {_fmt(_pooled(transfer, 'execution_all_pairs', 'n_all_pairs'))} |")
