@@ -66,14 +66,12 @@ def farthest_point_selection(T: np.ndarray, q: np.ndarray, k: int, metric: str =
     q_norm = (q - lo) / np.where(hi - lo > 0, hi - lo, 1.0)
     chosen = [start]
     dist = pose_distance(T, q_norm, start, w_rot, w_joint)
+    if tier is None:
+        tier = np.zeros(N, np.int64)
     left = np.ones(N, bool)
     left[start] = False
-    for _ in range(k - 1):
-        if tier is not None:  # the farthest of the best tier with grasps left
-            best = tier[left].min()
-            nxt = int(np.argmax(np.where(left & (tier == best), dist, -np.inf)))
-        else:
-            nxt = int(np.argmax(np.where(left, dist, -np.inf)))
+    for _ in range(k - 1):  # the farthest of the best tier with grasps left
+        nxt = int(np.argmax(np.where(left & (tier == tier[left].min()), dist, -np.inf)))
         left[nxt] = False
         chosen.append(nxt)
         dist = np.minimum(dist, pose_distance(T, q_norm, nxt, w_rot, w_joint))
