@@ -27,7 +27,8 @@ the same at 3e-3 and with 2 sub-steps, and damping alone held nothing).
 
 Collision shapes: PyBullet uses the convex hull of each mesh for moving bodies, so every mesh is
 cut into a grid of pieces whose hulls form a compound shape that follows concave surfaces to
-within a piece's bulge: hand links 2 x 2 x 2 (concave palms), the object ``object_cells``. Each
+within a piece's bulge: hand links 2 x 2 x 2 (concave palms; a convex link is one piece), the object
+``object_cells``. Each
 piece's hull is then thinned to the vertices it needs to stay within ``HULL_TOLERANCE_M`` (1 mm,
 the sampler's contact tolerance) of the full hull: Bullet's convex collision cost grows with the
 vertex count, and the finely tessellated curved pieces made the Allegro's checks 1.1-1.75x slower
@@ -58,7 +59,8 @@ YCB_MASS_KG = {
 }
 DEFAULT_DENSITY = 400.0  # kg/m^3 for objects without a known mass
 LINK_CELLS = (2, 2, 2)  # each link collides as the hulls of a 2 x 2 x 2 grid of its pieces
-URDF_VERSION = 3  # bumped when the exported URDF changes
+URDF_VERSION = 4  # bumped when the exported URDF changes
+CONVEX_VOLUME_RATIO = 0.99  # a mesh this close to its hull collides as the hull (collision_pieces)
 DROP_CHECK_S = 0.1  # how often a gravity test looks whether the object has dropped
 HULL_TOLERANCE_M = 1e-3  # how far a collision piece's thinned hull may fall inside its full hull
 DIRECTIONS = GRAVITY_DIRECTIONS
@@ -160,8 +162,14 @@ def hand_urdf(hand, folder: Path) -> Path:
 
 def collision_pieces(mesh, cells) -> list:
     """The convex pieces a body collides as: ``convex_pieces`` of the mesh on a grid of ``cells``, each
-    hull thinned to within ``HULL_TOLERANCE_M`` (see the module docstring)."""
-    pieces = convex_pieces(mesh, cells)
+    hull thinned to within ``HULL_TOLERANCE_M`` (see the module docstring). A convex mesh (volume at
+    least ``CONVEX_VOLUME_RATIO`` x its hull's) is its own single piece: cutting it changes no
+    surface, only multiplies the shapes Bullet tests (the human hand's fifteen finger segments: the
+    checks took 1.7x as long)."""
+    if mesh.volume >= CONVEX_VOLUME_RATIO * mesh.convex_hull.volume:
+        pieces = [mesh.convex_hull]
+    else:
+        pieces = convex_pieces(mesh, cells)
     return [simplify_hull(p, HULL_TOLERANCE_M) for p in pieces] if HULL_TOLERANCE_M > 0 else pieces
 
 

@@ -4,11 +4,64 @@ Nodes hold exact distances (:class:`ngdata.sdf.SignedDistance`); between nodes t
 trilinear (error well under the spacing near flat surfaces, at most ~0.9 x spacing at sharp
 edges). Outside the grid the value is the distance to the object's bounding box, a lower bound
 of the true distance, so sphere tracing stays safe. Units: metres, negative inside.
+
+Lookups run in a compiled Warp kernel on the CPU (about 5x the NumPy gather at the sampler's
+batch sizes, ``python bench/sampler.py --grid``); :func:`trilinear_numpy` is the same function
+in NumPy, the reference the kernel is tested against.
 """
 
 from __future__ import annotations
 
+import threading
+
 import numpy as np
+
+_LOCK = threading.Lock()
+_kernel = None
+
+
+def _trilinear_kernel():
+    """Build the Warp lookup kernel once (Warp initialised by :mod:`ngdata.sdf`)."""
+    global _kernel
+    with _LOCK:
+        if _kernel is None:
+            from ngdata.sdf import _warp
+
+            wp = _warp()
+
+            @wp.kernel
+            def grid_lookup(values: wp.array3d(dtype=wp.float32), lo: wp.vec3, inv_spacing: float,
+                            bbox_lo: wp.vec3, bbox_hi: wp.vec3, points: wp.array(dtype=wp.vec3),
+                            out: wp.array(dtype=wp.float32)):
+                i = wp.tid()
+                p = points[i]
+                u = (p - lo) * inv_spacing
+                nx = values.shape[0]
+                ny = values.shape[1]
+                nz = values.shape[2]
+                if (u[0] < 0.0 or u[1] < 0.0 or u[2] < 0.0 or u[0] > float(nx - 1) or u[1] > float(ny - 1)
+                        or u[2] > float(nz - 1)):
+                    gap = wp.vec3(wp.max(wp.max(bbox_lo[0] - p[0], p[0] - bbox_hi[0]), 0.0),
+                                  wp.max(wp.max(bbox_lo[1] - p[1], p[1] - bbox_hi[1]), 0.0),
+                                  wp.max(wp.max(bbox_lo[2] - p[2], p[2] - bbox_hi[2]), 0.0))
+                    out[i] = wp.length(gap)
+                    return
+                x = wp.min(int(wp.floor(u[0])), nx - 2)
+                y = wp.min(int(wp.floor(u[1])), ny - 2)
+                z = wp.min(int(wp.floor(u[2])), nz - 2)
+                fx = u[0] - float(x)
+                fy = u[1] - float(y)
+                fz = u[2] - float(z)
+                c00 = values[x, y, z] * (1.0 - fx) + values[x + 1, y, z] * fx
+                c10 = values[x, y + 1, z] * (1.0 - fx) + values[x + 1, y + 1, z] * fx
+                c01 = values[x, y, z + 1] * (1.0 - fx) + values[x + 1, y, z + 1] * fx
+                c11 = values[x, y + 1, z + 1] * (1.0 - fx) + values[x + 1, y + 1, z + 1] * fx
+                c0 = c00 * (1.0 - fy) + c10 * fy
+                c1 = c01 * (1.0 - fy) + c11 * fy
+                out[i] = c0 * (1.0 - fz) + c1 * fz
+
+            _kernel = (wp, grid_lookup)
+    return _kernel
 
 
 class SDFGrid:
@@ -33,31 +86,44 @@ class SDFGrid:
         axes = [self.lo[i] + spacing * np.arange(self.shape[i]) for i in range(3)]
         nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         self.values = SignedDistance(v, faces)(nodes).reshape(tuple(self.shape)).astype(np.float32)
+        self._wp_values = None
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance (...,) of points (..., 3), metres."""
-        p = np.asarray(points, float)
+        """Signed distance (...,) float32 of points (..., 3), metres."""
+        p = np.ascontiguousarray(points, dtype=np.float32)
         shape = p.shape[:-1]
         p = p.reshape(-1, 3)
-        u = (p - self.lo) / self.spacing
-        inside = np.all((u >= 0) & (u <= self.shape - 1), axis=1)
-        out = np.empty(len(p), np.float64)
-        if (~inside).any():
-            q = p[~inside]
-            gap = np.maximum(np.maximum(self.bbox_lo - q, q - self.bbox_hi), 0.0)
-            out[~inside] = np.linalg.norm(gap, axis=1)
-        if inside.any():
-            ui = u[inside]
-            i0 = np.minimum(np.floor(ui).astype(np.int64), self.shape - 2)
-            f = ui - i0
-            V = self.values
-            x, y, z = i0[:, 0], i0[:, 1], i0[:, 2]
-            fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
-            c00 = V[x, y, z] * (1 - fx) + V[x + 1, y, z] * fx
-            c10 = V[x, y + 1, z] * (1 - fx) + V[x + 1, y + 1, z] * fx
-            c01 = V[x, y, z + 1] * (1 - fx) + V[x + 1, y, z + 1] * fx
-            c11 = V[x, y + 1, z + 1] * (1 - fx) + V[x + 1, y + 1, z + 1] * fx
-            c0 = c00 * (1 - fy) + c10 * fy
-            c1 = c01 * (1 - fy) + c11 * fy
-            out[inside] = c0 * (1 - fz) + c1 * fz
+        out = np.empty(len(p), np.float32)
+        if len(p) == 0:
+            return out.reshape(shape)
+        wp, kernel = _trilinear_kernel()
+        if self._wp_values is None:
+            self._wp_values = wp.array(self.values, dtype=wp.float32, device="cpu")
+        wp.launch(kernel, dim=len(p), device="cpu", inputs=[
+            self._wp_values, wp.vec3(*self.lo), 1.0 / self.spacing, wp.vec3(*self.bbox_lo), wp.vec3(*self.bbox_hi),
+            wp.array(p, dtype=wp.vec3, device="cpu", copy=False), wp.array(out, dtype=wp.float32, device="cpu", copy=False)])
         return out.reshape(shape)
+
+
+def trilinear_numpy(grid: SDFGrid, points: np.ndarray) -> np.ndarray:
+    """:meth:`SDFGrid.__call__` in NumPy (float64): signed distance (...,) of points (..., 3), metres."""
+    p = np.asarray(points, float)
+    shape = p.shape[:-1]
+    p = p.reshape(-1, 3)
+    u = (p - grid.lo) / grid.spacing
+    inside = np.all((u >= 0) & (u <= grid.shape - 1), axis=1)
+    out = np.empty(len(p), np.float64)
+    q = p[~inside]
+    out[~inside] = np.linalg.norm(np.maximum(np.maximum(grid.bbox_lo - q, q - grid.bbox_hi), 0.0), axis=1)
+    ui = u[inside]
+    i0 = np.minimum(np.floor(ui).astype(np.int64), grid.shape - 2)
+    f = ui - i0
+    V = grid.values
+    x, y, z = i0[:, 0], i0[:, 1], i0[:, 2]
+    fx, fy, fz = f[:, 0], f[:, 1], f[:, 2]
+    c00 = V[x, y, z] * (1 - fx) + V[x + 1, y, z] * fx
+    c10 = V[x, y + 1, z] * (1 - fx) + V[x + 1, y + 1, z] * fx
+    c01 = V[x, y, z + 1] * (1 - fx) + V[x + 1, y, z + 1] * fx
+    c11 = V[x, y + 1, z + 1] * (1 - fx) + V[x + 1, y + 1, z + 1] * fx
+    out[inside] = (c00 * (1 - fy) + c10 * fy) * (1 - fz) + (c01 * (1 - fy) + c11 * fy) * fz
+    return out.reshape(shape)

@@ -77,11 +77,16 @@ def test_linear_program_agrees_with_the_hull():
     from ngdata.quality import _hull_epsilon_volume, contains_origin
 
     rng = np.random.default_rng(3)
-    for _ in range(20):
+    verdicts = []
+    for _ in range(60):  # the half-space witnesses and the program together agree with the hull
         d = rng.normal(size=(int(rng.integers(2, 5)), 3))
+        if rng.uniform() < 1 / 3:  # a third of the cases: all contacts on one side
+            d[:, 0] = np.abs(d[:, 0])
         p = R * d / np.linalg.norm(d, axis=1, keepdims=True)
         w = contact_wrenches(p, -p / R, np.zeros(3), R, mu=0.4).reshape(-1, 6)
-        assert contains_origin(w) == (_hull_epsilon_volume(w)[0] > 1e-12)
+        verdicts.append(contains_origin(w))
+        assert verdicts[-1] == (_hull_epsilon_volume(w)[0] > 1e-12)
+    assert 5 < sum(verdicts) < 55  # both verdicts were tested
 
 
 def test_linf_epsilon_matches_the_exact_minkowski_hull_on_a_small_case():
