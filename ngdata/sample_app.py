@@ -163,8 +163,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     from ngdata.hands import load_hand
     from ngdata.objects import load_object
     from ngdata.physics import GraspSimulator
-    from ngdata.quality import grasp_quality
-    from ngdata.sampler import sample_grasps
+    from ngdata.sampler import fill_quality, sample_grasps
 
     if n < 1:
         raise NgDataError(f"n={n}: ask for at least one grasp")
@@ -224,15 +223,14 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     t_bal = time.time()
     balanced = mark_balanced(result.grasps, obj, hand, settings, physics.gravity)
     t_bal = time.time() - t_bal + seen["seconds_balance"]
-    tiers = selection_tiers(balanced, [g.epsilon_l1 for g in result.grasps], share)
+    if share < 1:  # the selection ranks the balanced grasps by epsilon
+        fill_quality([g for g, b in zip(result.grasps, balanced, strict=True) if b], obj.max_radius_m, settings)
+    tiers = selection_tiers(balanced, [np.nan if g.epsilon_l1 is None else g.epsilon_l1 for g in result.grasps],
+                            share)
     order = farthest_point_selection(T, Q, n, metric=select_metric, lower=hand.lower, upper=hand.upper,
                                      preferred=tiers if settings.select_balanced else None)
     selected = [result.grasps[i] for i in order]
-    for g in selected:
-        qual = grasp_quality(g.contact_points, g.contact_normals, rho=obj.max_radius_m, mu=settings.friction,
-                             edges=settings.cone_edges, soft=settings.soft_contacts, torsion_m=settings.torsion_m,
-                             linf=True)
-        g.epsilon_linf = qual.epsilon_linf
+    fill_quality(selected, obj.max_radius_m, settings, linf=True)
     t_phys = time.time()
     if physics.enabled:
         with GraspSimulator(obj, hand, physics) as sim:

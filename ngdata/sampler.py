@@ -12,8 +12,11 @@ Everything here is pure NumPy over batches of candidates and an explicit ``rng``
    touches stops the joints that move it, distal joints keep closing until they touch or reach
    a limit. Steps are conservative (clearance / fastest point speed), so links stop at contact.
 4. :func:`evaluate` checks the closed grasps exactly (the mesh's exact signed distance on the
-   full hand samples): penetration, contacts (one per touching link), palm-only grasps, and the
-   Ferrari-Canny epsilon (force closure = epsilon > 0).
+   full hand samples): penetration, contacts (one per touching link), palm-only grasps, and force
+   closure (the origin strictly inside the wrench space: epsilon > 0). The Ferrari-Canny epsilon
+   and the wrench-space volume need the 6-D hull, the sampler's costliest step; they are computed
+   only for the grasps that need them (:func:`fill_quality`: the selected, and the balanced where a
+   hand's selection ranks them by epsilon).
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ngdata.quality import grasp_quality
+from ngdata.quality import force_closure, grasp_quality
 
 log = logging.getLogger(__name__)
 
@@ -88,8 +91,8 @@ class Grasp:
     contact_points: np.ndarray  # (C, 3) on the object surface
     contact_normals: np.ndarray  # (C, 3) unit, pointing into the object
     contact_links: np.ndarray  # (C,) hand tree link index
-    epsilon_l1: float
-    volume_l1: float
+    epsilon_l1: float | None  # None until fill_quality (force closure is known: epsilon > 0)
+    volume_l1: float | None
     candidate: int  # index of the candidate it came from
     epsilon_linf: float | None = None
     min_sdf_m: float = 0.0  # deepest penetration (negative) or smallest clearance
@@ -398,15 +401,30 @@ def evaluate(obj, hand_fine, T_base: np.ndarray, q: np.ndarray, settings: Sample
             results.append(("palm_only", None))
             continue
         pts, nrm = np.array(pts), np.array(nrm)
-        qual = grasp_quality(pts, nrm, rho=rho, mu=settings.friction, edges=settings.cone_edges,
-                             soft=settings.soft_contacts, torsion_m=settings.torsion_m)
-        if not qual.force_closure:
+        if not force_closure(pts, nrm, rho=rho, mu=settings.friction, edges=settings.cone_edges,
+                             soft=settings.soft_contacts, torsion_m=settings.torsion_m):
             results.append(("not_force_closure", None))
             continue
         results.append((None, dict(contact_points=pts, contact_normals=nrm, contact_links=np.array(lks),
-                                   epsilon_l1=qual.epsilon_l1, volume_l1=qual.volume_l1,
-                                   min_sdf_m=float(sdf[b].min()))))
+                                   epsilon_l1=None, volume_l1=None, min_sdf_m=float(sdf[b].min()))))
     return results
+
+
+def fill_quality(grasps: list[Grasp], rho: float, settings: SamplerSettings, linf: bool = False) -> None:
+    """Compute the epsilon and volume (and with ``linf`` the L-infinity epsilon) of the grasps that
+    lack them, in place. ``rho`` is the object's maximum radius (metres), the torque scale."""
+    for g in grasps:
+        if g.epsilon_l1 is not None and (not linf or g.epsilon_linf is not None):
+            continue
+        qual = grasp_quality(g.contact_points, g.contact_normals, rho=rho, mu=settings.friction,
+                             edges=settings.cone_edges, soft=settings.soft_contacts, torsion_m=settings.torsion_m,
+                             linf=linf)
+        if qual.epsilon_l1 == 0.0:  # the linear program and Qhull disagree at the numerical margin
+            log.warning("grasp from candidate %d: force closure by the linear program, epsilon 0 by the hull",
+                        g.candidate)
+        g.epsilon_l1, g.volume_l1 = qual.epsilon_l1, qual.volume_l1
+        if linf:
+            g.epsilon_linf = qual.epsilon_linf
 
 
 def sample_grasps(obj, hand_name: str, n_wanted: int, rng: np.random.Generator, settings: SamplerSettings,

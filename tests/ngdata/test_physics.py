@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import trimesh
 
 from ngdata.hands import load_hand
@@ -83,3 +84,17 @@ def test_unknown_controller_is_a_clear_error():
         PhysicsSettings(controller="pid")
     with pytest.raises(NgDataError, match="pick.controller"):
         PickSettings(controller="torque")
+
+
+def test_a_convex_link_collides_as_one_hull_and_a_concave_one_as_pieces():
+    from ngdata.physics import LINK_CELLS, collision_pieces
+
+    box = trimesh.creation.box([0.02, 0.03, 0.04])
+    pieces = collision_pieces(box, LINK_CELLS)
+    assert len(pieces) == 1 and pieces[0].volume == pytest.approx(box.volume, rel=1e-6)
+    ell = trimesh.boolean.union([trimesh.creation.box([0.06, 0.02, 0.02]),
+                                 trimesh.creation.box([0.02, 0.06, 0.02], transform=trimesh.transformations.
+                                                      translation_matrix([-0.02, 0.02, 0]))])
+    pieces = collision_pieces(ell, LINK_CELLS)
+    assert len(pieces) > 1  # an L's hull would fill its inner corner
+    assert sum(p.volume for p in pieces) < 0.9 * ell.convex_hull.volume

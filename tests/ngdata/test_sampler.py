@@ -11,6 +11,7 @@ from ngdata.sampler import (
     auto_grasp,
     candidate_poses,
     combine_fingers,
+    fill_quality,
     sample_grasps,
 )
 from ngdata.sdfgrid import SDFGrid
@@ -26,6 +27,21 @@ def palm_pose(R, c):
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = R, c
     return T
+
+
+def test_grid_kernel_matches_the_numpy_trilinear_reference():
+    from ngdata.sdfgrid import trilinear_numpy
+
+    obj = box_object([0.05, 0.06, 0.07], centre=(0.01, 0.0, -0.02))
+    grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=0.003, margin=0.01)
+    rng = np.random.default_rng(1)
+    p = rng.uniform(grid.lo - 0.03, grid.hi + 0.03, (4, 500, 3))  # inside and outside the grid
+    d = grid(p)
+    assert d.shape == (4, 500) and ((p < grid.lo) | (p > grid.hi)).any(axis=-1).any()
+    np.testing.assert_allclose(d, trilinear_numpy(grid, p), atol=1e-6)
+    node = grid.lo + grid.spacing * np.array([3, 5, 7])  # at a node: the node's exact value
+    assert grid(node[None])[0] == pytest.approx(grid.values[3, 5, 7], abs=1e-6)
+    assert grid(np.zeros((0, 3))).shape == (0,)
 
 
 def test_sdf_grid_is_close_near_the_surface_and_a_lower_bound_far_away():
@@ -120,7 +136,9 @@ def test_sample_grasps_is_reproducible_and_force_closure():
     b = sample_grasps(obj, "panda", 5, np.random.default_rng(3), s)
     assert a.accepted > 5 and a.accepted == b.accepted
     np.testing.assert_array_equal(np.array([g.q for g in a.grasps]), np.array([g.q for g in b.grasps]))
-    assert all(g.epsilon_l1 > 0 for g in a.grasps)
+    assert all(g.epsilon_l1 is None for g in a.grasps)  # the hull waits until a grasp needs it
+    fill_quality(a.grasps, obj.max_radius_m, s)
+    assert all(g.epsilon_l1 > 0 and g.volume_l1 > 0 for g in a.grasps)  # the program's verdict, the hull's epsilon
     hand = load_hand("panda", surface_points=8000)
     for g in a.grasps[:5]:  # exact check with denser samples than the sampler used
         assert obj.signed_distance(hand.pose(g.T_base, g.q).points[0]).min() > -s.penetration_tol_m - 1e-3
@@ -141,4 +159,5 @@ def test_every_hand_finds_force_closure_grasps_on_the_cracker_box(hand):
     obj = load_object("cracker_box")
     r = sample_grasps(obj, hand, 10, np.random.default_rng(0), SamplerSettings(max_candidates=2048, accept_factor=1))
     assert r.accepted >= 10
+    fill_quality(r.grasps, obj.max_radius_m, SamplerSettings())
     assert all(g.epsilon_l1 > 0 for g in r.grasps)
