@@ -7,6 +7,7 @@ Prints tables and writes JSON. One core per sampling process (``NGDATA_THREADS=1
     python bench/sampler.py --merge              # join the parts: sampler_pairs.json + per-hand table
     python bench/sampler.py --pairs --hands allegro   # one hand on the seven objects (sampler_hands_allegro_0of1.json)
     python bench/sampler.py --pairs --objects bleach_cleanser --hands fetch,panda   # any subset of the pairs
+    python bench/sampler.py --grid                # grid lookups: the Warp kernel vs the NumPy reference
 
 "seconds" is the time to 60 selected grasps: sampling, selection, quality, physics check and writing
 (``seconds_with_sheet`` adds the contact sheet, timed on its own as ``seconds_sheet``).
@@ -89,6 +90,35 @@ def merge(out: Path) -> None:
     print(f"wrote {out / 'sampler_pairs.json'} ({len(rows)} pairs from {len(parts)} parts)")
 
 
+def grid_lookups(out: Path) -> None:
+    """Nanoseconds per point of SDFGrid lookups (Warp kernel) and trilinear_numpy, one run, one core."""
+    import numpy as np
+
+    from ngdata.objects import load_object
+    from ngdata.sdfgrid import SDFGrid, trilinear_numpy
+
+    obj = load_object("cracker_box")
+    grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=0.002)
+    pts = np.random.default_rng(0).uniform(grid.lo - 0.01, grid.hi + 0.01, (80000, 3))
+    grid(pts[:10])  # compile / load the kernel
+    rows = []
+    for n in (300, 3000, 20000, 80000):
+        row = {"points": n}
+        for name, fn in (("warp", grid), ("numpy", lambda p: trilinear_numpy(grid, p))):
+            reps = max(3, int(4e5 // n))
+            t = time.perf_counter()
+            for _ in range(reps):
+                fn(pts[:n])
+            row[f"{name}_ns_per_point"] = (time.perf_counter() - t) / reps / n * 1e9
+        row["speedup"] = row["numpy_ns_per_point"] / row["warp_ns_per_point"]
+        rows.append(row)
+    print("| points per call | Warp ns/point | NumPy ns/point | ratio |\n|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['points']} | {r['warp_ns_per_point']:.1f} | {r['numpy_ns_per_point']:.1f} | {r['speedup']:.1f} |")
+    (out / "sampler_grid.json").write_text(json.dumps(rows, indent=2))
+    print(f"wrote {out / 'sampler_grid.json'}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--pairs", action="store_true", help="all 35 (object, hand) pairs")
@@ -97,12 +127,16 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="bench/results")
     ap.add_argument("--merge", action="store_true", help="join the --part files into sampler_pairs.json")
+    ap.add_argument("--grid", action="store_true", help="time the grid lookups (Warp kernel vs NumPy)")
     ap.add_argument("--hands", default=",".join(HANDS), help="comma-separated subset of the hands")
     ap.add_argument("--objects", default=",".join(OBJECTS), help="comma-separated subset of the objects (--pairs)")
     args = ap.parse_args()
     out = Path(args.out)
     if args.merge:
         merge(out)
+        return
+    if args.grid:
+        grid_lookups(out)
         return
     hands = [h for h in HANDS if h in args.hands.split(",")]
     unknown = sorted(set(args.objects.split(",")) - set(OBJECTS)) + sorted(set(args.hands.split(",")) - set(HANDS))
