@@ -114,16 +114,17 @@ def contains_origin(wrenches: np.ndarray) -> bool:
     if _separating_direction(W) is not None:
         return False
     K = len(W)
-    # variables (lambda_1..K, t): maximise t s.t. W^T lambda = 0, sum lambda = 1, lambda_i >= t
+    # maximise t over convex weights lambda_i = t + mu_i (mu_i >= 0, 0 <= t <= 1) that combine the
+    # wrenches to zero: W^T (t 1 + mu) = 0, K t + sum mu = 1. Strictly inside iff t > 0; outside,
+    # infeasible. (Seven equality rows; with lambda_i >= t as K more rows it took twice as long.)
     c = np.zeros(K + 1)
     c[-1] = -1.0
     A_eq = np.zeros((W.shape[1] + 1, K + 1))
-    A_eq[:-1, :K], A_eq[-1, :K] = W.T, 1.0
+    A_eq[:-1, :K], A_eq[:-1, K] = W.T, W.sum(axis=0)
+    A_eq[-1, :K], A_eq[-1, K] = 1.0, K
     b_eq = np.zeros(W.shape[1] + 1)
     b_eq[-1] = 1.0
-    A_ub = np.concatenate([-np.eye(K), np.ones((K, 1))], axis=1)  # t - lambda_i <= 0
-    res = linprog(c, A_ub=A_ub, b_ub=np.zeros(K), A_eq=A_eq, b_eq=b_eq,
-                  bounds=[(0, None)] * K + [(None, 1.0)], method="highs")
+    res = linprog(c, A_eq=A_eq, b_eq=b_eq, bounds=[(0, None)] * K + [(0, 1.0)], method="highs")
     return bool(res.status == 0 and -res.fun > 1e-9)
 
 

@@ -198,7 +198,7 @@ def approach(grid, hand_coarse, R_palm, aim, q, obj_radius: float, settings: Sam
     z = R_palm[:, :, 2]
     start_back = 2 * obj_radius + fwd + 0.02
     c0 = aim - z * start_back[:, None]
-    world0 = local @ R_palm.transpose(0, 2, 1) + c0[:, None]
+    world0 = (local @ R_palm.transpose(0, 2, 1) + c0[:, None]).astype(np.float32)  # float32 like the grid
     s = np.zeros(B)
     status = np.zeros(B, np.int8)
     d0 = grid(world0).min(axis=1)
@@ -209,7 +209,7 @@ def approach(grid, hand_coarse, R_palm, aim, q, obj_radius: float, settings: Sam
         if not live.any():
             break
         idx = np.flatnonzero(live)
-        d = grid(world0[idx] + (s[idx, None] * z[idx])[:, None]).min(axis=1)
+        d = grid(world0[idx] + (s[idx, None] * z[idx]).astype(np.float32)[:, None]).min(axis=1)
         touching = d <= settings.contact_tol_m
         s[idx] += np.where(touching, 0.0, np.maximum(d - 0.5 * settings.contact_tol_m, 1e-4))
         missed = s[idx] > s_max[idx]
@@ -236,8 +236,10 @@ class _FingerGeometry:
                       for lk in links}
             self.fingers.append({
                 "name": f.name, "rate": rate, "links": links, "chains": chains,
-                # the finger's samples, link after link, in their link frames (n, 3)
-                "points": hand.surface_points_link[np.concatenate(sample_idx)] if links else np.zeros((0, 3)),
+                # the finger's samples, link after link, in their link frames (n, 3); float32 like
+                # the grid (the closing loop's arrays in float32 take 0.8 x the time)
+                "points": (hand.surface_points_link[np.concatenate(sample_idx)] if links
+                           else np.zeros((0, 3))).astype(np.float32),
                 "slices": {lk: slice(int(a), int(b)) for lk, a, b in zip(links, bounds[:-1], bounds[1:], strict=True)}})
 
 
@@ -271,7 +273,7 @@ def _finger_step(f, T: np.ndarray, p: np.ndarray, clearance: np.ndarray, active:
 
 def _posed_finger(f, T: np.ndarray) -> np.ndarray:
     """The finger's samples (b, n, 3) posed by link frames ``T`` (b, L, 4, 4)."""
-    p = np.empty((len(T), len(f["points"]), 3))
+    p = np.empty((len(T), len(f["points"]), 3), np.float32)
     for lk, sl in f["slices"].items():
         p[:, sl] = f["points"][sl] @ T[:, lk, :3, :3].transpose(0, 2, 1) + T[:, lk, None, :3, 3]
     return p
@@ -306,7 +308,7 @@ def _close_together(grid, hand, fingers, masks: np.ndarray, T_base: np.ndarray, 
         rows = np.flatnonzero(active.any(axis=1))
         if len(rows) == 0:
             break
-        T = T_base[rows, None] @ hand.tree.link_transforms(q[rows])  # (b, L, 4, 4)
+        T = (T_base[rows, None] @ hand.tree.link_transforms(q[rows])).astype(np.float32)  # (b, L, 4, 4)
         act = active[rows]
         # each finger on the rows where it still closes; one grid lookup for all of them
         own = [np.flatnonzero(act[:, m].any(axis=1)) for m in masks]
