@@ -81,9 +81,12 @@ _WITNESS_DIRECTIONS /= np.linalg.norm(_WITNESS_DIRECTIONS, axis=1, keepdims=True
 
 def _separating_direction(W: np.ndarray, iters: int = 20) -> np.ndarray | None:
     """A direction d with W d <= 0 for every row of (K, 6) ``W``, searched for ``iters`` steps from
-    minus the rows' mean, each step moving d away from the unit rows it still has on its positive
-    side; None if none was found (which proves nothing)."""
+    minus the rows' mean (the first look: do all rows lie on the mean's side?), each step moving d
+    away from the unit rows it still has on its positive side; None if none was found (which
+    proves nothing), and at once for rows that average to zero (no start direction)."""
     d = -W.mean(axis=0)
+    if not np.linalg.norm(d) > 0:
+        return None
     unit = W / np.maximum(np.linalg.norm(W, axis=1, keepdims=True), 1e-300)
     for _ in range(iters):
         ahead = W @ d > 0
@@ -108,11 +111,8 @@ def contains_origin(wrenches: np.ndarray) -> bool:
         return False
     if (W @ _WITNESS_DIRECTIONS.T).max(axis=0).min() <= 0.0:
         return False  # a direction no wrench has a positive component along: a half-space holds them all
-    mean = W.mean(axis=0)
-    if np.linalg.norm(mean) > 0 and (W @ mean).min() >= 0.0:
-        return False  # likewise, the half-space the wrenches' mean points into
     if _separating_direction(W) is not None:
-        return False
+        return False  # likewise, a direction found by search (its first look: the wrenches' mean)
     K = len(W)
     # maximise t over convex weights lambda_i = t + mu_i (mu_i >= 0, 0 <= t <= 1) that combine the
     # wrenches to zero: W^T (t 1 + mu) = 0, K t + sum mu = 1. Strictly inside iff t > 0; outside,

@@ -89,6 +89,14 @@ def test_linear_program_agrees_with_the_hull():
     assert 5 < sum(verdicts) < 55  # both verdicts were tested
 
 
+def test_wrenches_that_average_to_zero_around_the_origin_contain_it():
+    from ngdata.quality import contains_origin
+
+    W = np.concatenate([np.eye(6), -np.eye(6)])  # mean exactly 0, the origin strictly inside
+    assert contains_origin(W)
+    assert not contains_origin(np.concatenate([np.eye(6), -np.eye(6)[:5]]))  # -e6 missing: on the boundary
+
+
 def test_linf_epsilon_matches_the_exact_minkowski_hull_on_a_small_case():
     from ngdata.quality import _hull_epsilon_volume, linf_epsilon, minkowski_vertices
 
