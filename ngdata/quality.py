@@ -96,6 +96,26 @@ def _separating_direction(W: np.ndarray, iters: int = 20) -> np.ndarray | None:
     return None
 
 
+def closure_program(W: np.ndarray) -> dict:
+    """The linear program of :func:`contains_origin` for (K, 6) wrenches ``W``, as keyword
+    arguments of :func:`ngdata.lp.solve_lp`: maximise t over convex weights lambda_i = t + mu_i
+    (mu_i >= 0, 0 <= t <= 1) that combine the wrenches to zero: W^T (t 1 + mu) = 0,
+    K t + sum mu = 1. The origin is strictly inside iff the optimum has t > 0; outside, the
+    program is infeasible. (Seven equality rows; with lambda_i >= t as K more rows it took twice
+    as long.)"""
+    K = len(W)
+    c = np.zeros(K + 1)
+    c[-1] = -1.0
+    A_eq = np.zeros((W.shape[1] + 1, K + 1))
+    A_eq[:-1, :K], A_eq[:-1, K] = W.T, W.sum(axis=0)
+    A_eq[-1, :K], A_eq[-1, K] = 1.0, K
+    b_eq = np.zeros(W.shape[1] + 1)
+    b_eq[-1] = 1.0
+    upper = np.full(K + 1, np.inf)
+    upper[-1] = 1.0
+    return {"c": c, "A_eq": A_eq, "b_eq": b_eq, "lower": 0.0, "upper": upper}
+
+
 def contains_origin(wrenches: np.ndarray) -> bool:
     """Whether the origin lies strictly inside the convex hull of (K, 6) wrenches (a linear
     program: full rank, and a convex combination summing to zero with every weight > 0).
@@ -104,7 +124,7 @@ def contains_origin(wrenches: np.ndarray) -> bool:
     origin (tried: 256 fixed directions, the wrenches' mean, and 20 steps of a search for a
     separating direction), the origin is not strictly inside. On human-hand candidates these
     settle over 80 % of the grasps that are not force closure, at a tenth of the program's cost."""
-    from scipy.optimize import linprog
+    from ngdata.lp import solve_lp
 
     W = np.asarray(wrenches, float)
     if len(W) < 7 or np.linalg.matrix_rank(W, tol=1e-9) < W.shape[1]:
@@ -113,19 +133,8 @@ def contains_origin(wrenches: np.ndarray) -> bool:
         return False  # a direction no wrench has a positive component along: a half-space holds them all
     if _separating_direction(W) is not None:
         return False  # likewise, a direction found by search (its first look: the wrenches' mean)
-    K = len(W)
-    # maximise t over convex weights lambda_i = t + mu_i (mu_i >= 0, 0 <= t <= 1) that combine the
-    # wrenches to zero: W^T (t 1 + mu) = 0, K t + sum mu = 1. Strictly inside iff t > 0; outside,
-    # infeasible. (Seven equality rows; with lambda_i >= t as K more rows it took twice as long.)
-    c = np.zeros(K + 1)
-    c[-1] = -1.0
-    A_eq = np.zeros((W.shape[1] + 1, K + 1))
-    A_eq[:-1, :K], A_eq[:-1, K] = W.T, W.sum(axis=0)
-    A_eq[-1, :K], A_eq[-1, K] = 1.0, K
-    b_eq = np.zeros(W.shape[1] + 1)
-    b_eq[-1] = 1.0
-    res = linprog(c, A_eq=A_eq, b_eq=b_eq, bounds=[(0, None)] * K + [(0, 1.0)], method="highs")
-    return bool(res.status == 0 and -res.fun > 1e-9)
+    res = solve_lp(**closure_program(W))
+    return bool(res.optimal and -res.fun > 1e-9)
 
 
 def _hull_epsilon_volume(points: np.ndarray) -> tuple[float, float, ConvexHull | None]:
@@ -262,11 +271,21 @@ def squeeze_balanced(points: np.ndarray, normals_in: np.ndarray, pushing: np.nda
     all push one way, or a thumb too weak to oppose them, fail it even when the contacts are in
     force closure. ``points`` (C, 3) metres, ``normals_in`` (C, 3) unit, into the object.
     """
-    from scipy.optimize import linprog
+    from ngdata.lp import solve_lp
 
-    p = np.asarray(points, float).reshape(-1, 3)
-    if len(p) == 0:
+    if len(np.asarray(points).reshape(-1, 3)) == 0:
         return False
+    return all(solve_lp(**prog).optimal for prog in squeeze_programs(
+        points, normals_in, pushing, groups, com, weight_n, force_n, mu, edges, soft, torsion_m, min_fraction,
+        directions))
+
+
+def squeeze_programs(points, normals_in, pushing, groups, com, weight_n, force_n, mu=DEFAULT_FRICTION,
+                     edges=DEFAULT_CONE_EDGES, soft=True, torsion_m=DEFAULT_TORSION_M, min_fraction=0.5,
+                     directions=GRAVITY_DIRECTIONS):
+    """The feasibility programs of :func:`squeeze_balanced` (same arguments, at least one contact),
+    one per gravity direction, lazily, as keyword arguments of :func:`ngdata.lp.solve_lp`."""
+    p = np.asarray(points, float).reshape(-1, 3)
     w = contact_wrenches(p, normals_in, np.asarray(com, float), 1.0, mu, edges, soft, torsion_m)  # (C, E, 6)
     C, E, _ = w.shape
     A = w.reshape(C * E, 6).T  # every primitive has a unit normal component
@@ -281,7 +300,4 @@ def squeeze_balanced(points: np.ndarray, normals_in: np.ndarray, pushing: np.nda
     b_ub = np.concatenate([np.full(len(rows), force_n), np.full(len(rows), -min_fraction * force_n)]) if rows else None
     for d in np.asarray(directions, float):
         b_eq = np.concatenate([-weight_n * d, np.zeros(3)])  # contact wrench + weight = 0
-        res = linprog(np.zeros(C * E), A_ub=A_ub, b_ub=b_ub, A_eq=A, b_eq=b_eq, bounds=(0, None), method="highs")
-        if res.status != 0:
-            return False
-    return True
+        yield {"c": np.zeros(C * E), "A_eq": A, "b_eq": b_eq, "A_ub": A_ub, "b_ub": b_ub}
