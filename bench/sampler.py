@@ -8,6 +8,7 @@ Prints tables and writes JSON. One core per sampling process (``NGDATA_THREADS=1
     python bench/sampler.py --pairs --hands allegro   # one hand on the seven objects (sampler_hands_allegro_0of1.json)
     python bench/sampler.py --pairs --objects bleach_cleanser --hands fetch,panda   # any subset of the pairs
     python bench/sampler.py --grid                # grid lookups: the Warp kernel vs the NumPy reference
+    python bench/sampler.py --lp                  # the sampler's linear programs: highspy vs scipy's linprog
 
 "seconds" is the time to 60 selected grasps: sampling, selection, quality, physics check and writing
 (``seconds_with_sheet`` adds the contact sheet, timed on its own as ``seconds_sheet``).
@@ -119,6 +120,73 @@ def grid_lookups(out: Path) -> None:
     print(f"wrote {out / 'sampler_grid.json'}")
 
 
+def linear_programs(out: Path, obj: str = "gelatin_box", hand: str = "human", limit: int = 1500) -> None:
+    """Milliseconds per program of ngdata.lp.solve_lp (highspy) and scipy's linprog on the force-closure
+    and squeeze-test programs of one sampling run (the first ``limit`` of each kind), with agreement."""
+    import numpy as np
+    from scipy.optimize import linprog
+
+    import ngdata.lp as lp
+    import ngdata.quality as quality
+    from ngdata.physics import PhysicsSettings
+    from ngdata.sample_app import run_sample
+    from ngdata.sampler import SamplerSettings
+
+    recorded = {"closure": [], "squeeze": []}
+    solve = lp.solve_lp
+    closure_program, squeeze_programs = quality.closure_program, quality.squeeze_programs
+
+    def record_closure(W):
+        prog = closure_program(W)
+        recorded["closure"].append(prog)
+        return prog
+
+    def record_squeeze(*a, **k):
+        for prog in squeeze_programs(*a, **k):
+            recorded["squeeze"].append(prog)
+            yield prog
+
+    quality.closure_program, quality.squeeze_programs = record_closure, record_squeeze
+    try:
+        run_sample(obj, hand, 60, 0, out / "grasps_lp", SamplerSettings(), PhysicsSettings(enabled=False),
+                   sheet=False, show_progress=False)
+    finally:
+        quality.closure_program, quality.squeeze_programs = closure_program, squeeze_programs
+
+    def with_linprog(c, A_eq=None, b_eq=None, A_ub=None, b_ub=None, lower=0.0, upper=None):
+        n = len(c)
+        lo = np.broadcast_to(np.asarray(lower, float), (n,))
+        hi = np.full(n, np.inf) if upper is None else np.broadcast_to(np.asarray(upper, float), (n,))
+        r = linprog(c, A_ub=A_ub, b_ub=b_ub, A_eq=A_eq, b_eq=b_eq, method="highs",
+                    bounds=[(a, b if np.isfinite(b) else None) for a, b in zip(lo, hi, strict=True)])
+        return lp.LPResult(r.status == 0, None, r.fun if r.status == 0 else None)
+
+    rows = []
+    for kind, progs in recorded.items():
+        progs = progs[:limit]
+        row = {"object": obj, "hand": hand, "kind": kind, "programs": len(progs),
+               "columns_median": int(np.median([len(p["c"]) for p in progs]))}
+        answers = {}
+        for name, fn in (("highspy", solve), ("linprog", with_linprog)):
+            t = time.perf_counter()
+            answers[name] = [fn(**p) for p in progs]
+            row[f"{name}_ms"] = (time.perf_counter() - t) / max(len(progs), 1) * 1e3
+        a, b = answers["highspy"], answers["linprog"]
+        row["same_status"] = sum(x.optimal == y.optimal for x, y in zip(a, b, strict=True))
+        row["same_objective"] = sum(x.optimal == y.optimal and (not x.optimal or abs(x.fun - y.fun) < 1e-7)
+                                    for x, y in zip(a, b, strict=True))
+        row["optimal"] = sum(x.optimal for x in a)
+        row["ratio"] = row["linprog_ms"] / row["highspy_ms"]
+        rows.append(row)
+    print("| programs | count | columns (median) | highspy ms | linprog ms | ratio | same verdict | optimal |\n"
+          "|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['kind']} | {r['programs']} | {r['columns_median']} | {r['highspy_ms']:.2f} | {r['linprog_ms']:.2f} "
+              f"| {r['ratio']:.1f} | {r['same_status']} | {r['optimal']} |")
+    (out / "sampler_lp.json").write_text(json.dumps(rows, indent=2))
+    print(f"wrote {out / 'sampler_lp.json'}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--pairs", action="store_true", help="all 35 (object, hand) pairs")
@@ -128,6 +196,7 @@ def main() -> None:
     ap.add_argument("--out", default="bench/results")
     ap.add_argument("--merge", action="store_true", help="join the --part files into sampler_pairs.json")
     ap.add_argument("--grid", action="store_true", help="time the grid lookups (Warp kernel vs NumPy)")
+    ap.add_argument("--lp", action="store_true", help="time the linear programs (highspy vs scipy's linprog)")
     ap.add_argument("--hands", default=",".join(HANDS), help="comma-separated subset of the hands")
     ap.add_argument("--objects", default=",".join(OBJECTS), help="comma-separated subset of the objects (--pairs)")
     args = ap.parse_args()
@@ -137,6 +206,9 @@ def main() -> None:
         return
     if args.grid:
         grid_lookups(out)
+        return
+    if args.lp:
+        linear_programs(out)
         return
     hands = [h for h in HANDS if h in args.hands.split(",")]
     unknown = sorted(set(args.objects.split(",")) - set(OBJECTS)) + sorted(set(args.hands.split(",")) - set(HANDS))

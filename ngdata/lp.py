@@ -12,6 +12,9 @@ program's answer does not depend on the programs solved before it.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
 import threading
 from dataclasses import dataclass
 
@@ -35,10 +38,30 @@ def _solver():
 
     h = getattr(_local, "highs", None)
     if h is None:
-        h = highspy.Highs()
+        with _quiet_stdout():  # HiGHS prints its banner from the constructor, before silent()
+            h = highspy.Highs()
         h.silent()
         _local.highs = h
     return h
+
+
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Discard what C code writes to file descriptor 1 (where that can be done) in the block."""
+    try:
+        sys.stdout.flush()
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):  # no real stdout (captured, closed): nothing to hide
+        yield
+        return
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), fd)
+            yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
 
 
 def _add_rows(h, A: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:

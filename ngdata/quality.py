@@ -46,12 +46,20 @@ class Quality:
         return self.epsilon_l1 > 0.0
 
 
+def cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.cross`` of (..., 3) arrays (broadcast), the same values at half its cost on the
+    sampler's small arrays (it checks and moves axes first)."""
+    a1, a2, a3 = a[..., 0], a[..., 1], a[..., 2]
+    b1, b2, b3 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1], axis=-1)
+
+
 def tangent_basis(n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Two unit tangents (C, 3) orthogonal to unit normals ``n`` (C, 3)."""
     helper = np.where(np.abs(n[:, :1]) < 0.9, np.array([[1.0, 0, 0]]), np.array([[0, 1.0, 0]]))
-    t1 = np.cross(n, helper)
+    t1 = cross3(n, helper)
     t1 /= np.linalg.norm(t1, axis=1, keepdims=True)
-    return t1, np.cross(n, t1)
+    return t1, cross3(n, t1)
 
 
 def contact_wrenches(points: np.ndarray, normals_in: np.ndarray, centre: np.ndarray, rho: float,
@@ -64,10 +72,10 @@ def contact_wrenches(points: np.ndarray, normals_in: np.ndarray, centre: np.ndar
     t1, t2 = tangent_basis(n)
     a = 2 * np.pi * np.arange(edges) / edges
     f = n[:, None] + mu * (np.cos(a)[None, :, None] * t1[:, None] + np.sin(a)[None, :, None] * t2[:, None])
-    tau = np.cross((p - centre)[:, None], f) / rho
+    tau = cross3((p - centre)[:, None], f) / rho
     w = np.concatenate([f, tau], axis=-1)  # (C, edges, 6)
     if soft:
-        torque_n = np.cross(p - centre, n) / rho
+        torque_n = cross3(p - centre, n) / rho
         twist = torsion_m * n / rho
         extra = np.stack([np.concatenate([n, torque_n + twist], -1), np.concatenate([n, torque_n - twist], -1)], 1)
         w = np.concatenate([w, extra], axis=1)

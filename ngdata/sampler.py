@@ -349,14 +349,20 @@ def combine_fingers(hand, q_pre: np.ndarray, q_fingers: np.ndarray, T_base: np.n
 
 
 def _spread_out(points: np.ndarray, depth: np.ndarray, spacing: float, k: int) -> list[int]:
-    """Indices of up to ``k`` points, deepest first, each ``spacing`` from those already taken."""
+    """Indices of up to ``k`` points, deepest first, each ``spacing`` from those already taken
+    (greedy: the next taken is the deepest still ``spacing`` from all taken)."""
     order = np.argsort(depth)
+    pts = np.asarray(points)[order]
+    free = np.ones(len(order), bool)
     taken: list[int] = []
-    for i in order:
-        if all(np.linalg.norm(points[i] - points[j]) >= spacing for j in taken):
-            taken.append(int(i))
-            if len(taken) == k:
-                break
+    while len(taken) < k:
+        left = np.flatnonzero(free)
+        if not len(left):
+            break
+        i = left[0]
+        taken.append(int(order[i]))
+        free &= np.linalg.norm(pts - pts[i], axis=1) >= spacing
+        free[i] = False
     return taken
 
 

@@ -147,3 +147,13 @@ def test_a_weak_squeeze_drops_a_heavy_object_and_a_palm_reacts_to_a_finger():
     # half the squeeze at least: one finger cannot ease off to let the other push it out
     assert not _sq([[0.05, 0, 0], [-0.05, 0, 0], [0, 0.05, 0]], [[-1, 0, 0], [1, 0, 0], [0, -1, 0]],
                    [True, True, True], weight=0.1, mu=0.2)  # 2 x 0.2 x 20 N < 10 N
+
+
+def test_cross3_is_numpys_cross():
+    from ngdata.quality import cross3
+
+    rng = np.random.default_rng(1)
+    a, b = rng.normal(size=(7, 1, 3)), rng.normal(size=(7, 5, 3))
+    assert np.array_equal(cross3(a, b), np.cross(a, b))
+    assert np.array_equal(cross3(a[:, 0], b[:, 0]), np.cross(a[:, 0], b[:, 0]))
+    assert np.allclose(cross3(np.array([1.0, 0, 0]), np.array([0, 1.0, 0])), [0, 0, 1])

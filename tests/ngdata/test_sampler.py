@@ -161,3 +161,26 @@ def test_every_hand_finds_force_closure_grasps_on_the_cracker_box(hand):
     assert r.accepted >= 10
     fill_quality(r.grasps, obj.max_radius_m, SamplerSettings())
     assert all(g.epsilon_l1 > 0 for g in r.grasps)
+
+
+def test_contacts_of_a_link_are_the_deepest_that_keep_their_spacing():
+    from ngdata.sampler import _spread_out
+
+    # one point per metre along x, depths 0..5: with 1.5 m spacing the deepest (most negative)
+    # is taken, its neighbours are skipped, then the next free one
+    x = np.array([[0.0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0], [4, 0, 0], [5, 0, 0]])
+    depth = np.array([-5.0, -4, -3, -2, -1, 0])
+    assert _spread_out(x, depth, 1.5, 3) == [0, 2, 4]
+    assert _spread_out(x, depth, 1.5, 2) == [0, 2]
+    assert _spread_out(x, depth, 10.0, 3) == [0]
+    assert _spread_out(x, depth, 0.0, 3) == [0, 1, 2]  # no spacing: the three deepest
+    rng = np.random.default_rng(0)  # against the plain greedy loop
+    for _ in range(50):
+        p, d = rng.uniform(0, 0.03, (40, 3)), rng.normal(size=40)
+        ref: list[int] = []
+        for i in np.argsort(d):
+            if all(np.linalg.norm(p[i] - p[j]) >= 0.01 for j in ref):
+                ref.append(int(i))
+            if len(ref) == 4:
+                break
+        assert _spread_out(p, d, 0.01, 4) == ref
