@@ -18,6 +18,7 @@ import sys
 import threading
 from dataclasses import dataclass
 
+import highspy
 import numpy as np
 
 _local = threading.local()
@@ -34,8 +35,6 @@ class LPResult:
 
 
 def _solver():
-    import highspy
-
     h = getattr(_local, "highs", None)
     if h is None:
         with _quiet_stdout():  # HiGHS prints its banner from the constructor, before silent()
@@ -75,16 +74,11 @@ def _add_rows(h, A: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
 
 def solve_lp(c, A_eq=None, b_eq=None, A_ub=None, b_ub=None, lower=0.0, upper=None) -> LPResult:
     """Solve the program above (dense arrays; ``lower`` / ``upper`` scalars or (N,), ``upper=None``
-    unbounded)."""
-    import highspy
-
+    unbounded; HiGHS's infinity is IEEE inf)."""
     c = np.asarray(c, float)
     n = len(c)
-    inf = highspy.kHighsInf
-    lo = np.broadcast_to(np.asarray(lower, float), (n,)).copy()
-    hi = np.full(n, inf) if upper is None else np.broadcast_to(np.asarray(upper, float), (n,)).copy()
-    hi[~np.isfinite(hi)] = inf
-    lo[~np.isfinite(lo)] = -inf
+    lo = np.array(np.broadcast_to(np.asarray(lower, float), (n,)))
+    hi = np.full(n, np.inf) if upper is None else np.array(np.broadcast_to(np.asarray(upper, float), (n,)))
     h = _solver()
     h.clearModel()
     empty = np.zeros(0, np.int32)
@@ -94,7 +88,7 @@ def solve_lp(c, A_eq=None, b_eq=None, A_ub=None, b_ub=None, lower=0.0, upper=Non
         _add_rows(h, np.asarray(A_eq, float).reshape(len(b), n), b, b)
     if A_ub is not None:
         b = np.asarray(b_ub, float)
-        _add_rows(h, np.asarray(A_ub, float).reshape(len(b), n), np.full(len(b), -inf), b)
+        _add_rows(h, np.asarray(A_ub, float).reshape(len(b), n), np.full(len(b), -np.inf), b)
     h.run()
     if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
         return LPResult(False, None, None)
