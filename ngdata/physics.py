@@ -339,8 +339,16 @@ class GraspSimulator:
         """(dof,) the squeeze references of grasp ``q``: ``squeeze_offsets`` past it, within the limits."""
         return np.clip(q + squeeze_offsets(self.hand, self.s), self.hand.lower, self.hand.upper)
 
-    def check(self, T_base: np.ndarray, q: np.ndarray) -> tuple[bool, np.ndarray]:
-        """(sim_success, displacements (6,) in metres) of one grasp."""
+    def seat(self, T_base: np.ndarray, q: np.ndarray) -> float:
+        """The check's first phase alone: the hand at grasp ``(T_base, q)``, the squeeze ramps up and
+        settles for ``settle_s`` without gravity. Returns how far the object moved (metres; also
+        ``last_settle_m``). A grip that finds no equilibrium pushes the object out of the hand here.
+        """
+        self._settle(T_base, q)
+        return self.last_settle_m
+
+    def _settle(self, T_base: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Pose the hand and object, run the gravity-free squeeze; the object's settled position (3,)."""
         pb, cid = self.pb, self.cid
         q = np.asarray(q, float)
         pos, orn = _pose7(T_base)
@@ -360,6 +368,12 @@ class GraspSimulator:
             pb.stepSimulation(physicsClientId=cid)
         settled = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
         self.last_settle_m = float(np.linalg.norm(settled))
+        return settled
+
+    def check(self, T_base: np.ndarray, q: np.ndarray) -> tuple[bool, np.ndarray]:
+        """(sim_success, displacements (6,) in metres) of one grasp."""
+        pb, cid = self.pb, self.cid
+        settled = self._settle(T_base, q)
         state = pb.saveState(physicsClientId=cid)
         disp = np.full(len(DIRECTIONS), np.nan)
         steps = int(round(self.s.duration_s / self.s.timestep_s))

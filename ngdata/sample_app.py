@@ -32,6 +32,7 @@ candidate              (K,)               int64    candidate index (reproducible
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import time
@@ -131,6 +132,27 @@ def selection_tiers(balanced: np.ndarray, epsilon: np.ndarray, share: float) -> 
     return tiers
 
 
+def hand_seat_limit(settings, hand_name: str) -> float | None:
+    """The hand's ``sampler.seat_max_m`` (None: no seat test); a clear error if not a distance > 0."""
+    for name, limit in settings.seat_max_m.items():
+        if limit is not None and not (np.isfinite(limit) and limit > 0):
+            raise NgDataError(f"sampler.seat_max_m.{name}={limit}: must be a distance > 0 in metres "
+                              "(leave the hand out for no seat test)")
+    limit = settings.seat_max_m.get(hand_name)
+    return None if limit is None else float(limit)
+
+
+def seat_candidates(epsilon, tested, share: float) -> np.ndarray:
+    """Which grasps to seat-test next, best first: indices of those not yet ``tested`` (N,) bool
+    whose ``epsilon`` (N,) is within the top ``share`` of all N (at or above the quantile)."""
+    eps = np.asarray(epsilon, float)
+    if len(eps) == 0:
+        return np.zeros(0, np.int64)
+    threshold = np.quantile(eps, 1.0 - share) if share < 1 else -np.inf
+    idx = np.flatnonzero(~np.asarray(tested, bool) & (eps >= threshold))
+    return idx[np.argsort(-eps[idx], kind="stable")]
+
+
 def mark_balanced(grasps, obj, hand, settings, gravity: float) -> np.ndarray:
     """Run :func:`ngdata.quality.squeeze_balanced` on every grasp not yet tested (sets ``g.squeeze_balanced``):
     each non-palm link pushes with ``settings.squeeze_force_n``, the palm reacts, the weight is the
@@ -171,6 +193,8 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         raise NgDataError(f"sampler.balanced_factor={settings.balanced_factor}: must be a number >= 0 "
                           "(0: stop at the accept target)")
     share = hand_quality_share(settings, hand_name)
+    seat_max = hand_seat_limit(settings, hand_name)
+    seating = seat_max is not None and physics.enabled and settings.select_balanced
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -180,29 +204,55 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     target = int(np.ceil(settings.accept_factor * n))
     bar = tqdm(total=target, desc=f"{obj.name}/{hand.name} accepted", unit="grasp", disable=not show_progress,
                leave=False)
-    seen = {"candidates": 0, "balanced": 0, "seconds_balance": 0.0}
+    seen = {"candidates": 0, "balanced": 0, "seconds_balance": 0.0, "seated": 0, "seat_tested": 0,
+            "seconds_seat": 0.0}
     want_balanced = int(np.ceil(settings.balanced_factor * n / share)) if settings.select_balanced else 0
+    want_seated = int(np.ceil(settings.balanced_factor * n)) if seating else 0
+    if seating:  # the stop is the seated count instead
+        want_balanced = 0
+
+    def postfix() -> None:
+        post = {"candidates": f"{seen['candidates']}/{settings.max_candidates}"}
+        if want_balanced:
+            post["balanced"] = f"{seen['balanced']}/{want_balanced}"
+        if want_seated:
+            post["seated"] = f"{seen['seated']}/{want_seated}"
+        bar.set_postfix(post)
 
     def progress(batch: int, accepted: int) -> None:
         seen["candidates"] += batch
         bar.update(min(accepted, target) - bar.n)
-        post = {"candidates": f"{seen['candidates']}/{settings.max_candidates}"}
-        if want_balanced:
-            post["balanced"] = f"{seen['balanced']}/{want_balanced}"
-        bar.set_postfix(post)
+        postfix()
 
-    def enough(grasps) -> bool:  # the squeeze test on the new grasps only, once the accept target is met
+    def seat_step(grasps) -> None:  # seat the best untested grasps until enough are seated
+        t = time.time()
+        fill_quality(grasps, obj.max_radius_m, settings)  # the new grasps' epsilon ranks them
+        tested = [g.seat_m is not None for g in grasps]
+        for i in seat_candidates([g.epsilon_l1 for g in grasps], tested, share):
+            if seen["seated"] >= want_seated:
+                break
+            grasps[i].seat_m = seat_sim.seat(grasps[i].T_base, grasps[i].q)
+            seen["seat_tested"] += 1
+            seen["seated"] += int(grasps[i].seat_m < seat_max)
+        seen["seconds_seat"] += time.time() - t
+
+    def enough(grasps) -> bool:  # the tests on the new grasps only, once the accept target is met
         t = time.time()
         seen["balanced"] = int(mark_balanced(grasps, obj, hand, settings, physics.gravity).sum())
         seen["seconds_balance"] += time.time() - t
-        bar.set_postfix(candidates=f"{seen['candidates']}/{settings.max_candidates}",
-                        balanced=f"{seen['balanced']}/{want_balanced}")
-        return seen["balanced"] >= want_balanced
+        if want_seated:
+            seat_step(grasps)
+        postfix()
+        return seen["seated"] >= want_seated and seen["balanced"] >= want_balanced
 
-    result = sample_grasps(obj, hand_name, n, rng, settings, progress=progress,
-                           enough=enough if want_balanced else None)
+    with contextlib.ExitStack() as stack:
+        seat_sim = stack.enter_context(GraspSimulator(obj, hand, physics)) if want_seated else None
+        result = sample_grasps(obj, hand_name, n, rng, settings, progress=progress,
+                               enough=enough if (want_balanced or want_seated) else None)
+        if want_seated and result.accepted:  # the budget may end before the accept target
+            seat_step(result.grasps)
     bar.close()
-    t_sample = time.time() - t0 - seen["seconds_balance"]
+    t_sample = time.time() - t0 - seen["seconds_balance"] - seen["seconds_seat"]
     summary = {
         "object": obj.name, "object_source": obj.source, "hand": hand.name, "seed": seed, "requested": n,
         "candidates": result.candidates, "accepted": result.accepted,
@@ -227,6 +277,9 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         fill_quality([g for g, b in zip(result.grasps, balanced, strict=True) if b], obj.max_radius_m, settings)
     tiers = selection_tiers(balanced, [np.nan if g.epsilon_l1 is None else g.epsilon_l1 for g in result.grasps],
                             share)
+    seated = np.array([g.seat_m is not None and g.seat_m < seat_max for g in result.grasps], bool)
+    if seating:  # the seated grasps first, then the tiers as without the seat test
+        tiers = np.where(seated, 0, tiers + 1)
     order = farthest_point_selection(T, Q, n, metric=select_metric, lower=hand.lower, upper=hand.upper,
                                      preferred=tiers if settings.select_balanced else None)
     selected = [result.grasps[i] for i in order]
@@ -255,7 +308,10 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         "balanced_selected": float(np.mean([g.squeeze_balanced for g in selected])),
         "quality_share": share,
         "top_quality_selected": float(np.mean(tiers[order] == 0)),
-        "seconds_balance_test": t_bal,
+        "seat_max_m": seat_max if seating else None,
+        "seat_tested": seen["seat_tested"], "seated": seen["seated"],
+        "seated_selected": float(np.mean(seated[order])),
+        "seconds_balance_test": t_bal, "seconds_seat_test": seen["seconds_seat"],
         "seconds_sampling": t_sample, "seconds_physics": t_phys,
         "candidates_per_second": result.candidates / max(t_sample, 1e-9),
         "settings": asdict(settings), "physics": asdict(physics),
@@ -285,7 +341,10 @@ def format_summary(s: dict) -> str:
         if s.get("balanced_accepted") is not None:
             lines.append(f"  squeeze balanced: {100 * s['balanced_accepted']:.0f} % of the accepted, "
                          f"{100 * s['balanced_selected']:.0f} % of the selected")
-        if s.get("quality_share", 1.0) < 1:
+        if s.get("seat_max_m"):
+            lines.append(f"  seat test: {s['seated']} of {s['seat_tested']} tested moved < "
+                         f"{1000 * s['seat_max_m']:.0f} mm; {100 * s['seated_selected']:.0f} % of the selected")
+        elif s.get("quality_share", 1.0) < 1:
             lines.append(f"  top {100 * s['quality_share']:.0f} % of the balanced by epsilon: "
                          f"{100 * s['top_quality_selected']:.0f} % of the selected")
         if s.get("sim_success_rate") is not None:

@@ -79,6 +79,12 @@ class SamplerSettings:
     # named: 1), and sampling goes on until balanced_factor x n / share grasps are balanced. The
     # human hand's held rate follows its epsilon (docs/grasps.md); GraspIt's planner, which
     # optimises quality, likewise keeps the best grasps it finds
+    seat_max_m: dict[str, float] = field(default_factory=lambda: {"human": 0.01})  # per hand (hands not
+    # named: no seat test): with select_balanced and physics on, the top quality_share by epsilon of
+    # the accepted grasps are seated in PyBullet (the physics check's gravity-free squeeze alone),
+    # those whose object moves less than this are selected first, and sampling goes on until
+    # balanced_factor x n are seated. The human hand's balanced grasps are rare on heavy objects
+    # and its squeeze pushes many grasps out of the hand before gravity is applied (docs/grasps.md)
 
 
 @dataclass
@@ -97,6 +103,7 @@ class Grasp:
     epsilon_linf: float | None = None
     min_sdf_m: float = 0.0  # deepest penetration (negative) or smallest clearance
     squeeze_balanced: bool | None = None  # the static squeeze test (set at selection)
+    seat_m: float | None = None  # how far the gravity-free squeeze moved the object (seat test; None: not run)
 
 
 @dataclass

@@ -98,3 +98,15 @@ def test_a_convex_link_collides_as_one_hull_and_a_concave_one_as_pieces():
     pieces = collision_pieces(ell, LINK_CELLS)
     assert len(pieces) > 1  # an L's hull would fill its inner corner
     assert sum(p.volume for p in pieces) < 0.9 * ell.convex_hull.volume
+
+
+def test_seat_is_the_checks_gravity_free_first_phase():
+    hand = load_hand("barrett")
+    obj = _box([0.06, 0.04, 0.1])
+    T, q = _centred_grasp(hand, obj, depth=0.04)
+    with GraspSimulator(obj, hand, PhysicsSettings()) as sim:
+        seat = sim.seat(T, q)
+    with GraspSimulator(obj, hand, PhysicsSettings()) as sim:  # a fresh world: the same steps
+        held, _ = sim.check(T, q)
+        assert sim.last_settle_m == pytest.approx(seat, abs=1e-9)
+    assert held and 0 < seat < 0.015  # the squeeze seats the box about 1 cm into the grip, and it holds

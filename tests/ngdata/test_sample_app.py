@@ -127,3 +127,33 @@ def test_cli_multirun_writes_one_folder_per_pair(tmp_path, monkeypatch):
 def test_cli_sample_unknown_hand_lists_the_hands(capsys):
     assert main(["sample", "object=cracker_box", "hand=shadow"]) == 2
     assert "valid hands: allegro, barrett, fetch, human, panda" in capsys.readouterr().err
+
+
+def test_seat_candidates_are_the_untested_best_share_by_epsilon():
+    from ngdata.sample_app import seat_candidates
+
+    eps = np.array([0.1, 0.5, 0.9, 0.3, 0.2, 0.05, 0.4, 0.6])
+    tested = np.zeros(8, bool)
+    np.testing.assert_array_equal(seat_candidates(eps, tested, 0.25), [2, 7])  # the top quarter, best first
+    tested[2] = True
+    np.testing.assert_array_equal(seat_candidates(eps, tested, 0.5), [7, 1, 6])
+    np.testing.assert_array_equal(seat_candidates(eps, tested, 1.0)[:2], [7, 1])  # share 1: every untested one
+    assert len(seat_candidates(np.zeros(0), np.zeros(0, bool), 0.25)) == 0
+
+
+def test_the_seat_test_selects_seated_grasps_first(tmp_path):
+    """With a seat limit the best quarter by epsilon are seated in PyBullet until n pass; they are
+    selected first, and the summary says how many were tested."""
+    settings = SamplerSettings(max_candidates=1024, batch=128, accept_factor=3, seat_max_m={"human": 0.01})
+    s = run_sample("cracker_box", "human", 2, 3, tmp_path / "seat", settings, PhysicsSettings(duration_s=0.2),
+                   sheet=False)
+    assert s["seat_max_m"] == 0.01 and s["seat_tested"] >= s["seated"] > 0
+    assert s["seated_selected"] == pytest.approx(min(1.0, s["seated"] / 2))
+    assert s["seated"] <= 2 or s["candidates"] == 1024  # sampling stops once n are seated
+    # physics off: no seat test (it needs the simulator); the plain tiers as before
+    off = run_sample("cracker_box", "human", 2, 3, tmp_path / "off", settings, PhysicsSettings(enabled=False),
+                     sheet=False)
+    assert off["seat_max_m"] is None and off["seat_tested"] == 0
+    with pytest.raises(NgDataError, match="seat_max_m.human"):
+        run_sample("cracker_box", "human", 2, 3, tmp_path / "bad", SamplerSettings(seat_max_m={"human": -1.0}),
+                   PhysicsSettings(enabled=False), sheet=False)
