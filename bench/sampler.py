@@ -43,6 +43,8 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path) -> dict:
             "sim_success_rate", "seconds", "seconds_sampling", "seconds_physics", "candidates_per_second", "rejected",
             "balanced_accepted", "balanced_selected", "quality_share", "top_quality_selected")
     r = {"object": obj, "hand": hand, **{k: s[k] for k in keys}}
+    r.update({k: s.get(k) for k in ("seat_max_m", "seat_tested", "seated", "seated_selected", "seconds_seat_test",
+                                    "seconds_balance_test")})
     # seconds to 60 selected grasps: sampled, selected, physics-checked and written; the contact
     # sheet (a picture for people, `sheet=false` skips it) is timed on its own
     r.update(seconds=s["seconds_to_selected"], seconds_sheet=s.get("seconds_sheet"), seconds_with_sheet=s["seconds"])

@@ -191,11 +191,13 @@ def _pose7(T: np.ndarray):
 
 
 def cached_hand_urdf(hand) -> Path:
-    """The hand's URDF in the user cache (written once per hand asset and processing version)."""
+    """The hand's URDF in the user cache (written once per hand asset, processing version, URDF
+    version and geometry libraries' versions: the collision pieces are cut with trimesh)."""
     from ngdata.assets import cache_root
+    from ngdata.hands.specs import libraries_tag
 
     folder = cache_root() / "urdf" / (f"{hand.name}-{hand.provenance['asset']}"
-                                      f"-p{hand.provenance['processing_version']}-u{URDF_VERSION}")
+                                      f"-p{hand.provenance['processing_version']}-u{URDF_VERSION}-{libraries_tag()}")
     return hand_urdf(hand, folder)
 
 

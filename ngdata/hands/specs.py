@@ -242,8 +242,25 @@ def list_hands() -> list[str]:
     return list(HAND_NAMES)
 
 
+#: The libraries whose releases can change the processed link meshes (manifold3d 4.0 raised
+#: errors where 3.x returned a solid; trimesh's hulls and cuts shape the collision pieces).
+GEOMETRY_LIBRARIES = ("manifold3d", "trimesh")
+
+
+def geometry_libraries() -> dict[str, str]:
+    """Installed versions of :data:`GEOMETRY_LIBRARIES` (part of every hand cache key)."""
+    return {dist: package_version(dist) for dist in GEOMETRY_LIBRARIES}
+
+
+def libraries_tag() -> str:
+    """The cache-key part naming the geometry libraries, e.g. ``manifold3d3.5.5-trimesh4.8.1``."""
+    return "-".join(f"{dist}{version}".replace(" ", "_") for dist, version in geometry_libraries().items())
+
+
 def _cache_file(name: str, key: str) -> Path:
-    return cache_root() / "hands" / f"{name}-{key}-p{PROCESSING_VERSION}.npz"
+    """The processed link meshes of hand ``name`` from asset ``key``: rebuilt when the asset, the
+    processing or a geometry library's version changes."""
+    return cache_root() / "hands" / f"{name}-{key}-p{PROCESSING_VERSION}-{libraries_tag()}.npz"
 
 
 def _save_meshes(path: Path, meshes: dict[str, trimesh.Trimesh], methods: dict[str, list[str]]) -> None:
@@ -302,6 +319,7 @@ def _provenance(spec: HandSpec, key: str, methods: dict[str, list[str]]) -> dict
         "wheel_sha256": wheel.sha256 if wheel else None,
         "link_geometry": methods,
         "processing_version": PROCESSING_VERSION,
+        "geometry_libraries": geometry_libraries(),
     }
 
 

@@ -138,3 +138,17 @@ def test_bad_joint_vectors_name_the_joint():
 def test_unknown_hand_lists_the_valid_names():
     with pytest.raises(UnknownNameError, match="fetch, panda, barrett, allegro, human"):
         load_hand("shadow")
+
+
+def test_the_hand_cache_is_keyed_by_the_geometry_libraries(monkeypatch):
+    """A manifold3d or trimesh release can change the processed links (manifold3d 4.0 did): the
+    cache file and the URDF folder name the installed versions, so an upgrade rebuilds them."""
+    from ngdata.hands import specs
+
+    real = specs.package_version
+    assert load_hand("fetch").provenance["geometry_libraries"]["trimesh"] == real("trimesh")
+    before = specs._cache_file("fetch", "asset")
+    assert f"manifold3d{real('manifold3d')}" in before.name and "trimesh" in before.name
+    monkeypatch.setattr(specs, "package_version", lambda d: "99.0" if d == "manifold3d" else real(d))
+    after = specs._cache_file("fetch", "asset")
+    assert after != before and "manifold3d99.0" in after.name
