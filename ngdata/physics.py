@@ -197,7 +197,8 @@ def cached_hand_urdf(hand) -> Path:
     from ngdata.hands.specs import libraries_tag
 
     folder = cache_root() / "urdf" / (f"{hand.name}-{hand.provenance['asset']}"
-                                      f"-p{hand.provenance['processing_version']}-u{URDF_VERSION}-{libraries_tag()}")
+                                      f"-p{hand.provenance['processing_version']}-u{URDF_VERSION}"
+                                      f"-{libraries_tag(hand.provenance['geometry_libraries'])}")
     return hand_urdf(hand, folder)
 
 
@@ -346,8 +347,7 @@ class GraspSimulator:
         settles for ``settle_s`` without gravity. Returns how far the object moved (metres; also
         ``last_settle_m``). A grip that finds no equilibrium pushes the object out of the hand here.
         """
-        self._settle(T_base, q)
-        return self.last_settle_m
+        return float(np.linalg.norm(self._settle(T_base, q)))
 
     def _settle(self, T_base: np.ndarray, q: np.ndarray) -> np.ndarray:
         """Pose the hand and object, run the gravity-free squeeze; the object's settled position (3,)."""

@@ -252,9 +252,11 @@ def geometry_libraries() -> dict[str, str]:
     return {dist: package_version(dist) for dist in GEOMETRY_LIBRARIES}
 
 
-def libraries_tag() -> str:
-    """The cache-key part naming the geometry libraries, e.g. ``manifold3d3.5.5-trimesh4.8.1``."""
-    return "-".join(f"{dist}{version}".replace(" ", "_") for dist, version in geometry_libraries().items())
+def libraries_tag(versions: dict[str, str] | None = None) -> str:
+    """The cache-key part naming the geometry libraries' ``versions`` (default: the installed ones,
+    :func:`geometry_libraries`), e.g. ``manifold3d3.5.5-trimesh4.8.1``."""
+    versions = geometry_libraries() if versions is None else versions
+    return "-".join(f"{dist}{version}".replace(" ", "_") for dist, version in versions.items())
 
 
 def _cache_file(name: str, key: str) -> Path:
