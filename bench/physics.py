@@ -5,11 +5,15 @@ Sampling and selection do not depend on the physics engine's collision shapes, s
 as they are: per pair the held rate, the verdicts that changed against the stored ones, and the
 seconds on one core. ``--tolerances 0,0.001`` times the same grasps with full hulls (0) and thinned
 hulls in one run, for a ratio measured on one machine state; ``--controllers impedance,position``
-checks them with both finger controllers in one run.
+checks them with both finger controllers in one run; ``--rest off,on`` with and without the stop at
+rest (``physics.stop_at_rest``), pair by pair. ``--grasps`` reads another benchmark's grasps and
+``--range a:b`` checks only grasps a to b-1 of each pair.
 
     python bench/physics.py                                   # every stored pair, current settings
     python bench/physics.py --hands allegro --tolerances 0,0.001
     python bench/physics.py --controllers impedance,position --out bench/results/physics_controllers.json
+    python bench/physics.py --grasps bench/results/seat/grasps --objects mustard_bottle --range 15:45 \
+        --rest off,on --out bench/results/physics_rest.json
 """
 
 from __future__ import annotations
@@ -26,7 +30,8 @@ os.environ.setdefault("NGDATA_THREADS", "1")
 GRASPS = Path("bench/results/grasps")
 
 
-def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str) -> dict:
+def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str, rest: bool = True,
+               grasps: Path = GRASPS, span: slice = slice(None)) -> dict:
     import numpy as np
     import zarr
 
@@ -35,28 +40,40 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str)
     from ngdata.objects import load_object
 
     physics.HULL_TOLERANCE_M = tolerance
-    g = zarr.open_group(str(GRASPS / obj_name / hand_name / "grasps.zarr"), mode="r")
+    g = zarr.open_group(str(grasps / obj_name / hand_name / "grasps.zarr"), mode="r")
     obj, hand = load_object(obj_name), load_hand(hand_name)
     folder = Path(tempfile.mkdtemp(prefix=f"ngdata-bench-urdf-{tolerance:g}-"))
     cached = physics.cached_hand_urdf
     physics.cached_hand_urdf = lambda h: physics.hand_urdf(h, folder)  # this tolerance's own link pieces
     try:
         t = time.time()
-        with physics.GraspSimulator(obj, hand, physics.PhysicsSettings(controller=controller)) as sim:
+        settings = physics.PhysicsSettings(controller=controller, stop_at_rest=rest)
+        with physics.GraspSimulator(obj, hand, settings) as sim:
             t_setup = time.time() - t
-            held, settle = [], []
-            for T, q in zip(g["T_base"][:], g["q"][:], strict=True):
-                held.append(sim.check(T, q)[0])
+            held, settle, disp, rested = [], [], [], []
+            for T, q in zip(g["T_base"][span], g["q"][span], strict=True):
+                ok, d = sim.check(T, q)
+                held.append(ok)
+                disp.append(d)
                 settle.append(sim.last_settle_m)
-            held = np.array(held)
+                rested.append(sim.last_rest_s)
+            held, disp, rested = np.array(held), np.array(disp), np.array(rested)
         seconds = time.time() - t
     finally:
         physics.cached_hand_urdf = cached
-    stored = np.asarray(g["sim_success"][:], bool)
+    stored = np.asarray(g["sim_success"][span], bool)
+    both = held & stored  # held either way: how far the stored displacement is from this one
+    stored_disp = np.asarray(g["sim_displacement_m"][span], float)
+    ran = np.isfinite(disp)  # the tests run (a check ends at its first drop)
     return {"object": obj_name, "hand": hand_name, "hull_tolerance_m": tolerance, "controller": controller,
-            "grasps": int(len(held)), "settle_median_mm": float(np.median(settle) * 1e3),
+            "stop_at_rest": rest, "grasps": int(len(held)), "first_grasp": span.start or 0,
+            "settle_median_mm": float(np.median(settle) * 1e3),
             "sim_success_rate": float(held.mean()), "stored_sim_success_rate": float(stored.mean()),
-            "changed": int((held != stored).sum()), "seconds": seconds, "seconds_setup": t_setup}
+            "changed": int((held != stored).sum()),
+            "displacement_change_max_mm": float(np.abs(disp[both] - stored_disp[both]).max() * 1e3) if both.any()
+            else None,
+            "tests_ended_at_rest": float(np.isfinite(rested).sum() / max(ran.sum(), 1)),
+            "seconds": seconds, "seconds_setup": t_setup}
 
 
 def main() -> None:
@@ -65,6 +82,9 @@ def main() -> None:
     ap.add_argument("--objects", default=None, help="comma-separated (default: every stored object)")
     ap.add_argument("--tolerances", default=None, help="comma-separated metres (default: the module's)")
     ap.add_argument("--controllers", default=None, help="comma-separated finger controllers (default: the settings')")
+    ap.add_argument("--rest", default="on", help="comma-separated stop at rest settings: on, off")
+    ap.add_argument("--grasps", default=str(GRASPS), help="folder of <object>/<hand>/grasps.zarr")
+    ap.add_argument("--range", default=":", help="a:b, the grasps of each pair to check (default: all)")
     ap.add_argument("--out", default="bench/results/physics_pairs.json")
     a = ap.parse_args()
     import numpy as np
@@ -73,31 +93,52 @@ def main() -> None:
 
     tolerances = [float(x) for x in a.tolerances.split(",")] if a.tolerances else [physics.HULL_TOLERANCE_M]
     controllers = a.controllers.split(",") if a.controllers else [physics.PhysicsSettings().controller]
-    objects = a.objects.split(",") if a.objects else sorted(p.name for p in GRASPS.iterdir() if p.is_dir())
+    grasps = Path(a.grasps)
+    rests = [{"on": True, "off": False}[x] for x in a.rest.split(",")]
+    lo, hi = a.range.split(":")
+    span = slice(int(lo) if lo else None, int(hi) if hi else None)
+    objects = a.objects.split(",") if a.objects else sorted(p.name for p in grasps.iterdir() if p.is_dir())
     rows = []
     for obj in objects:
         for hand in a.hands.split(","):
-            if not (GRASPS / obj / hand / "grasps.zarr").exists():
+            if not (grasps / obj / hand / "grasps.zarr").exists():
                 continue
             for tol in tolerances:
                 for controller in controllers:
-                    r = check_pair(obj, hand, tol, controller)
-                    rows.append(r)
-                    print(f"{obj:16s} {hand:8s} {controller:9s} tol {tol * 1e3:.1f} mm: held "
-                          f"{r['sim_success_rate']:.2f} (stored {r['stored_sim_success_rate']:.2f}, {r['changed']} "
-                          f"changed) settle {r['settle_median_mm']:.1f} mm {r['seconds']:.1f} s", flush=True)
+                    for rest in rests:
+                        r = check_pair(obj, hand, tol, controller, rest, grasps, span)
+                        rows.append(r)
+                        print(f"{obj:16s} {hand:8s} {controller:9s} tol {tol * 1e3:.1f} mm rest "
+                              f"{'on ' if rest else 'off'}: held {r['sim_success_rate']:.2f} (stored "
+                              f"{r['stored_sim_success_rate']:.2f}, {r['changed']} changed) settle "
+                              f"{r['settle_median_mm']:.1f} mm, {r['tests_ended_at_rest']:.0%} of tests ended at rest, "
+                              f"{r['seconds']:.1f} s", flush=True)
     if len(tolerances) > 1:
         base = {(r["object"], r["hand"], r["controller"]): r["seconds"] for r in rows
                 if r["hull_tolerance_m"] == tolerances[0]}
         for r in rows:
             r["speedup_vs_first_tolerance"] = base[(r["object"], r["hand"], r["controller"])] / r["seconds"]
+    if len(rests) > 1:  # the same run's seconds against the first rest setting's
+        key = ("object", "hand", "controller", "hull_tolerance_m")
+        base = {tuple(r[k] for k in key): r["seconds"] for r in rows if r["stop_at_rest"] == rests[0]}
+        for r in rows:
+            r["speedup_vs_first_rest"] = base[tuple(r[k] for k in key)] / r["seconds"]
+        for rest in rests[1:]:
+            sub = [r for r in rows if r["stop_at_rest"] == rest]
+            print(f"rest {'on' if rest else 'off'}: {sum(r['seconds'] for r in sub):.0f} s against "
+                  f"{sum(base.values()):.0f} s, speed-up per pair "
+                  f"{min(r['speedup_vs_first_rest'] for r in sub):.2f}-{max(r['speedup_vs_first_rest'] for r in sub):.2f}x, "
+                  f"{sum(r['changed'] for r in sub)} verdicts changed")
     for controller in controllers:
-        for hand in a.hands.split(","):
-            rates = [r["sim_success_rate"] for r in rows if r["hand"] == hand and r["controller"] == controller]
-            if rates:
-                print(f"{hand:8s} {controller:9s} held mean {np.mean(rates):.2f} [min {min(rates):.2f}, "
-                      f"max {max(rates):.2f}] over {len(rates)} objects")
-    Path(a.out).write_text(json.dumps({"tolerances": tolerances, "controllers": controllers, "pairs": rows},
+        for rest in rests:
+            for hand in a.hands.split(","):
+                rates = [r["sim_success_rate"] for r in rows
+                         if r["hand"] == hand and r["controller"] == controller and r["stop_at_rest"] == rest]
+                if rates:
+                    print(f"{hand:8s} {controller:9s} rest {'on ' if rest else 'off'} held mean {np.mean(rates):.2f} "
+                          f"[min {min(rates):.2f}, max {max(rates):.2f}] over {len(rates)} objects")
+    Path(a.out).write_text(json.dumps({"tolerances": tolerances, "controllers": controllers, "rest": rests,
+                                       "grasps": str(grasps), "range": a.range, "pairs": rows},
                                       indent=2))
     print(f"wrote {a.out}")
 

@@ -9,7 +9,13 @@ moved less than ``max_displacement_m`` from its settled position in all six test
 displacements are kept (and how far the squeeze moved the object while settling). With
 ``stop_at_drop`` (default) the limit must also hold at every look (each 0.1 s): a test ends once
 the object has moved that far, and the grasp's check ends with it: the verdict is decided, and the directions not tested keep a
-NaN displacement. Held grasps still run all six tests in full.
+NaN displacement. With ``stop_at_rest`` (default) a test also ends once the object has come to
+rest: at two looks in a row it moves slower than ``rest_speed_m_s`` and turns slower than
+``rest_spin_rad_s`` (the earliest at 0.2 s); its displacement is then the one at that look. A grip
+at rest under a constant load stays at rest, so the rest of the second would add nothing: on 525
+stored grasps of all 35 (object, hand) pairs, replayed in full, the rule changed no verdict and
+would have run 53 % of the gravity tests' steps; a slipping grip (the slow spin of a marginal grasp,
+a few mm/s and 0.05 rad/s, that drops 0.8 s later) is not at rest by it.
 
 Finger control (``controller``): prismatic joints (the parallel grippers) are Bullet's force-limited
 position motors, driven ``squeeze_m`` past the grasp. Revolute joints are, by default
@@ -61,7 +67,8 @@ DEFAULT_DENSITY = 400.0  # kg/m^3 for objects without a known mass
 LINK_CELLS = (2, 2, 2)  # each link collides as the hulls of a 2 x 2 x 2 grid of its pieces
 URDF_VERSION = 4  # bumped when the exported URDF changes
 CONVEX_VOLUME_RATIO = 0.99  # a mesh this close to its hull collides as the hull (collision_pieces)
-DROP_CHECK_S = 0.1  # how often a gravity test looks whether the object has dropped
+DROP_CHECK_S = 0.1  # how often a gravity test looks whether the object has dropped (or is at rest)
+REST_LOOKS = 2  # stop_at_rest: looks in a row at rest that end a gravity test
 HULL_TOLERANCE_M = 1e-3  # how far a collision piece's thinned hull may fall inside its full hull
 DIRECTIONS = GRAVITY_DIRECTIONS
 CONTROLLERS = ("impedance", "position")
@@ -98,11 +105,19 @@ class PhysicsSettings:
     link_inertia_kgm2: float = 1e-3  # impedance: hand links' inertia, for a stable explicit stiffness
     object_cells: list[int] = field(default_factory=lambda: [3, 3, 3])  # convex pieces (grid cuts)
     stop_at_drop: bool = True  # end a grasp's check at its first drop (2 cm): the rest is NaN
+    stop_at_rest: bool = True  # end a gravity test once the object is at rest (REST_LOOKS looks)
+    rest_speed_m_s: float = 1e-3  # at rest: the object's speed below this ...
+    rest_spin_rad_s: float = 0.02  # ... and its angular speed below this
     collision_margin_m: float = 0.0002  # Bullet's default convex margin (mm) would make the
     # grasp's sub-millimetre clearances read as penetrations and eject the object
 
     def __post_init__(self):
         check_controller(self.controller, "physics.controller")
+        for name in ("rest_speed_m_s", "rest_spin_rad_s"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise NgDataError(f"physics.{name}={value}: must be a speed > 0 (physics.stop_at_rest=false "
+                                  "runs every gravity test in full)")
 
 
 def object_mass(obj) -> float:
@@ -318,11 +333,20 @@ class GraspSimulator:
         self.cid = pb.connect(pb.DIRECT)
         self.urdf = cached_hand_urdf(hand)
         self._obj_file = Path(tempfile.mkdtemp(prefix="ngdata-obj-")) / "object.obj"
-        self.obj_id = object_body(pb, self.cid, obj.mesh, object_mass(obj), self._obj_file, self.s)
+        self._build(write=True)
+
+    def _build(self, write: bool) -> None:
+        """The world from scratch: object, hand, controls. Every grasp gets a fresh one:
+        Bullet's broadphase and contact caches keep a trace of every contact a world has had, and a
+        grasp's verdict depended on which grasps had been checked before it in the same world."""
+        pb, cid = self.pb, self.cid
+        pb.resetSimulation(physicsClientId=cid)
+        pb.setTimeStep(self.s.timestep_s, physicsClientId=cid)
+        self.obj_id = object_body(pb, cid, self.obj.mesh, object_mass(self.obj), self._obj_file, self.s, write=write)
         # no self-collision: neighbouring segments overlap at their joints by construction
-        self.hand_id, self._joints = hand_body(pb, self.cid, self.urdf, self.s, fixed_base=True)
-        self.control = FingerControl(pb, self.cid, self.hand_id, hand, self._joints, self.s)
-        pb.setTimeStep(self.s.timestep_s, physicsClientId=self.cid)
+        self.hand_id, self._joints = hand_body(pb, cid, self.urdf, self.s, fixed_base=True)
+        self.control = FingerControl(pb, cid, self.hand_id, self.hand, self._joints, self.s)
+        self._used = False
 
     def close(self) -> None:
         self.pb.disconnect(self.cid)
@@ -350,10 +374,14 @@ class GraspSimulator:
         return float(np.linalg.norm(self._settle(T_base, q)))
 
     def _settle(self, T_base: np.ndarray, q: np.ndarray) -> np.ndarray:
-        """Pose the hand and object, run the gravity-free squeeze; the object's settled position (3,)."""
+        """In a fresh world, pose the hand and object and run the gravity-free squeeze; the object's
+        settled position (3,)."""
         pb, cid = self.pb, self.cid
         q = np.asarray(q, float)
         pos, orn = _pose7(T_base)
+        if self._used:
+            self._build(write=False)
+        self._used = True
         pb.resetBasePositionAndOrientation(self.hand_id, pos, orn, physicsClientId=cid)
         pb.resetBasePositionAndOrientation(self.obj_id, [0, 0, 0], [0, 0, 0, 1], physicsClientId=cid)
         pb.resetBaseVelocity(self.obj_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
@@ -373,26 +401,40 @@ class GraspSimulator:
         return settled
 
     def check(self, T_base: np.ndarray, q: np.ndarray) -> tuple[bool, np.ndarray]:
-        """(sim_success, displacements (6,) in metres) of one grasp."""
+        """(sim_success, displacements (6,) in metres) of one grasp. ``last_rest_s`` (6,) keeps when
+        each gravity test ended at rest (NaN: it ran in full, dropped or was not reached)."""
         pb, cid = self.pb, self.cid
         settled = self._settle(T_base, q)
         state = pb.saveState(physicsClientId=cid)
         disp = np.full(len(DIRECTIONS), np.nan)
         steps = int(round(self.s.duration_s / self.s.timestep_s))
-        every = max(1, int(round(DROP_CHECK_S / self.s.timestep_s))) if self.s.stop_at_drop else steps + 1
+        looking = self.s.stop_at_drop or self.s.stop_at_rest
+        every = max(1, int(round(DROP_CHECK_S / self.s.timestep_s))) if looking else steps + 1
 
         def moved() -> float:  # under gravity, from where the squeeze seated it
             now = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
             return float(np.linalg.norm(now - settled))
 
+        def at_rest() -> bool:
+            v, w = pb.getBaseVelocity(self.obj_id, physicsClientId=cid)
+            return bool(np.linalg.norm(v) < self.s.rest_speed_m_s and np.linalg.norm(w) < self.s.rest_spin_rad_s)
+
+        self.last_rest_s = np.full(len(DIRECTIONS), np.nan)
         for k, d in enumerate(DIRECTIONS):
             pb.restoreState(stateId=state, physicsClientId=cid)
             pb.setGravity(*(self.s.gravity * d), physicsClientId=cid)
+            resting = 0
             for step in range(1, steps + 1):
                 self.control.apply()
                 pb.stepSimulation(physicsClientId=cid)
-                if step % every == 0 and step < steps and moved() >= self.s.max_displacement_m:
+                if step % every or step == steps:
+                    continue
+                if self.s.stop_at_drop and moved() >= self.s.max_displacement_m:
                     break  # moved 2 cm: a drop (the limit holds at every look, not only at the end)
+                resting = resting + 1 if self.s.stop_at_rest and at_rest() else 0
+                if resting >= REST_LOOKS:
+                    self.last_rest_s[k] = step * self.s.timestep_s
+                    break  # at rest under this load: it stays where it is
             disp[k] = moved()
             if self.s.stop_at_drop and disp[k] >= self.s.max_displacement_m:
                 break  # the verdict is decided; the directions not tested stay NaN

@@ -38,12 +38,55 @@ def test_a_good_grasp_holds_and_an_open_gripper_drops():
         # the check ends at the first drop: that direction moved >= 2 cm, the untested ones are NaN
         tested = ~np.isnan(disp_open)
         assert not dropped and disp_open[tested][-1] >= 0.02 and tested.sum() < 6
-    with GraspSimulator(obj, hand, PhysicsSettings(stop_at_drop=False)) as sim:
+    with GraspSimulator(obj, hand, PhysicsSettings(stop_at_drop=False, stop_at_rest=False)) as sim:
         full_held, full = sim.check(T, q)
         full_dropped, full_open = sim.check(T, hand.q_open)
     assert full_held and not full_dropped  # the same verdicts, all six directions run in full
     assert np.isfinite(full_open).all() and full_open.max() > 0.05
-    assert np.allclose(full, disp, atol=1e-4)  # a held grasp runs every test in full either way
+    assert np.allclose(full, disp, atol=1e-3)  # a held grasp rests where the full second leaves it
+
+
+def test_a_test_ends_once_the_object_is_at_rest_with_the_verdict_of_the_full_second():
+    hand = load_hand("panda")
+    obj = _box([0.05, 0.03, 0.06])
+    T, q = _centred_grasp(hand, obj)
+    with GraspSimulator(obj, hand, PhysicsSettings()) as sim:
+        held, disp = sim.check(T, q)
+        rest = sim.last_rest_s.copy()
+        dropped, _ = sim.check(T, hand.q_open)
+        assert np.isnan(sim.last_rest_s).all()  # a falling object is never at rest
+    with GraspSimulator(obj, hand, PhysicsSettings(stop_at_rest=False)) as sim:
+        full_held, full = sim.check(T, q)
+        assert np.isnan(sim.last_rest_s).all()
+    assert held and full_held and not dropped
+    ended = rest[np.isfinite(rest)]  # the grip that creeps (a few mm/s here) is not at rest: its tests run on
+    assert len(ended) >= 1 and (ended >= 0.2 - 1e-9).all() and (ended < 1.0).all()
+    assert np.abs(full - disp).max() < 1e-3  # where it rested is where the full second leaves it
+
+
+def test_a_verdict_does_not_depend_on_the_grasps_checked_before_it():
+    hand = load_hand("panda")
+    obj = _box([0.05, 0.03, 0.06])
+    T, q = _centred_grasp(hand, obj)
+    shifted = T.copy()
+    shifted[:3, 3] += [0.0, 0.004, -0.003]  # another grasp, with contacts of its own
+    with GraspSimulator(obj, hand, PhysicsSettings(stop_at_rest=False)) as sim:
+        first = sim.check(T, q)
+        again = sim.check(T, q)  # in one world, contact caches made these differ by 0.1 mm
+        sim.check(shifted, q)
+        sim.check(T, hand.q_open)
+        last = sim.check(T, q)
+    for other in (again, last):  # bit for bit: each grasp in a fresh world
+        assert other[0] == first[0] and np.array_equal(other[1], first[1])
+
+
+def test_rest_speeds_must_be_positive():
+    from ngdata.errors import NgDataError
+
+    with pytest.raises(NgDataError, match="rest_speed_m_s"):
+        PhysicsSettings(rest_speed_m_s=0.0)
+    with pytest.raises(NgDataError, match="rest_spin_rad_s"):
+        PhysicsSettings(rest_spin_rad_s=float("nan"))
 
 
 def test_object_masses():
