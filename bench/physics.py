@@ -73,6 +73,7 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str,
             "displacement_change_max_mm": float(np.abs(disp[both] - stored_disp[both]).max() * 1e3) if both.any()
             else None,
             "tests_ended_at_rest": float(np.isfinite(rested).sum() / max(ran.sum(), 1)),
+            "held": held.astype(int).tolist(),
             "seconds": seconds, "seconds_setup": t_setup}
 
 
@@ -85,6 +86,7 @@ def main() -> None:
     ap.add_argument("--rest", default="on", help="comma-separated stop at rest settings: on, off")
     ap.add_argument("--grasps", default=str(GRASPS), help="folder of <object>/<hand>/grasps.zarr")
     ap.add_argument("--range", default=":", help="a:b, the grasps of each pair to check (default: all)")
+    ap.add_argument("--part", default="0/1", help="i/k: every k-th pair from the i-th, to run k processes side by side")
     ap.add_argument("--out", default="bench/results/physics_pairs.json")
     a = ap.parse_args()
     import numpy as np
@@ -98,21 +100,21 @@ def main() -> None:
     lo, hi = a.range.split(":")
     span = slice(int(lo) if lo else None, int(hi) if hi else None)
     objects = a.objects.split(",") if a.objects else sorted(p.name for p in grasps.iterdir() if p.is_dir())
+    part, parts = (int(x) for x in a.part.split("/"))
+    pairs = [(obj, hand) for obj in objects for hand in a.hands.split(",")
+             if (grasps / obj / hand / "grasps.zarr").exists()][part::parts]
     rows = []
-    for obj in objects:
-        for hand in a.hands.split(","):
-            if not (grasps / obj / hand / "grasps.zarr").exists():
-                continue
-            for tol in tolerances:
-                for controller in controllers:
-                    for rest in rests:
-                        r = check_pair(obj, hand, tol, controller, rest, grasps, span)
-                        rows.append(r)
-                        print(f"{obj:16s} {hand:8s} {controller:9s} tol {tol * 1e3:.1f} mm rest "
-                              f"{'on ' if rest else 'off'}: held {r['sim_success_rate']:.2f} (stored "
-                              f"{r['stored_sim_success_rate']:.2f}, {r['changed']} changed) settle "
-                              f"{r['settle_median_mm']:.1f} mm, {r['tests_ended_at_rest']:.0%} of tests ended at rest, "
-                              f"{r['seconds']:.1f} s", flush=True)
+    for obj, hand in pairs:
+        for tol in tolerances:
+            for controller in controllers:
+                for rest in rests:
+                    r = check_pair(obj, hand, tol, controller, rest, grasps, span)
+                    rows.append(r)
+                    print(f"{obj:16s} {hand:8s} {controller:9s} tol {tol * 1e3:.1f} mm rest "
+                          f"{'on ' if rest else 'off'}: held {r['sim_success_rate']:.2f} (stored "
+                          f"{r['stored_sim_success_rate']:.2f}, {r['changed']} changed) settle "
+                          f"{r['settle_median_mm']:.1f} mm, {r['tests_ended_at_rest']:.0%} of tests ended at rest, "
+                          f"{r['seconds']:.1f} s", flush=True)
     if len(tolerances) > 1:
         base = {(r["object"], r["hand"], r["controller"]): r["seconds"] for r in rows
                 if r["hull_tolerance_m"] == tolerances[0]}
@@ -137,6 +139,7 @@ def main() -> None:
                 if rates:
                     print(f"{hand:8s} {controller:9s} rest {'on ' if rest else 'off'} held mean {np.mean(rates):.2f} "
                           f"[min {min(rates):.2f}, max {max(rates):.2f}] over {len(rates)} objects")
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps({"tolerances": tolerances, "controllers": controllers, "rest": rests,
                                        "grasps": str(grasps), "range": a.range, "pairs": rows},
                                       indent=2))
