@@ -335,10 +335,11 @@ class GraspSimulator:
         self._obj_file = Path(tempfile.mkdtemp(prefix="ngdata-obj-")) / "object.obj"
         self._build(write=True)
 
-    def _build(self, write: bool) -> None:
-        """The world from scratch: object, hand, controls. Every grasp gets a fresh one:
-        Bullet's broadphase and contact caches keep a trace of every contact a world has had, and a
-        grasp's verdict depended on which grasps had been checked before it in the same world."""
+    def _build(self, write: bool = False) -> None:
+        """The world from scratch: object, hand, controls. Every grasp gets a fresh one, as every
+        pick does in :class:`ngdata.pick.PickSimulator`: Bullet's broadphase and contact caches keep
+        a trace of every contact a world has had, and a grasp's verdict depended on which grasps had
+        been checked before it in the same world."""
         pb, cid = self.pb, self.cid
         pb.resetSimulation(physicsClientId=cid)
         pb.setTimeStep(self.s.timestep_s, physicsClientId=cid)
@@ -346,7 +347,6 @@ class GraspSimulator:
         # no self-collision: neighbouring segments overlap at their joints by construction
         self.hand_id, self._joints = hand_body(pb, cid, self.urdf, self.s, fixed_base=True)
         self.control = FingerControl(pb, cid, self.hand_id, self.hand, self._joints, self.s)
-        self._used = False
 
     def close(self) -> None:
         self.pb.disconnect(self.cid)
@@ -379,9 +379,7 @@ class GraspSimulator:
         pb, cid = self.pb, self.cid
         q = np.asarray(q, float)
         pos, orn = _pose7(T_base)
-        if self._used:
-            self._build(write=False)
-        self._used = True
+        self._build()
         pb.resetBasePositionAndOrientation(self.hand_id, pos, orn, physicsClientId=cid)
         pb.resetBasePositionAndOrientation(self.obj_id, [0, 0, 0], [0, 0, 0, 1], physicsClientId=cid)
         pb.resetBaseVelocity(self.obj_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)

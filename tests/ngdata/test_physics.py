@@ -27,10 +27,15 @@ def _centred_grasp(hand, obj, depth=0.02):
     return T[0], q[0]
 
 
-def test_a_good_grasp_holds_and_an_open_gripper_drops():
+def _panda_box_grasp():
+    """The Panda's centred grasp of a 5 x 3 x 6 cm box: (hand, object, T_base, q)."""
     hand = load_hand("panda")
     obj = _box([0.05, 0.03, 0.06])
-    T, q = _centred_grasp(hand, obj)
+    return (hand, obj, *_centred_grasp(hand, obj))
+
+
+def test_a_good_grasp_holds_and_an_open_gripper_drops():
+    hand, obj, T, q = _panda_box_grasp()
     with GraspSimulator(obj, hand, PhysicsSettings()) as sim:
         held, disp = sim.check(T, q)
         assert held and disp.max() < 0.02 and disp.shape == (6,)
@@ -47,9 +52,7 @@ def test_a_good_grasp_holds_and_an_open_gripper_drops():
 
 
 def test_a_test_ends_once_the_object_is_at_rest_with_the_verdict_of_the_full_second():
-    hand = load_hand("panda")
-    obj = _box([0.05, 0.03, 0.06])
-    T, q = _centred_grasp(hand, obj)
+    hand, obj, T, q = _panda_box_grasp()
     with GraspSimulator(obj, hand, PhysicsSettings()) as sim:
         held, disp = sim.check(T, q)
         rest = sim.last_rest_s.copy()
@@ -65,9 +68,7 @@ def test_a_test_ends_once_the_object_is_at_rest_with_the_verdict_of_the_full_sec
 
 
 def test_a_verdict_does_not_depend_on_the_grasps_checked_before_it():
-    hand = load_hand("panda")
-    obj = _box([0.05, 0.03, 0.06])
-    T, q = _centred_grasp(hand, obj)
+    hand, obj, T, q = _panda_box_grasp()
     shifted = T.copy()
     shifted[:3, 3] += [0.0, 0.004, -0.003]  # another grasp, with contacts of its own
     with GraspSimulator(obj, hand, PhysicsSettings(stop_at_rest=False)) as sim:
