@@ -6,19 +6,25 @@ as they are: per pair the held rate, the verdicts that changed against the store
 seconds on one core. ``--tolerances 0,0.001`` times the same grasps with full hulls (0) and thinned
 hulls in one run, for a ratio measured on one machine state; ``--controllers impedance,position``
 checks them with both finger controllers in one run; ``--rest off,on`` with and without the stop at
-rest (``physics.stop_at_rest``), pair by pair. ``--grasps`` reads another benchmark's grasps and
-``--range a:b`` checks only grasps a to b-1 of each pair.
+rest (``physics.stop_at_rest``), pair by pair; ``--iterations 50,10`` and ``--residuals 1e-7,1e-4``
+with other Bullet contact-solver settings (``physics.solver_iterations``, ``physics.solver_residual``).
+Every row also counts the verdicts that differ from the pair's first setting in the same run.
+``--grasps`` reads another benchmark's grasps and ``--range a:b`` checks only grasps a to b-1 of
+each pair.
 
     python bench/physics.py                                   # every stored pair, current settings
     python bench/physics.py --hands allegro --tolerances 0,0.001
     python bench/physics.py --controllers impedance,position --out bench/results/physics_controllers.json
     python bench/physics.py --grasps bench/results/seat/grasps --objects mustard_bottle --range 15:45 \
         --rest off,on --out bench/results/physics_rest.json
+    python bench/physics.py --grasps bench/results/seat/grasps --range 0:15 --iterations 50,20,10 \
+        --out bench/results/solver/physics_iter.json
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import os
 import tempfile
@@ -31,7 +37,8 @@ GRASPS = Path("bench/results/grasps")
 
 
 def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str, rest: bool = True,
-               grasps: Path = GRASPS, span: slice = slice(None)) -> dict:
+               grasps: Path = GRASPS, span: slice = slice(None), iterations: int | None = None,
+               residual: float | None = None) -> dict:
     import numpy as np
     import zarr
 
@@ -48,6 +55,10 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str,
     try:
         t = time.time()
         settings = physics.PhysicsSettings(controller=controller, stop_at_rest=rest)
+        if iterations is not None:
+            settings.solver_iterations = iterations
+        if residual is not None:
+            settings.solver_residual = residual
         with physics.GraspSimulator(obj, hand, settings) as sim:
             t_setup = time.time() - t
             held, settle, disp, rested = [], [], [], []
@@ -66,14 +77,15 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str,
     stored_disp = np.asarray(g["sim_displacement_m"][span], float)
     ran = np.isfinite(disp)  # the tests run (a check ends at its first drop)
     return {"object": obj_name, "hand": hand_name, "hull_tolerance_m": tolerance, "controller": controller,
-            "stop_at_rest": rest, "grasps": int(len(held)), "first_grasp": span.start or 0,
+            "stop_at_rest": rest, "solver_iterations": settings.solver_iterations,
+            "solver_residual": settings.solver_residual, "grasps": int(len(held)), "first_grasp": span.start or 0,
             "settle_median_mm": float(np.median(settle) * 1e3),
             "sim_success_rate": float(held.mean()), "stored_sim_success_rate": float(stored.mean()),
             "changed": int((held != stored).sum()),
             "displacement_change_max_mm": float(np.abs(disp[both] - stored_disp[both]).max() * 1e3) if both.any()
             else None,
             "tests_ended_at_rest": float(np.isfinite(rested).sum() / max(ran.sum(), 1)),
-            "held": held.astype(int).tolist(),
+            "held": held.astype(int).tolist(), "displacement_m": np.where(np.isfinite(disp), disp, -1).tolist(),
             "seconds": seconds, "seconds_setup": t_setup}
 
 
@@ -84,6 +96,8 @@ def main() -> None:
     ap.add_argument("--tolerances", default=None, help="comma-separated metres (default: the module's)")
     ap.add_argument("--controllers", default=None, help="comma-separated finger controllers (default: the settings')")
     ap.add_argument("--rest", default="on", help="comma-separated stop at rest settings: on, off")
+    ap.add_argument("--iterations", default=None, help="comma-separated solver iterations (default: the settings')")
+    ap.add_argument("--residuals", default=None, help="comma-separated solver residual thresholds (default: the settings')")
     ap.add_argument("--grasps", default=str(GRASPS), help="folder of <object>/<hand>/grasps.zarr")
     ap.add_argument("--range", default=":", help="a:b, the grasps of each pair to check (default: all)")
     ap.add_argument("--part", default="0/1", help="i/k: every k-th pair from the i-th, to run k processes side by side")
@@ -97,6 +111,10 @@ def main() -> None:
     controllers = a.controllers.split(",") if a.controllers else [physics.PhysicsSettings().controller]
     grasps = Path(a.grasps)
     rests = [{"on": True, "off": False}[x] for x in a.rest.split(",")]
+    iterations = ([int(x) for x in a.iterations.split(",")] if a.iterations
+                  else [physics.PhysicsSettings().solver_iterations])
+    residuals = ([float(x) for x in a.residuals.split(",")] if a.residuals
+                 else [physics.PhysicsSettings().solver_residual])
     lo, hi = a.range.split(":")
     span = slice(int(lo) if lo else None, int(hi) if hi else None)
     objects = a.objects.split(",") if a.objects else sorted(p.name for p in grasps.iterdir() if p.is_dir())
@@ -105,16 +123,21 @@ def main() -> None:
              if (grasps / obj / hand / "grasps.zarr").exists()][part::parts]
     rows = []
     for obj, hand in pairs:
-        for tol in tolerances:
-            for controller in controllers:
-                for rest in rests:
-                    r = check_pair(obj, hand, tol, controller, rest, grasps, span)
-                    rows.append(r)
-                    print(f"{obj:16s} {hand:8s} {controller:9s} tol {tol * 1e3:.1f} mm rest "
-                          f"{'on ' if rest else 'off'}: held {r['sim_success_rate']:.2f} (stored "
-                          f"{r['stored_sim_success_rate']:.2f}, {r['changed']} changed) settle "
-                          f"{r['settle_median_mm']:.1f} mm, {r['tests_ended_at_rest']:.0%} of tests ended at rest, "
-                          f"{r['seconds']:.1f} s", flush=True)
+        for tol, controller, rest, it, res in itertools.product(tolerances, controllers, rests, iterations, residuals):
+            r = check_pair(obj, hand, tol, controller, rest, grasps, span, it, res)
+            first = next((x for x in rows if (x["object"], x["hand"]) == (obj, hand)), r)
+            r["changed_vs_first_setting"] = int(np.sum(np.array(r["held"]) != np.array(first["held"])))
+            r["speedup_vs_first_setting"] = first["seconds"] / r["seconds"]
+            both = (np.array(r["held"]) & np.array(first["held"])).astype(bool)
+            r["displacement_change_vs_first_max_mm"] = (float(np.abs(np.array(r["displacement_m"])[both] - np.array(
+                first["displacement_m"])[both]).max() * 1e3) if both.any() else None)
+            rows.append(r)
+            print(f"{obj:16s} {hand:8s} {controller:9s} tol {tol * 1e3:.1f} mm rest "
+                  f"{'on ' if rest else 'off'} iterations {it} residual {res:g}: held {r['sim_success_rate']:.2f} (stored "
+                  f"{r['stored_sim_success_rate']:.2f}, {r['changed']} changed) settle "
+                  f"{r['settle_median_mm']:.1f} mm, {r['tests_ended_at_rest']:.0%} of tests ended at rest, "
+                  f"{r['seconds']:.1f} s ({r['speedup_vs_first_setting']:.2f}x and {r['changed_vs_first_setting']} "
+                  "verdicts changed against the first setting)", flush=True)
     if len(tolerances) > 1:
         base = {(r["object"], r["hand"], r["controller"]): r["seconds"] for r in rows
                 if r["hull_tolerance_m"] == tolerances[0]}
@@ -131,6 +154,17 @@ def main() -> None:
                   f"{sum(base.values()):.0f} s, speed-up per pair "
                   f"{min(r['speedup_vs_first_rest'] for r in sub):.2f}-{max(r['speedup_vs_first_rest'] for r in sub):.2f}x, "
                   f"{sum(r['changed'] for r in sub)} verdicts changed")
+    for name, values in (("solver_iterations", iterations), ("solver_residual", residuals)):
+        for v in values[1:]:
+            sub = [r for r in rows if r[name] == v]
+            base = [r for r in rows if r[name] == values[0]]
+            for hand in a.hands.split(","):
+                h = [r for r in sub if r["hand"] == hand]
+                b = [r for r in base if r["hand"] == hand]
+                if h:
+                    print(f"{name} {v:g} against {values[0]:g}, {hand:8s}: {sum(r['seconds'] for r in b):.0f} s -> "
+                          f"{sum(r['seconds'] for r in h):.0f} s, {sum(r['changed_vs_first_setting'] for r in h)} "
+                          f"of {sum(r['grasps'] for r in h)} verdicts changed")
     for controller in controllers:
         for rest in rests:
             for hand in a.hands.split(","):
@@ -141,6 +175,7 @@ def main() -> None:
                           f"[min {min(rates):.2f}, max {max(rates):.2f}] over {len(rates)} objects")
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps({"tolerances": tolerances, "controllers": controllers, "rest": rests,
+                                       "solver_iterations": iterations, "solver_residuals": residuals,
                                        "grasps": str(grasps), "range": a.range, "pairs": rows},
                                       indent=2))
     print(f"wrote {a.out}")

@@ -9,6 +9,8 @@ Prints tables and writes JSON. One core per sampling process (``NGDATA_THREADS=1
     python bench/sampler.py --pairs --objects bleach_cleanser --hands fetch,panda   # any subset of the pairs
     python bench/sampler.py --grid                # grid lookups: the Warp kernel vs the NumPy reference
     python bench/sampler.py --lp                  # the sampler's linear programs: highspy vs scipy's linprog
+    python bench/sampler.py --seat --objects cracker_box   # the human seat test, with and without its stop
+    python bench/sampler.py --hull                # the human hand's epsilon hulls: Qhull's default vs joggled
 
 "seconds" is the time to 60 selected grasps: sampling, selection, quality, physics check and writing
 (``seconds_with_sheet`` adds the contact sheet, timed on its own as ``seconds_sheet``).
@@ -189,6 +191,91 @@ def linear_programs(out: Path, obj: str = "gelatin_box", hand: str = "human", li
     print(f"wrote {out / 'sampler_lp.json'}")
 
 
+def seat_stop(out: Path, objects: list[str], hand: str = "human", limit: int = 100) -> None:
+    """The seat test with and without its stop at the limit (``GraspSimulator.seat(give_up_m=...)``),
+    interleaved grasp by grasp on the same candidates: per object the first ``limit`` of the top
+    ``quality_share`` by epsilon of one sampling run's accepted grasps (as ``run_sample`` seats them),
+    the seconds each way, and the verdicts that differ."""
+    import numpy as np
+
+    from ngdata.hands import load_hand
+    from ngdata.objects import load_object
+    from ngdata.physics import GraspSimulator, PhysicsSettings
+    from ngdata.sample_app import hand_quality_share, hand_seat_limit, seat_candidates
+    from ngdata.sampler import SamplerSettings, fill_quality, sample_grasps
+
+    settings, rows = SamplerSettings(), []
+    limit_m = hand_seat_limit(settings, hand)
+    for obj_name in objects:
+        obj = load_object(obj_name)
+        grasps = sample_grasps(obj, hand, 60, np.random.default_rng(0), settings).grasps
+        fill_quality(grasps, obj.max_radius_m, settings)
+        idx = seat_candidates([g.epsilon_l1 for g in grasps], [False] * len(grasps),
+                              hand_quality_share(settings, hand))[:limit]
+        seconds, seat = {"full": 0.0, "stop": 0.0}, {"full": [], "stop": []}
+        with GraspSimulator(obj, load_hand(hand), PhysicsSettings()) as sim:
+            for i in idx:
+                for name, give_up in (("full", None), ("stop", limit_m)):
+                    t = time.perf_counter()
+                    seat[name].append(sim.seat(grasps[i].T_base, grasps[i].q, give_up_m=give_up))
+                    seconds[name] += time.perf_counter() - t
+        full, stop = np.array(seat["full"]), np.array(seat["stop"])
+        row = {"object": obj_name, "hand": hand, "seat_max_m": limit_m, "tested": len(idx),
+               "seated": int((full < limit_m).sum()), "verdicts_differ": int(((full < limit_m) != (stop < limit_m)).sum()),
+               "seated_distance_differs": int((full[full < limit_m] != stop[full < limit_m]).sum()),
+               "seconds_full": seconds["full"], "seconds_stop": seconds["stop"],
+               "speedup": seconds["full"] / seconds["stop"]}
+        rows.append(row)
+        print(f"{obj_name:16s} {hand}: {row['tested']} seat tests, {row['seated']} seated; full {row['seconds_full']:.1f} s, "
+              f"stopping at {1000 * limit_m:.0f} mm {row['seconds_stop']:.1f} s ({row['speedup']:.2f}x), "
+              f"{row['verdicts_differ']} verdicts differ", flush=True)
+    name = f"sampler_seat_stop_{'_'.join(objects)}.json"
+    (out / name).write_text(json.dumps(rows, indent=2))
+    print(f"wrote {out / name}")
+
+
+def hull_options(out: Path, grasps: Path = Path("bench/results/seat/grasps"), hand: str = "human") -> None:
+    """Milliseconds per epsilon hull with Qhull's default options and joggled (``QJ``, what
+    grasp_quality uses for force-closure grasps), alternating grasp by grasp on the stored grasps of
+    ``hand`` on every object, and the largest relative differences of epsilon and volume."""
+    import numpy as np
+    import zarr
+
+    import ngdata.quality as quality
+    from ngdata.objects import load_object
+    from ngdata.sampler import SamplerSettings
+
+    s, rows = SamplerSettings(), []
+    for obj_name in OBJECTS:
+        path = grasps / obj_name / hand / "grasps.zarr"
+        if not path.exists():
+            continue
+        g, obj = zarr.open_group(str(path), mode="r"), load_object(obj_name)
+        P, N, nc = g["contact_points"][:], g["contact_normals"][:], g["n_contacts"][:]
+        seconds, values = {False: 0.0, True: 0.0}, {False: [], True: []}
+        for k in range(len(P)):
+            w = quality.contact_wrenches(P[k, :nc[k]], N[k, :nc[k]], np.asarray(obj.mesh.center_mass, float),
+                                         obj.max_radius_m, s.friction, s.cone_edges, s.soft_contacts,
+                                         s.torsion_m).reshape(-1, 6)
+            for joggle in (False, True):
+                t = time.perf_counter()
+                values[joggle].append(quality._hull_epsilon_volume(w, joggle=joggle)[:2])
+                seconds[joggle] += time.perf_counter() - t
+        a, b = np.array(values[False]), np.array(values[True])
+        rel = np.abs(b - a) / np.maximum(np.abs(a), 1e-300)
+        rows.append({"object": obj_name, "hand": hand, "grasps": len(P), "contacts_median": float(np.median(nc)),
+                     "default_ms": seconds[False] / len(P) * 1e3, "joggled_ms": seconds[True] / len(P) * 1e3,
+                     "speedup": seconds[False] / seconds[True], "epsilon_rel_diff_max": float(rel[:, 0].max()),
+                     "volume_rel_diff_max": float(rel[:, 1].max())})
+    print("| object | grasps | contacts (median) | default ms | QJ ms | ratio | epsilon rel. diff. | volume rel. diff. |\n"
+          "|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['object']} | {r['grasps']} | {r['contacts_median']:.0f} | {r['default_ms']:.1f} | "
+              f"{r['joggled_ms']:.1f} | {r['speedup']:.2f} | {r['epsilon_rel_diff_max']:.1e} | {r['volume_rel_diff_max']:.1e} |")
+    (out / "sampler_hull.json").write_text(json.dumps(rows, indent=2))
+    print(f"wrote {out / 'sampler_hull.json'}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--pairs", action="store_true", help="all 35 (object, hand) pairs")
@@ -199,6 +286,8 @@ def main() -> None:
     ap.add_argument("--merge", action="store_true", help="join the --part files into sampler_pairs.json")
     ap.add_argument("--grid", action="store_true", help="time the grid lookups (Warp kernel vs NumPy)")
     ap.add_argument("--lp", action="store_true", help="time the linear programs (highspy vs scipy's linprog)")
+    ap.add_argument("--hull", action="store_true", help="the epsilon hull: Qhull's default vs joggled (QJ)")
+    ap.add_argument("--seat", action="store_true", help="the seat test with and without its stop at the limit")
     ap.add_argument("--hands", default=",".join(HANDS), help="comma-separated subset of the hands")
     ap.add_argument("--objects", default=",".join(OBJECTS), help="comma-separated subset of the objects (--pairs)")
     args = ap.parse_args()
@@ -212,11 +301,17 @@ def main() -> None:
     if args.lp:
         linear_programs(out)
         return
+    if args.hull:
+        hull_options(out)
+        return
     hands = [h for h in HANDS if h in args.hands.split(",")]
     unknown = sorted(set(args.objects.split(",")) - set(OBJECTS)) + sorted(set(args.hands.split(",")) - set(HANDS))
     if unknown:
         raise SystemExit(f"--objects / --hands: unknown {unknown}; objects {OBJECTS}, hands {HANDS}")
     objects = [o for o in OBJECTS if o in args.objects.split(",")]
+    if args.seat:
+        seat_stop(out, objects)
+        return
     pairs = [(o, h) for o in objects for h in hands] if args.pairs else [("cracker_box", h) for h in hands]
     k, n = (int(x) for x in args.part.split("/"))
     pairs = pairs[k::n]

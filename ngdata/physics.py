@@ -89,6 +89,8 @@ class PhysicsSettings:
     settle_s: float = 0.5
     ramp_fraction: float = 0.6  # share of the settle over which the squeeze ramps up
     timestep_s: float = 1.0 / 240.0
+    solver_iterations: int = 50  # Bullet's contact solver iterations per step at most (PyBullet's default)
+    solver_residual: float = 1e-7  # ... fewer once the solver's residual is below this (PyBullet's default)
     gravity: float = 9.81
     max_displacement_m: float = 0.02
     friction: float = 0.8  # Coulomb friction (Bullet multiplies the two bodies' values: both get sqrt)
@@ -113,6 +115,10 @@ class PhysicsSettings:
 
     def __post_init__(self):
         check_controller(self.controller, "physics.controller")
+        if not (isinstance(self.solver_iterations, int) and self.solver_iterations >= 1):
+            raise NgDataError(f"physics.solver_iterations={self.solver_iterations!r}: must be a whole number >= 1")
+        if not (np.isfinite(self.solver_residual) and self.solver_residual > 0):
+            raise NgDataError(f"physics.solver_residual={self.solver_residual}: must be a number > 0")
         for name in ("rest_speed_m_s", "rest_spin_rad_s"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
@@ -343,6 +349,8 @@ class GraspSimulator:
         pb, cid = self.pb, self.cid
         pb.resetSimulation(physicsClientId=cid)
         pb.setTimeStep(self.s.timestep_s, physicsClientId=cid)
+        pb.setPhysicsEngineParameter(numSolverIterations=self.s.solver_iterations,
+                                     solverResidualThreshold=self.s.solver_residual, physicsClientId=cid)
         self.obj_id = object_body(pb, cid, self.obj.mesh, object_mass(self.obj), self._obj_file, self.s, write=write)
         # no self-collision: neighbouring segments overlap at their joints by construction
         self.hand_id, self._joints = hand_body(pb, cid, self.urdf, self.s, fixed_base=True)
@@ -366,16 +374,20 @@ class GraspSimulator:
         """(dof,) the squeeze references of grasp ``q``: ``squeeze_offsets`` past it, within the limits."""
         return np.clip(q + squeeze_offsets(self.hand, self.s), self.hand.lower, self.hand.upper)
 
-    def seat(self, T_base: np.ndarray, q: np.ndarray) -> float:
+    def seat(self, T_base: np.ndarray, q: np.ndarray, give_up_m: float | None = None) -> float:
         """The check's first phase alone: the hand at grasp ``(T_base, q)``, the squeeze ramps up and
         settles for ``settle_s`` without gravity. Returns how far the object moved (metres; also
         ``last_settle_m``). A grip that finds no equilibrium pushes the object out of the hand here.
+        With ``give_up_m`` the settle ends as soon as the object is that far from where it started
+        and returns that distance (>= ``give_up_m``): the seat test's verdict is decided. On the human
+        hand's candidates no object that got 1 cm away came back within 1 cm by the settle's end
+        (docs/results.md), and most got there before the squeeze had finished ramping up.
         """
-        return float(np.linalg.norm(self._settle(T_base, q)))
+        return float(np.linalg.norm(self._settle(T_base, q, give_up_m)))
 
-    def _settle(self, T_base: np.ndarray, q: np.ndarray) -> np.ndarray:
+    def _settle(self, T_base: np.ndarray, q: np.ndarray, give_up_m: float | None = None) -> np.ndarray:
         """In a fresh world, pose the hand and object and run the gravity-free squeeze; the object's
-        settled position (3,)."""
+        settled position (3,) (with ``give_up_m``: its position once it got that far, if it did)."""
         pb, cid = self.pb, self.cid
         q = np.asarray(q, float)
         pos, orn = _pose7(T_base)
@@ -394,6 +406,10 @@ class GraspSimulator:
                 self.control.set((1 - a) * q + a * q_squeeze)
             self.control.apply()
             pb.stepSimulation(physicsClientId=cid)
+            if give_up_m is not None:
+                now = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
+                if np.linalg.norm(now) >= give_up_m:
+                    break
         settled = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
         self.last_settle_m = float(np.linalg.norm(settled))
         return settled

@@ -145,12 +145,18 @@ def contains_origin(wrenches: np.ndarray) -> bool:
     return bool(res.optimal and -res.fun > 1e-9)
 
 
-def _hull_epsilon_volume(points: np.ndarray) -> tuple[float, float, ConvexHull | None]:
-    """Epsilon and volume of the hull of (K, 6) points; (0, 0) if degenerate."""
+def _hull_epsilon_volume(points: np.ndarray, joggle: bool = False) -> tuple[float, float, ConvexHull | None]:
+    """Epsilon and volume of the hull of (K, 6) points; (0, 0) if degenerate.
+
+    ``joggle``: Qhull's joggled input (``QJ``, deterministic): for a hull known to be full-dimensional
+    (the origin strictly inside), 1.57-1.74x faster than Qhull's default merging of the human hand's
+    6,600-facet hulls, with epsilon and volume within 2e-9 of it (relative; bench/sampler.py --hull). Not for degenerate
+    input: joggling would give a flat hull a tiny volume instead of none.
+    """
     if len(points) < 7:
         return 0.0, 0.0, None
     try:
-        hull = ConvexHull(points)
+        hull = ConvexHull(points, qhull_options="QJ") if joggle else ConvexHull(points)
     except QhullError:  # lower-dimensional (e.g. coplanar wrenches): no 6-D interior
         return 0.0, 0.0, None
     offsets = hull.equations[:, -1]  # normal . x + offset <= 0 inside, normals unit length
@@ -251,7 +257,7 @@ def grasp_quality(points: np.ndarray, normals_in: np.ndarray, centre=(0.0, 0.0, 
     if not contains_origin(w.reshape(-1, 6)):  # cheap test first: no hull for non-closure grasps
         return Quality(0.0, _hull_epsilon_volume(w.reshape(-1, 6))[1] if volume_always else 0.0,
                        0.0 if linf else None)
-    eps1, vol1, hull = _hull_epsilon_volume(w.reshape(-1, 6))
+    eps1, vol1, hull = _hull_epsilon_volume(w.reshape(-1, 6), joggle=True)
     eps_inf = None
     if linf:
         eps_inf = linf_epsilon(w, hull.equations[:, :-1] if hull is not None else None)

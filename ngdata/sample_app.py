@@ -231,7 +231,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         for i in seat_candidates([g.epsilon_l1 for g in grasps], tested, share):
             if seen["seated"] >= want_seated:
                 break
-            grasps[i].seat_m = seat_sim.seat(grasps[i].T_base, grasps[i].q)
+            grasps[i].seat_m = seat_sim.seat(grasps[i].T_base, grasps[i].q, give_up_m=seat_max)
             seen["seat_tested"] += 1
             seen["seated"] += int(grasps[i].seat_m < seat_max)
         seen["seconds_seat"] += time.time() - t

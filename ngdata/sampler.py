@@ -103,7 +103,8 @@ class Grasp:
     epsilon_linf: float | None = None
     min_sdf_m: float = 0.0  # deepest penetration (negative) or smallest clearance
     squeeze_balanced: bool | None = None  # the static squeeze test (set at selection)
-    seat_m: float | None = None  # how far the gravity-free squeeze moved the object (seat test; None: not run)
+    seat_m: float | None = None  # how far the gravity-free squeeze moved the object (seat test; None: not
+    # run; a failed test stops at the limit, so this is then how far it had got, >= the limit)
 
 
 @dataclass
@@ -453,7 +454,7 @@ def sample_grasps(obj, hand_name: str, n_wanted: int, rng: np.random.Generator, 
     coarse = load_hand(hand_name, surface_points=settings.approach_points, hull_vertices=True)
     fine = load_hand(hand_name, surface_points=settings.eval_points, seed=1, hull_vertices=True)
     if grid is None:
-        grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=settings.grid_spacing_m)
+        grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=settings.grid_spacing_m, cache=True)
     target = int(np.ceil(settings.accept_factor * n_wanted))
     result = SampleResult([], 0)
     while result.candidates < settings.max_candidates and (

@@ -8,14 +8,26 @@ of the true distance, so sphere tracing stays safe. Units: metres, negative insi
 Lookups run in a compiled Warp kernel on the CPU (about 5x the NumPy gather at the sampler's
 batch sizes, ``python bench/sampler.py --grid``); :func:`trilinear_numpy` is the same function
 in NumPy, the reference the kernel is tested against.
+
+``cache=True`` keeps the node values in the user cache, keyed by the mesh, the grid's spacing and
+margin, and :data:`GRID_VERSION`: the cracker box's 0.9 million exact distances take about 4 s, and
+every sampler run on an object needs the same ones.
 """
 
 from __future__ import annotations
 
+import hashlib
+import logging
+import os
+import tempfile
 import threading
+from pathlib import Path
 
 import numpy as np
 
+log = logging.getLogger(__name__)
+
+GRID_VERSION = 1  # bumped when the node values' computation changes (the cache key)
 _LOCK = threading.Lock()
 _kernel = None
 
@@ -72,11 +84,11 @@ class SDFGrid:
     vertices, faces : the watertight mesh (metres)
     spacing : grid spacing, metres
     margin : how far the grid extends beyond the mesh's bounding box, metres
+    cache : keep (and reuse) the node values in the user cache
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, spacing: float = 0.002, margin: float = 0.03):
-        from ngdata.sdf import SignedDistance
-
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, spacing: float = 0.002, margin: float = 0.03,
+                 cache: bool = False):
         v = np.asarray(vertices, float)
         self.bbox_lo, self.bbox_hi = v.min(axis=0), v.max(axis=0)
         self.lo = self.bbox_lo - margin
@@ -84,9 +96,24 @@ class SDFGrid:
         self.shape = np.ceil((self.bbox_hi + margin - self.lo) / spacing).astype(int) + 1
         self.hi = self.lo + (self.shape - 1) * spacing
         axes = [self.lo[i] + spacing * np.arange(self.shape[i]) for i in range(3)]
+        path = _cache_path(v, faces, self.spacing, margin) if cache else None
+        if path is not None and path.exists():
+            values = np.load(path)
+            if values.shape == tuple(self.shape) and values.dtype == np.float32:
+                self.values, self._wp_values = values, None
+                return
+            log.warning("%s: cached SDF grid of the wrong shape %s, recomputing", path, values.shape)
+        from ngdata.sdf import SignedDistance
+
         nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         self.values = SignedDistance(v, faces)(nodes).reshape(tuple(self.shape)).astype(np.float32)
         self._wp_values = None
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npy.partial")
+            with os.fdopen(fd, "wb") as f:
+                np.save(f, self.values)
+            os.replace(tmp, path)  # whole or not at all: a parallel run reads one or the other
 
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """Signed distance (...,) float32 of points (..., 3), metres."""
@@ -103,6 +130,18 @@ class SDFGrid:
             self._wp_values, wp.vec3(*self.lo), 1.0 / self.spacing, wp.vec3(*self.bbox_lo), wp.vec3(*self.bbox_hi),
             wp.array(p, dtype=wp.vec3, device="cpu", copy=False), wp.array(out, dtype=wp.float32, device="cpu", copy=False)])
         return out.reshape(shape)
+
+
+def _cache_path(vertices: np.ndarray, faces: np.ndarray, spacing: float, margin: float) -> Path:
+    """Where a grid's node values are cached: a hash of the mesh (float64 vertices, int64 faces),
+    spacing, margin and :data:`GRID_VERSION`."""
+    from ngdata.assets import cache_root
+
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(vertices, np.float64).tobytes())
+    h.update(np.ascontiguousarray(faces, np.int64).tobytes())
+    h.update(f"{spacing!r}/{float(margin)!r}/v{GRID_VERSION}".encode())
+    return cache_root() / "sdfgrid" / f"{h.hexdigest()[:32]}.npy"
 
 
 def trilinear_numpy(grid: SDFGrid, points: np.ndarray) -> np.ndarray:

@@ -81,13 +81,17 @@ def test_a_verdict_does_not_depend_on_the_grasps_checked_before_it():
         assert other[0] == first[0] and np.array_equal(other[1], first[1])
 
 
-def test_rest_speeds_must_be_positive():
+def test_physics_settings_are_checked():
     from ngdata.errors import NgDataError
 
     with pytest.raises(NgDataError, match="rest_speed_m_s"):
         PhysicsSettings(rest_speed_m_s=0.0)
     with pytest.raises(NgDataError, match="rest_spin_rad_s"):
         PhysicsSettings(rest_spin_rad_s=float("nan"))
+    with pytest.raises(NgDataError, match="solver_iterations"):
+        PhysicsSettings(solver_iterations=0)
+    with pytest.raises(NgDataError, match="solver_residual"):
+        PhysicsSettings(solver_residual=-1.0)
 
 
 def test_object_masses():
@@ -150,6 +154,10 @@ def test_seat_is_the_checks_gravity_free_first_phase():
     T, q = _centred_grasp(hand, obj, depth=0.04)
     with GraspSimulator(obj, hand, PhysicsSettings()) as sim:
         seat = sim.seat(T, q)
+        # a limit the object never reaches changes nothing; one it passes ends the settle right there
+        assert sim.seat(T, q, give_up_m=0.05) == seat
+        early = sim.seat(T, q, give_up_m=0.002)
+        assert 0.002 <= early < seat
     with GraspSimulator(obj, hand, PhysicsSettings()) as sim:  # a fresh world: the same steps
         held, _ = sim.check(T, q)
         assert sim.last_settle_m == pytest.approx(seat, abs=1e-9)

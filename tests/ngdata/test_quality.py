@@ -86,6 +86,9 @@ def test_linear_program_agrees_with_the_hull():
         w = contact_wrenches(p, -p / R, np.zeros(3), R, mu=0.4).reshape(-1, 6)
         verdicts.append(contains_origin(w))
         assert verdicts[-1] == (_hull_epsilon_volume(w)[0] > 1e-12)
+        if verdicts[-1]:  # a full-dimensional hull: the joggled one (grasp_quality's) is the same
+            exact, joggled = _hull_epsilon_volume(w), _hull_epsilon_volume(w, joggle=True)
+            assert joggled[:2] == pytest.approx(exact[:2], rel=1e-7)
     assert 5 < sum(verdicts) < 55  # both verdicts were tested
 
 

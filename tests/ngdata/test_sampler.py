@@ -54,6 +54,25 @@ def test_sdf_grid_is_close_near_the_surface_and_a_lower_bound_far_away():
     assert (grid(far) <= obj.signed_distance(far) + 1e-6).all() and (grid(far) > 0).all()
 
 
+def test_cached_sdf_grid_is_reused_and_a_bad_file_recomputed(tmp_path, monkeypatch):
+    from ngdata import sdfgrid
+
+    monkeypatch.setenv("NGDATA_CACHE", str(tmp_path))
+    obj = box_object([0.05, 0.06, 0.07])
+    fresh = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=0.004, margin=0.01)
+    cached = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=0.004, margin=0.01, cache=True)
+    files = list((tmp_path / "sdfgrid").glob("*.npy"))
+    assert len(files) == 1 and np.array_equal(np.load(files[0]), fresh.values)
+    np.save(files[0], np.full(cached.values.shape, 7.0, np.float32))  # the next one must read the file
+    assert (SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=0.004, margin=0.01, cache=True).values == 7).all()
+    other = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=0.005, margin=0.01, cache=True)  # another key
+    assert len(list((tmp_path / "sdfgrid").glob("*.npy"))) == 2 and other.values.shape != fresh.values.shape
+    np.save(files[0], np.zeros((2, 2, 2), np.float32))  # a file of the wrong shape is recomputed
+    again = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=0.004, margin=0.01, cache=True)
+    assert np.array_equal(again.values, fresh.values)
+    assert files[0] == sdfgrid._cache_path(obj.mesh.vertices, obj.mesh.faces, 0.004, 0.01)
+
+
 def test_candidates_are_seeded_and_well_formed():
     obj = box_object([0.05, 0.06, 0.07])
     hand = load_hand("panda")
