@@ -31,14 +31,17 @@ OBJECTS = ["cracker_box", "soup_can", "mustard_bottle", "pudding_box", "gelatin_
 HANDS = ["fetch", "panda", "barrett", "allegro", "human"]
 
 
-def run_pair(obj: str, hand: str, n: int, seed: int, out: Path) -> dict:
+def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: float | None = None) -> dict:
     from ngdata.physics import PhysicsSettings
     from ngdata.sample_app import run_sample
     from ngdata.sampler import SamplerSettings
 
+    settings = SamplerSettings()
+    if seat_max_m is not None:  # another seat limit for the hands that have a seat test
+        settings.seat_max_m = {h: seat_max_m for h in settings.seat_max_m}
     t = time.time()
     try:
-        s = run_sample(obj, hand, n, seed, out / obj / hand, SamplerSettings(), PhysicsSettings(), show_progress=False)
+        s = run_sample(obj, hand, n, seed, out / obj / hand, settings, PhysicsSettings(), show_progress=False)
     except Exception as exc:  # a pair that fails is reported, the others still run
         return {"object": obj, "hand": hand, "error": str(exc), "seconds": time.time() - t}
     keys = ("candidates", "accepted", "acceptance_rate", "selected", "epsilon_l1", "epsilon_median",
@@ -51,6 +54,13 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path) -> dict:
     # sheet (a picture for people, `sheet=false` skips it) is timed on its own
     r.update(seconds=s["seconds_to_selected"], seconds_sheet=s.get("seconds_sheet"), seconds_with_sheet=s["seconds"])
     r["accepted_per_minute"] = s["accepted"] / max(s["seconds_sampling"], 1e-9) * 60
+    if s.get("seat_max_m"):  # held rates of the selected grasps the squeeze seated and of the others
+        import zarr
+
+        g = zarr.open_group(str(out / obj / hand / "grasps.zarr"), mode="r")
+        seated, held = g["sim_settle_m"][:] < s["seat_max_m"], g["sim_success"][:].astype(bool)
+        r["held_seated"] = float(held[seated].mean()) if seated.any() else None
+        r["held_unseated"] = float(held[~seated].mean()) if (~seated).any() else None
     return r
 
 
@@ -286,6 +296,8 @@ def main() -> None:
     ap.add_argument("--merge", action="store_true", help="join the --part files into sampler_pairs.json")
     ap.add_argument("--grid", action="store_true", help="time the grid lookups (Warp kernel vs NumPy)")
     ap.add_argument("--lp", action="store_true", help="time the linear programs (highspy vs scipy's linprog)")
+    ap.add_argument("--seat-max-m", type=float, default=None,
+                    help="the seat limit (metres) of the hands with a seat test (default: the settings')")
     ap.add_argument("--hull", action="store_true", help="the epsilon hull: Qhull's default vs joggled (QJ)")
     ap.add_argument("--seat", action="store_true", help="the seat test with and without its stop at the limit")
     ap.add_argument("--hands", default=",".join(HANDS), help="comma-separated subset of the hands")
@@ -317,7 +329,7 @@ def main() -> None:
     pairs = pairs[k::n]
     rows = []
     for obj, hand in pairs:
-        r = run_pair(obj, hand, args.n, args.seed, out / "grasps")
+        r = run_pair(obj, hand, args.n, args.seed, out / "grasps", args.seat_max_m)
         rows.append(r)
         print(table([r]).splitlines()[-1], flush=True)
     subset = ("" if hands == HANDS else "_" + "-".join(hands)) + (
