@@ -379,9 +379,9 @@ class GraspSimulator:
         settles for ``settle_s`` without gravity. Returns how far the object moved (metres; also
         ``last_settle_m``). A grip that finds no equilibrium pushes the object out of the hand here.
         With ``give_up_m`` the settle ends as soon as the object is that far from where it started
-        and returns that distance (>= ``give_up_m``): the seat test's verdict is decided. On the human
-        hand's candidates no object that got 1 cm away came back within 1 cm by the settle's end
-        (docs/results.md), and most got there before the squeeze had finished ramping up.
+        and returns that distance (>= ``give_up_m``): the seat test's verdict is decided. Of 192 human
+        hand candidates on three objects, one object that got 1 cm away came back within 1 cm by the
+        settle's end, and most got there before the squeeze had finished ramping up (docs/results.md).
         """
         return float(np.linalg.norm(self._settle(T_base, q, give_up_m)))
 

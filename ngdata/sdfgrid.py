@@ -98,11 +98,15 @@ class SDFGrid:
         axes = [self.lo[i] + spacing * np.arange(self.shape[i]) for i in range(3)]
         path = _cache_path(v, faces, self.spacing, margin) if cache else None
         if path is not None and path.exists():
-            values = np.load(path)
-            if values.shape == tuple(self.shape) and values.dtype == np.float32:
+            try:
+                values = np.load(path)
+            except (OSError, ValueError) as exc:  # unreadable: computed and written again below
+                values = exc
+            if isinstance(values, np.ndarray) and values.shape == tuple(self.shape) and values.dtype == np.float32:
                 self.values, self._wp_values = values, None
                 return
-            log.warning("%s: cached SDF grid of the wrong shape %s, recomputing", path, values.shape)
+            log.warning("%s: cached SDF grid unreadable or of another shape (%s), recomputing", path,
+                        getattr(values, "shape", values))
         from ngdata.sdf import SignedDistance
 
         nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)

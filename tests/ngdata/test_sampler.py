@@ -70,6 +70,9 @@ def test_cached_sdf_grid_is_reused_and_a_bad_file_recomputed(tmp_path, monkeypat
     np.save(files[0], np.zeros((2, 2, 2), np.float32))  # a file of the wrong shape is recomputed
     again = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=0.004, margin=0.01, cache=True)
     assert np.array_equal(again.values, fresh.values)
+    files[0].write_bytes(b"not an array")  # an unreadable file likewise
+    assert np.array_equal(SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=0.004, margin=0.01, cache=True).values,
+                          fresh.values)
     assert files[0] == sdfgrid._cache_path(obj.mesh.vertices, obj.mesh.faces, 0.004, 0.01)
 
 
