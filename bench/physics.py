@@ -54,11 +54,8 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str,
     physics.cached_hand_urdf = lambda h: physics.hand_urdf(h, folder)  # this tolerance's own link pieces
     try:
         t = time.time()
-        settings = physics.PhysicsSettings(controller=controller, stop_at_rest=rest)
-        if iterations is not None:
-            settings.solver_iterations = iterations
-        if residual is not None:
-            settings.solver_residual = residual
+        solver = {k: v for k, v in (("solver_iterations", iterations), ("solver_residual", residual)) if v is not None}
+        settings = physics.PhysicsSettings(controller=controller, stop_at_rest=rest, **solver)  # checked settings
         with physics.GraspSimulator(obj, hand, settings) as sim:
             t_setup = time.time() - t
             held, settle, disp, rested = [], [], [], []

@@ -64,6 +64,17 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: floa
     return r
 
 
+def _report(out: Path, name: str, rows: list[dict], columns: list[str] | None = None, cells=None) -> None:
+    """Print ``rows`` as a Markdown table (``columns``; ``cells(row)`` gives a row's cells as text) and
+    write them to ``out / name`` as JSON."""
+    if columns:
+        print("| " + " | ".join(columns) + " |\n" + "|---" * len(columns) + "|")
+        for r in rows:
+            print("| " + " | ".join(cells(r)) + " |")
+    (out / name).write_text(json.dumps(rows, indent=2))
+    print(f"wrote {out / name}")
+
+
 def table(rows: list[dict]) -> str:
     lines = ["| object | hand | accepted % | epsilon median [q25, q75] | balanced % (accepted / selected) "
              "| sim success % | seconds |", "|---|---|---|---|---|---|---|"]
@@ -127,11 +138,9 @@ def grid_lookups(out: Path) -> None:
             row[f"{name}_ns_per_point"] = (time.perf_counter() - t) / reps / n * 1e9
         row["speedup"] = row["numpy_ns_per_point"] / row["warp_ns_per_point"]
         rows.append(row)
-    print("| points per call | Warp ns/point | NumPy ns/point | ratio |\n|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['points']} | {r['warp_ns_per_point']:.1f} | {r['numpy_ns_per_point']:.1f} | {r['speedup']:.1f} |")
-    (out / "sampler_grid.json").write_text(json.dumps(rows, indent=2))
-    print(f"wrote {out / 'sampler_grid.json'}")
+    _report(out, "sampler_grid.json", rows, ["points per call", "Warp ns/point", "NumPy ns/point", "ratio"],
+            lambda r: [f"{r['points']}", f"{r['warp_ns_per_point']:.1f}", f"{r['numpy_ns_per_point']:.1f}",
+                       f"{r['speedup']:.1f}"])
 
 
 def linear_programs(out: Path, obj: str = "gelatin_box", hand: str = "human", limit: int = 1500) -> None:
@@ -192,13 +201,10 @@ def linear_programs(out: Path, obj: str = "gelatin_box", hand: str = "human", li
         row["optimal"] = sum(x.optimal for x in a)
         row["ratio"] = row["linprog_ms"] / row["highspy_ms"]
         rows.append(row)
-    print("| programs | count | columns (median) | highspy ms | linprog ms | ratio | same verdict | optimal |\n"
-          "|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['kind']} | {r['programs']} | {r['columns_median']} | {r['highspy_ms']:.2f} | {r['linprog_ms']:.2f} "
-              f"| {r['ratio']:.1f} | {r['same_status']} | {r['optimal']} |")
-    (out / "sampler_lp.json").write_text(json.dumps(rows, indent=2))
-    print(f"wrote {out / 'sampler_lp.json'}")
+    _report(out, "sampler_lp.json", rows,
+            ["programs", "count", "columns (median)", "highspy ms", "linprog ms", "ratio", "same verdict", "optimal"],
+            lambda r: [r["kind"], f"{r['programs']}", f"{r['columns_median']}", f"{r['highspy_ms']:.2f}",
+                       f"{r['linprog_ms']:.2f}", f"{r['ratio']:.1f}", f"{r['same_status']}", f"{r['optimal']}"])
 
 
 def seat_stop(out: Path, objects: list[str], hand: str = "human", limit: int = 100) -> None:
@@ -239,9 +245,7 @@ def seat_stop(out: Path, objects: list[str], hand: str = "human", limit: int = 1
         print(f"{obj_name:16s} {hand}: {row['tested']} seat tests, {row['seated']} seated; full {row['seconds_full']:.1f} s, "
               f"stopping at {1000 * limit_m:.0f} mm {row['seconds_stop']:.1f} s ({row['speedup']:.2f}x), "
               f"{row['verdicts_differ']} verdicts differ", flush=True)
-    name = f"sampler_seat_stop_{'_'.join(objects)}.json"
-    (out / name).write_text(json.dumps(rows, indent=2))
-    print(f"wrote {out / name}")
+    _report(out, f"sampler_seat_stop_{'_'.join(objects)}.json", rows)
 
 
 def hull_options(out: Path, grasps: Path = Path("bench/results/seat/grasps"), hand: str = "human") -> None:
@@ -277,13 +281,12 @@ def hull_options(out: Path, grasps: Path = Path("bench/results/seat/grasps"), ha
                      "default_ms": seconds[False] / len(P) * 1e3, "joggled_ms": seconds[True] / len(P) * 1e3,
                      "speedup": seconds[False] / seconds[True], "epsilon_rel_diff_max": float(rel[:, 0].max()),
                      "volume_rel_diff_max": float(rel[:, 1].max())})
-    print("| object | grasps | contacts (median) | default ms | QJ ms | ratio | epsilon rel. diff. | volume rel. diff. |\n"
-          "|---|---|---|---|---|---|---|---|")
-    for r in rows:
-        print(f"| {r['object']} | {r['grasps']} | {r['contacts_median']:.0f} | {r['default_ms']:.1f} | "
-              f"{r['joggled_ms']:.1f} | {r['speedup']:.2f} | {r['epsilon_rel_diff_max']:.1e} | {r['volume_rel_diff_max']:.1e} |")
-    (out / "sampler_hull.json").write_text(json.dumps(rows, indent=2))
-    print(f"wrote {out / 'sampler_hull.json'}")
+    _report(out, "sampler_hull.json", rows,
+            ["object", "grasps", "contacts (median)", "default ms", "QJ ms", "ratio", "epsilon rel. diff.",
+             "volume rel. diff."],
+            lambda r: [r["object"], f"{r['grasps']}", f"{r['contacts_median']:.0f}", f"{r['default_ms']:.1f}",
+                       f"{r['joggled_ms']:.1f}", f"{r['speedup']:.2f}", f"{r['epsilon_rel_diff_max']:.1e}",
+                       f"{r['volume_rel_diff_max']:.1e}"])
 
 
 def main() -> None:

@@ -149,7 +149,7 @@ def _hull_epsilon_volume(points: np.ndarray, joggle: bool = False) -> tuple[floa
     """Epsilon and volume of the hull of (K, 6) points; (0, 0) if degenerate.
 
     ``joggle``: Qhull's joggled input (``QJ``, deterministic) for a hull known to be full-dimensional
-    (the origin strictly inside): 1.57-1.74x faster than Qhull's default merging on the human hand's
+    (the origin strictly inside): 1.45-1.75x faster than Qhull's default merging on the human hand's
     6,600-facet hulls, with epsilon and volume within 2e-9 of it, relative (``bench/sampler.py
     --hull``). Not for degenerate input: joggling would give a flat hull a tiny volume instead of none.
     """

@@ -96,22 +96,16 @@ class SDFGrid:
         self.shape = np.ceil((self.bbox_hi + margin - self.lo) / spacing).astype(int) + 1
         self.hi = self.lo + (self.shape - 1) * spacing
         axes = [self.lo[i] + spacing * np.arange(self.shape[i]) for i in range(3)]
+        self._wp_values = None
         path = _cache_path(v, faces, self.spacing, margin) if cache else None
-        if path is not None and path.exists():
-            try:
-                values = np.load(path)
-            except (OSError, ValueError) as exc:  # unreadable: computed and written again below
-                values = exc
-            if isinstance(values, np.ndarray) and values.shape == tuple(self.shape) and values.dtype == np.float32:
-                self.values, self._wp_values = values, None
-                return
-            log.warning("%s: cached SDF grid unreadable or of another shape (%s), recomputing", path,
-                        getattr(values, "shape", values))
+        cached = _load_cached(path, tuple(self.shape)) if path is not None else None
+        if cached is not None:
+            self.values = cached
+            return
         from ngdata.sdf import SignedDistance
 
         nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
         self.values = SignedDistance(v, faces)(nodes).reshape(tuple(self.shape)).astype(np.float32)
-        self._wp_values = None
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npy.partial")
@@ -146,6 +140,23 @@ def _cache_path(vertices: np.ndarray, faces: np.ndarray, spacing: float, margin:
     h.update(np.ascontiguousarray(faces, np.int64).tobytes())
     h.update(f"{spacing!r}/{float(margin)!r}/v{GRID_VERSION}".encode())
     return cache_root() / "sdfgrid" / f"{h.hexdigest()[:32]}.npy"
+
+
+def _load_cached(path: Path, shape: tuple[int, ...]) -> np.ndarray | None:
+    """The cached node values at ``path`` if they exist and are float32 of ``shape``; else None (a
+    file that cannot be read or is of another shape is logged, and recomputed by the caller)."""
+    if not path.exists():
+        return None
+    try:
+        values = np.load(path)
+    except (OSError, ValueError) as exc:
+        log.warning("%s: unreadable cached SDF grid (%s), recomputing", path, exc)
+        return None
+    if values.shape != shape or values.dtype != np.float32:
+        log.warning("%s: cached SDF grid of shape %s %s, not %s float32, recomputing", path, values.shape,
+                    values.dtype, shape)
+        return None
+    return values
 
 
 def trilinear_numpy(grid: SDFGrid, points: np.ndarray) -> np.ndarray:
