@@ -11,6 +11,7 @@ Prints tables and writes JSON. One core per sampling process (``NGDATA_THREADS=1
     python bench/sampler.py --lp                  # the sampler's linear programs: highspy vs scipy's linprog
     python bench/sampler.py --seat --objects cracker_box   # the human seat test, with and without its stop
     python bench/sampler.py --hull                # the human hand's epsilon hulls: Qhull's default vs joggled
+    python bench/sampler.py --closing             # auto-grasp per hand: the closing kernels vs their NumPy references
 
 "seconds" is the time to 60 selected grasps: sampling, selection, quality, physics check and writing
 (``seconds_with_sheet`` adds the contact sheet, timed on its own as ``seconds_sheet``).
@@ -141,6 +142,44 @@ def grid_lookups(out: Path) -> None:
     _report(out, "sampler_grid.json", rows, ["points per call", "Warp ns/point", "NumPy ns/point", "ratio"],
             lambda r: [f"{r['points']}", f"{r['warp_ns_per_point']:.1f}", f"{r['numpy_ns_per_point']:.1f}",
                        f"{r['speedup']:.1f}"])
+
+
+def closing_kernels(out: Path, hands: list[str], obj: str = "cracker_box", batch: int = 256, reps: int = 3) -> None:
+    """Seconds per auto-grasp of one batch of candidates (the same ones both ways, alternating), with
+    the Warp closing kernels and with their NumPy references, and how far the joint values differ."""
+    import numpy as np
+
+    from ngdata import sampler as S
+    from ngdata.hands import load_hand
+    from ngdata.objects import load_object
+    from ngdata.sdfgrid import SDFGrid
+
+    o = load_object(obj)
+    s = S.SamplerSettings()
+    grid = SDFGrid(o.mesh.vertices, o.mesh.faces, spacing=s.grid_spacing_m, cache=True)
+    rows = []
+    for hand in hands:
+        coarse = load_hand(hand, surface_points=s.approach_points, hull_vertices=True)
+        rng = np.random.default_rng(0)
+        R, aim, q_pre = S.candidate_poses(o, coarse, batch, rng, s)
+        c, status = S.approach(grid, coarse, R, aim, q_pre, o.max_radius_m, s, rng)
+        ok = np.flatnonzero(status == 0)
+        T = S._palm_to_base(coarse, R[ok], c[ok])
+        S.auto_grasp(grid, coarse, T[:4], q_pre[ok][:4], s)  # compile / load the kernels
+        secs = {"warp": [], "numpy": []}
+        q = {}
+        for _ in range(reps):
+            for name in secs:
+                t = time.perf_counter()
+                q[name] = S.auto_grasp(grid, coarse, T, q_pre[ok], s, use_numpy=name == "numpy")
+                secs[name].append(time.perf_counter() - t)
+        warp, ref = min(secs["warp"]), min(secs["numpy"])
+        rows.append({"object": obj, "hand": hand, "candidates": int(len(ok)), "warp_s": warp, "numpy_s": ref,
+                     "speedup": ref / warp, "max_joint_difference": float(np.abs(q["warp"] - q["numpy"]).max())})
+    _report(out, "sampler_closing.json", rows,
+            ["hand", "candidates", "kernels s", "NumPy s", "ratio", "largest joint difference"],
+            lambda r: [r["hand"], f"{r['candidates']}", f"{r['warp_s']:.2f}", f"{r['numpy_s']:.2f}",
+                       f"{r['speedup']:.1f}x", f"{r['max_joint_difference']:.1e}"])
 
 
 def linear_programs(out: Path, obj: str = "gelatin_box", hand: str = "human", limit: int = 1500) -> None:
@@ -303,6 +342,7 @@ def main() -> None:
                     help="the seat limit (metres) of the hands with a seat test (default: the settings')")
     ap.add_argument("--hull", action="store_true", help="the epsilon hull: Qhull's default vs joggled (QJ)")
     ap.add_argument("--seat", action="store_true", help="the seat test with and without its stop at the limit")
+    ap.add_argument("--closing", action="store_true", help="auto-grasp: the closing kernels vs their NumPy references")
     ap.add_argument("--hands", default=",".join(HANDS), help="comma-separated subset of the hands")
     ap.add_argument("--objects", default=",".join(OBJECTS), help="comma-separated subset of the objects (--pairs)")
     args = ap.parse_args()
@@ -324,6 +364,9 @@ def main() -> None:
     if unknown:
         raise SystemExit(f"--objects / --hands: unknown {unknown}; objects {OBJECTS}, hands {HANDS}")
     objects = [o for o in OBJECTS if o in args.objects.split(",")]
+    if args.closing:
+        closing_kernels(out, hands)
+        return
     if args.seat:
         seat_stop(out, objects)
         return

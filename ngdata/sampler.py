@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ngdata.closing import FingerSet
 from ngdata.quality import force_closure, grasp_quality
 
 log = logging.getLogger(__name__)
@@ -228,109 +229,56 @@ def approach(grid, hand_coarse, R_palm, aim, q, obj_radius: float, settings: Sam
     return c0 + s[:, None] * z, status
 
 
-class _FingerGeometry:
-    """Static per-finger bookkeeping for auto-grasp on one (coarse) hand."""
-
-    def __init__(self, hand):
-        tree = hand.tree
-        self.fingers = []
-        for f in hand.spec.fingers:
-            rate = hand.synergy_vector(f.name)
-            links = [tree.link_index[n] for n in f.links if n in hand.link_meshes]
-            sample_idx = [np.flatnonzero(hand.surface_link_ids == lk) for lk in links]
-            bounds = np.cumsum([0] + [len(i) for i in sample_idx])
-            chains = {lk: [(d, m, tree.link_index[tree.joints[tree.joint_index[jn]].child], kind)
-                           for d, m, jn, kind in tree.link_dofs(tree.link_names[lk]) if rate[d] != 0]
-                      for lk in links}
-            self.fingers.append({
-                "name": f.name, "rate": rate, "links": links, "chains": chains,
-                # the finger's samples, link after link, in their link frames (n, 3); float32 like
-                # the grid (the closing loop's arrays in float32 take 0.8 x the time)
-                "points": (hand.surface_points_link[np.concatenate(sample_idx)] if links
-                           else np.zeros((0, 3))).astype(np.float32),
-                "slices": {lk: slice(int(a), int(b)) for lk, a, b in zip(links, bounds[:-1], bounds[1:], strict=True)}})
-
-
-def _finger_step(f, T: np.ndarray, p: np.ndarray, clearance: np.ndarray, active: np.ndarray,
-                 settings: SamplerSettings) -> np.ndarray:
-    """One auto-grasp step of finger ``f`` on b rows: stop the joints its touching links hang from
-    (updates ``active`` (b, dof) in place) and return the largest safe synergy step (b,).
-
-    ``T`` (b, L, 4, 4) link frames, ``p`` (b, n, 3) the finger's posed samples and ``clearance``
-    (b, n) their signed distances, metres.
-    """
-    rate = f["rate"]
-    step_bound = np.full(len(T), np.inf)
-    for lk, sl in f["slices"].items():
-        pk, clearance_k = p[:, sl], clearance[:, sl]
-        touching = clearance_k.min(axis=1) <= settings.contact_tol_m
-        speed = np.zeros_like(clearance_k)
-        for d, mult, child, kind in f["chains"][lk]:
-            active[touching, d] = False  # the touching link stops the joints that move it
-            if kind == "prismatic":
-                lever = 1.0
-            else:
-                arm = pk - T[:, child, None, :3, 3]
-                lever = np.sqrt(np.einsum("bni,bni->bn", arm, arm))
-            speed = speed + (active[:, d] * abs(rate[d] * mult))[:, None] * lever
-        with np.errstate(divide="ignore", invalid="ignore"):
-            ratio = np.where(speed > 0, (clearance_k - 0.5 * settings.contact_tol_m) / speed, np.inf)
-        step_bound = np.minimum(step_bound, ratio.min(axis=1))
-    return np.clip(step_bound, settings.close_min_step, settings.close_max_step)
-
-
-def _posed_finger(f, T: np.ndarray) -> np.ndarray:
-    """The finger's samples (b, n, 3) posed by link frames ``T`` (b, L, 4, 4)."""
-    p = np.empty((len(T), len(f["points"]), 3), np.float32)
-    for lk, sl in f["slices"].items():
-        p[:, sl] = f["points"][sl] @ T[:, lk, :3, :3].transpose(0, 2, 1) + T[:, lk, None, :3, 3]
-    return p
-
-
-def auto_grasp(grid, hand_coarse, T_base: np.ndarray, q_pre: np.ndarray, settings: SamplerSettings):
+def auto_grasp(grid, hand_coarse, T_base: np.ndarray, q_pre: np.ndarray, settings: SamplerSettings,
+               use_numpy: bool = False):
     """Close every finger along its synergy until its links touch (GraspIt's autoGrasp).
 
     Returns per-finger joint vectors (F, B, dof); for hands whose fingers have disjoint joints they
     combine into one vector (:func:`combine_fingers`). Fingers with joints of their own close in
     one loop, each at its own pace (the same joint values as closing them one after another, in a
     fifth of the kinematics for the human hand); fingers that share a joint (parallel jaws) close
-    one after the other.
+    one after the other. ``use_numpy`` runs the NumPy references of the closing kernels.
     """
-    geo = _FingerGeometry(hand_coarse)
-    masks = np.array([f["rate"] != 0 for f in geo.fingers])  # (F, dof)
+    names = [f.name for f in hand_coarse.spec.fingers]
+    masks = np.array([hand_coarse.synergy_vector(n) != 0 for n in names])  # (F, dof)
     if len(masks) and masks.sum(axis=0).max() <= 1:
-        q = _close_together(grid, hand_coarse, geo.fingers, masks, T_base, q_pre, settings)
+        q = _close_together(grid, hand_coarse, FingerSet(hand_coarse, names), T_base, q_pre, settings, use_numpy)
         return np.stack([np.where(m, q, q_pre) for m in masks])
-    return np.stack([_close_together(grid, hand_coarse, [f], masks[i:i + 1], T_base, q_pre, settings)
-                     for i, f in enumerate(geo.fingers)])
+    return np.stack([_close_together(grid, hand_coarse, FingerSet(hand_coarse, [n]), T_base, q_pre, settings,
+                                     use_numpy) for n in names])
 
 
-def _close_together(grid, hand, fingers, masks: np.ndarray, T_base: np.ndarray, q_pre: np.ndarray,
-                    settings: SamplerSettings) -> np.ndarray:
-    """Close ``fingers`` (joint sets ``masks`` (F, dof), disjoint) at once; (B, dof) joint values."""
+def _close_together(grid, hand, fs: FingerSet, T_base: np.ndarray, q_pre: np.ndarray, settings: SamplerSettings,
+                    use_numpy: bool = False) -> np.ndarray:
+    """Close the fingers of ``fs`` (disjoint joint sets) at once; (B, dof) joint values.
+
+    Each step: a link that touches stops the joints that move it; every finger then moves by its
+    largest safe step (:mod:`ngdata.closing`, bounded by the joints that still move), within
+    ``[close_min_step, close_max_step]``; a joint that reaches a limit stops there.
+    """
     lower, upper = hand.lower, hand.upper
-    rate = sum(f["rate"] for f in fingers)
+    rate = fs.rate
     q = q_pre.copy()
-    active = np.broadcast_to(masks.any(axis=0), q.shape).copy()
+    active = np.broadcast_to(fs.masks.any(axis=0), q.shape).copy()
+    bound = None  # the lever bounds (B, n), from the first step's frames
     for _ in range(settings.close_iters):
         rows = np.flatnonzero(active.any(axis=1))
         if len(rows) == 0:
             break
         T = (T_base[rows, None] @ hand.tree.link_transforms(q[rows])).astype(np.float32)  # (b, L, 4, 4)
+        if bound is None:
+            bound = np.zeros((len(q), fs.n), np.float32)
+            bound[rows] = fs.lever_bounds(T)
         act = active[rows]
-        # each finger on the rows where it still closes; one grid lookup for all of them
-        own = [np.flatnonzero(act[:, m].any(axis=1)) for m in masks]
-        posed = [_posed_finger(f, T[r]) for f, r in zip(fingers, own, strict=True)]
-        flat = grid(np.concatenate([p.reshape(-1, 3) for p in posed])) if posed else np.zeros(0)
-        bounds = np.cumsum([0] + [p.shape[0] * p.shape[1] for p in posed])
-        dt = np.zeros(act.shape)
-        for k, (f, r, p) in enumerate(zip(fingers, own, posed, strict=True)):
-            if len(r) == 0:
-                continue
-            a = act[r]
-            step = _finger_step(f, T[r], p, flat[bounds[k]:bounds[k + 1]].reshape(p.shape[:2]), a, settings)
-            act[r] = a
-            dt[np.ix_(r, np.flatnonzero(masks[k]))] = step[:, None]
+        link_d, step = fs.step_bounds(grid, T, act, bound[rows], settings.contact_tol_m, use_numpy)
+        stop = fs.stopped(link_d, settings.contact_tol_m) & act
+        touched = np.flatnonzero(stop.any(axis=1))  # rows where a link touched: their steps change
+        act &= ~stop
+        if len(touched):
+            step[touched] = fs.step_bounds(grid, T[touched], act[touched], bound[rows[touched]],
+                                           settings.contact_tol_m, use_numpy)[1]
+        step = np.clip(step, settings.close_min_step, settings.close_max_step)  # (b, F)
+        dt = step @ fs.masks.astype(step.dtype)  # (b, dof): each joint steps with its finger
         qn = q[rows] + act * rate[None] * dt
         hit = (qn <= lower) | (qn >= upper)
         q[rows] = np.clip(qn, lower, upper)

@@ -32,8 +32,14 @@ _LOCK = threading.Lock()
 _kernel = None
 
 
-def _trilinear_kernel():
-    """Build the Warp lookup kernel once (Warp initialised by :mod:`ngdata.sdf`)."""
+def warp_trilinear():
+    """(warp, trilinear): Warp and the grid's lookup as a ``wp.func`` of :meth:`SDFGrid.warp_args`
+    and a point, for kernels that look up the grid themselves (:mod:`ngdata.closing`). Built once
+    (Warp initialised by :mod:`ngdata.sdf`)."""
+    return _build()[:2]
+
+
+def _build():
     global _kernel
     with _LOCK:
         if _kernel is None:
@@ -41,38 +47,45 @@ def _trilinear_kernel():
 
             wp = _warp()
 
-            @wp.kernel
-            def grid_lookup(values: wp.array3d(dtype=wp.float32), lo: wp.vec3, inv_spacing: float,
-                            bbox_lo: wp.vec3, bbox_hi: wp.vec3, points: wp.array(dtype=wp.vec3),
-                            out: wp.array(dtype=wp.float32)):
-                i = wp.tid()
-                p = points[i]
+            @wp.func
+            def trilinear(values: wp.array(dtype=wp.float32), shape: wp.vec3i, lo: wp.vec3, inv_spacing: float,
+                          bbox_lo: wp.vec3, bbox_hi: wp.vec3, p: wp.vec3):
+                # values: the (nx, ny, nz) node values flattened in C order (Warp's CPU code indexes
+                # flat arrays an order of magnitude faster than 3-D ones)
                 u = (p - lo) * inv_spacing
-                nx = values.shape[0]
-                ny = values.shape[1]
-                nz = values.shape[2]
+                nx = shape[0]
+                ny = shape[1]
+                nz = shape[2]
                 if (u[0] < 0.0 or u[1] < 0.0 or u[2] < 0.0 or u[0] > float(nx - 1) or u[1] > float(ny - 1)
                         or u[2] > float(nz - 1)):
                     gap = wp.vec3(wp.max(wp.max(bbox_lo[0] - p[0], p[0] - bbox_hi[0]), 0.0),
                                   wp.max(wp.max(bbox_lo[1] - p[1], p[1] - bbox_hi[1]), 0.0),
                                   wp.max(wp.max(bbox_lo[2] - p[2], p[2] - bbox_hi[2]), 0.0))
-                    out[i] = wp.length(gap)
-                    return
+                    return wp.length(gap)
                 x = wp.min(int(wp.floor(u[0])), nx - 2)
                 y = wp.min(int(wp.floor(u[1])), ny - 2)
                 z = wp.min(int(wp.floor(u[2])), nz - 2)
                 fx = u[0] - float(x)
                 fy = u[1] - float(y)
                 fz = u[2] - float(z)
-                c00 = values[x, y, z] * (1.0 - fx) + values[x + 1, y, z] * fx
-                c10 = values[x, y + 1, z] * (1.0 - fx) + values[x + 1, y + 1, z] * fx
-                c01 = values[x, y, z + 1] * (1.0 - fx) + values[x + 1, y, z + 1] * fx
-                c11 = values[x, y + 1, z + 1] * (1.0 - fx) + values[x + 1, y + 1, z + 1] * fx
+                sx = ny * nz
+                i = (x * ny + y) * nz + z  # node (x, y, z); +1 in z, +nz in y, +sx in x
+                c00 = values[i] * (1.0 - fx) + values[i + sx] * fx
+                c10 = values[i + nz] * (1.0 - fx) + values[i + sx + nz] * fx
+                c01 = values[i + 1] * (1.0 - fx) + values[i + sx + 1] * fx
+                c11 = values[i + nz + 1] * (1.0 - fx) + values[i + sx + nz + 1] * fx
                 c0 = c00 * (1.0 - fy) + c10 * fy
                 c1 = c01 * (1.0 - fy) + c11 * fy
-                out[i] = c0 * (1.0 - fz) + c1 * fz
+                return c0 * (1.0 - fz) + c1 * fz
 
-            _kernel = (wp, grid_lookup)
+            @wp.kernel
+            def grid_lookup(values: wp.array(dtype=wp.float32), shape: wp.vec3i, lo: wp.vec3, inv_spacing: float,
+                            bbox_lo: wp.vec3, bbox_hi: wp.vec3, points: wp.array(dtype=wp.vec3),
+                            out: wp.array(dtype=wp.float32)):
+                i = wp.tid()
+                out[i] = trilinear(values, shape, lo, inv_spacing, bbox_lo, bbox_hi, points[i])
+
+            _kernel = (wp, trilinear, grid_lookup)
     return _kernel
 
 
@@ -113,6 +126,15 @@ class SDFGrid:
                 np.save(f, self.values)
             os.replace(tmp, path)  # whole or not at all: a parallel run reads one or the other
 
+    def warp_args(self) -> list:
+        """The grid as the first arguments of the Warp ``trilinear`` function: the flat node values
+        (made once), shape, lower corner, 1 / spacing and the mesh's bounding box."""
+        wp = _build()[0]
+        if self._wp_values is None:
+            self._wp_values = wp.array(self.values.ravel(), dtype=wp.float32, device="cpu")
+        return [self._wp_values, wp.vec3i(*(int(n) for n in self.shape)), wp.vec3(*self.lo), 1.0 / self.spacing,
+                wp.vec3(*self.bbox_lo), wp.vec3(*self.bbox_hi)]
+
     def __call__(self, points: np.ndarray) -> np.ndarray:
         """Signed distance (...,) float32 of points (..., 3), metres."""
         p = np.ascontiguousarray(points, dtype=np.float32)
@@ -121,12 +143,9 @@ class SDFGrid:
         out = np.empty(len(p), np.float32)
         if len(p) == 0:
             return out.reshape(shape)
-        wp, kernel = _trilinear_kernel()
-        if self._wp_values is None:
-            self._wp_values = wp.array(self.values, dtype=wp.float32, device="cpu")
+        wp, _, kernel = _build()
         wp.launch(kernel, dim=len(p), device="cpu", inputs=[
-            self._wp_values, wp.vec3(*self.lo), 1.0 / self.spacing, wp.vec3(*self.bbox_lo), wp.vec3(*self.bbox_hi),
-            wp.array(p, dtype=wp.vec3, device="cpu", copy=False), wp.array(out, dtype=wp.float32, device="cpu", copy=False)])
+            *self.warp_args(), wp.array(p, dtype=wp.vec3, device="cpu", copy=False), wp.array(out, dtype=wp.float32, device="cpu", copy=False)])
         return out.reshape(shape)
 
 
