@@ -144,6 +144,7 @@ class FingerSet:
         self.link_stops = np.array(stops, bool).reshape(len(stops), hand.dof)  # (links, dof)
         self.finger_starts = np.array(finger_starts, np.intp)  # (F,)
         self.has_samples = np.array(finger_ends, np.intp) > self.finger_starts  # (F,)
+        self._static = None
 
     def closing(self, active: np.ndarray) -> np.ndarray:
         """(b, F) which fingers still close: any of their joints ``active`` (b, dof)."""
@@ -191,16 +192,20 @@ class FingerSet:
         wp, kernel = _build_kernels()
         out_link = np.empty((b, S), np.float32)
         out_finger = np.empty((b, F), np.float32)
+        if self._static is None:  # Warp views of the set's own arrays, made once
+            self._static = [_wp(wp, a, t) for a, t in (
+                (self.points, wp.vec3), (self.point_link, wp.int32), (self.point_slot, wp.int32),
+                (self.point_finger, wp.int32), (self.chain_dof.ravel(), wp.int32),
+                (self.chain_rate.ravel(), wp.float32), (self.chain_origin.ravel(), wp.int32))]
+        points, point_link, point_slot, point_finger, chain_dof, chain_rate, chain_origin = self._static
         wp.launch(kernel, dim=b, device="cpu", inputs=[
             *grid.warp_args(), _wp(wp, T.reshape(-1, 4, 4), wp.mat44),
             _wp(wp, np.ascontiguousarray(T[..., :3, 3]).reshape(-1, 3), wp.vec3), T.shape[1], self.n,
-            _wp(wp, self.points, wp.vec3), _wp(wp, self.point_link, wp.int32), _wp(wp, self.point_slot, wp.int32), S,
-            _wp(wp, self.point_finger, wp.int32), _wp(wp, self.closing(act).astype(np.int32).ravel(), wp.int32), F,
-            _wp(wp, act.ravel(), wp.float32), act.shape[1], _wp(wp, self.chain_dof.ravel(), wp.int32),
-            _wp(wp, self.chain_rate.ravel(), wp.float32), _wp(wp, self.chain_origin.ravel(), wp.int32),
-            self.chain_dof.shape[1], _wp(wp, np.ascontiguousarray(bound, np.float32).ravel(), wp.float32),
-            0.5 * contact_tol_m, float(NO_STEP), _wp(wp, out_link.ravel(), wp.float32),
-            _wp(wp, out_finger.ravel(), wp.float32)])
+            points, point_link, point_slot, S, point_finger,
+            _wp(wp, self.closing(act).astype(np.int32).ravel(), wp.int32), F, _wp(wp, act.ravel(), wp.float32),
+            act.shape[1], chain_dof, chain_rate, chain_origin, self.chain_dof.shape[1],
+            _wp(wp, np.ascontiguousarray(bound, np.float32).ravel(), wp.float32), 0.5 * contact_tol_m,
+            float(NO_STEP), _wp(wp, out_link.ravel(), wp.float32), _wp(wp, out_finger.ravel(), wp.float32)])
         return out_link, out_finger
 
     def stopped(self, link_clearance: np.ndarray, contact_tol_m: float) -> np.ndarray:
