@@ -11,7 +11,8 @@ Prints tables and writes JSON. One core per sampling process (``NGDATA_THREADS=1
     python bench/sampler.py --lp                  # the sampler's linear programs: highspy vs scipy's linprog
     python bench/sampler.py --seat --objects cracker_box   # the human seat test, with and without its stop
     python bench/sampler.py --hull                # the human hand's epsilon hulls: Qhull's default vs joggled
-    python bench/sampler.py --closing             # auto-grasp per hand: the closing kernels vs their NumPy references
+    python bench/sampler.py --closing             # auto-grasp per hand: the closing kernel vs its NumPy reference
+                                                  # (the plain reference it is tested against, not the old code)
 
 "seconds" is the time to 60 selected grasps: sampling, selection, quality, physics check and writing
 (``seconds_with_sheet`` adds the contact sheet, timed on its own as ``seconds_sheet``).
@@ -146,7 +147,8 @@ def grid_lookups(out: Path) -> None:
 
 def closing_kernels(out: Path, hands: list[str], obj: str = "cracker_box", batch: int = 256, reps: int = 3) -> None:
     """Seconds per auto-grasp of one batch of candidates (the same ones both ways, alternating), with
-    the Warp closing kernels and with their NumPy references, and how far the joint values differ."""
+    the Warp closing kernel and with its NumPy reference (every sample's exact ratio, the function the
+    kernel is tested against), and how far the joint values differ."""
     import numpy as np
 
     from ngdata import sampler as S

@@ -5,9 +5,11 @@ trilinear (error well under the spacing near flat surfaces, at most ~0.9 x spaci
 edges). Outside the grid the value is the distance to the object's bounding box, a lower bound
 of the true distance, so sphere tracing stays safe. Units: metres, negative inside.
 
-Lookups run in a compiled Warp kernel on the CPU (about 5x the NumPy gather at the sampler's
-batch sizes, ``python bench/sampler.py --grid``); :func:`trilinear_numpy` is the same function
-in NumPy, the reference the kernel is tested against.
+Lookups run in a compiled Warp kernel on the CPU over the node values stored flat (6-7x the NumPy
+gather at the sampler's batch sizes, ``python bench/sampler.py --grid``; with the values as a 3-D
+Warp array the kernel took 2.2x as long); :func:`trilinear_numpy` is the same function in NumPy,
+the reference the kernel is tested against. Other kernels look the grid up through the same
+``wp.func`` (:func:`warp_trilinear`, used by :mod:`ngdata.closing`).
 
 ``cache=True`` keeps the node values in the user cache, keyed by the mesh, the grid's spacing and
 margin, and :data:`GRID_VERSION`: the cracker box's 0.9 million exact distances take about 4 s, and
