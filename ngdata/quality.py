@@ -235,6 +235,48 @@ def force_closure(points: np.ndarray, normals_in: np.ndarray, centre=(0.0, 0.0, 
     return contains_origin(w.reshape(-1, 6))
 
 
+def epsilon_upper_bound(points: np.ndarray, normals_in: np.ndarray, centre=(0.0, 0.0, 0.0), rho: float = 0.1,
+                        mu: float = DEFAULT_FRICTION, edges: int = DEFAULT_CONE_EDGES, soft: bool = True,
+                        torsion_m: float = DEFAULT_TORSION_M, rounds: int = 4) -> float:
+    """An upper bound of :func:`grasp_quality`'s L1 epsilon without the hull (about 1/20 of its cost
+    on the human hand's grasps; arguments as there).
+
+    Epsilon is the smallest support value ``h(u) = max_i u . w_i`` over unit directions u, so any
+    unit u bounds it from above. The best of 256 fixed directions starts a search: a ray from the
+    origin along u leaves the wrench space through some facet, whose unit normal n is found by a
+    linear program (minimise ``max_i u' . w_i`` over ``u . u' = 1``; ``u'`` is the facet's normal
+    scaled), and ``h(n)``, that facet's distance, is the next bound; then the ray along n, for
+    ``rounds`` rounds or until it stops improving. Each bound is evaluated as ``h`` of a unit
+    vector in float64, so it is never below the true epsilon (rounding aside); on stored human
+    grasps it is within a few per cent of it.
+    """
+    from ngdata.lp import solve_lp
+
+    points = np.asarray(points, float).reshape(-1, 3)
+    if len(points) == 0:
+        return 0.0
+    W = contact_wrenches(points, normals_in, np.asarray(centre, float), rho, mu, edges, soft, torsion_m).reshape(-1, 6)
+    h = (_WITNESS_DIRECTIONS @ W.T).max(axis=1)
+    best = float(h.min())
+    if best <= 0:
+        return 0.0  # a half-space holds every wrench: not force closure
+    u = _WITNESS_DIRECTIONS[int(np.argmin(h))]
+    K = len(W)
+    A_ub = np.hstack([W, -np.ones((K, 1))])  # W u' - t <= 0
+    c = np.zeros(7)
+    c[-1] = 1.0
+    for _ in range(rounds):
+        res = solve_lp(c, A_eq=np.append(u, 0.0)[None], b_eq=[1.0], A_ub=A_ub, b_ub=np.zeros(K), lower=-np.inf)
+        if not res.optimal:
+            break
+        n = res.x[:6] / np.linalg.norm(res.x[:6])
+        value = float((W @ n).max())
+        if not value < best:
+            break
+        best, u = value, n
+    return max(best, 0.0)  # a negative support value: the origin is outside, epsilon 0
+
+
 def grasp_quality(points: np.ndarray, normals_in: np.ndarray, centre=(0.0, 0.0, 0.0), rho: float = 0.1,
                   mu: float = DEFAULT_FRICTION, edges: int = DEFAULT_CONE_EDGES, soft: bool = True,
                   torsion_m: float = DEFAULT_TORSION_M, linf: bool = False,

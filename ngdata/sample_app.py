@@ -142,6 +142,21 @@ def hand_seat_limit(settings, hand_name: str) -> float | None:
     return None if limit is None else float(limit)
 
 
+def seat_rank_count(n: int, share: float) -> int:
+    """How many of ``n`` grasps' epsilons, from the top, decide :func:`seat_candidates`' quantile
+    (linear interpolation between two order statistics): all n for ``share`` 1."""
+    if share >= 1:
+        return n
+    return n - int(np.floor((n - 1) * (1.0 - share))) if n else 0
+
+
+def _epsilon_or_bound(g) -> float:
+    """A grasp's epsilon, else its upper bound (:func:`ngdata.sampler.fill_top_quality`), else NaN."""
+    if g.epsilon_l1 is not None:
+        return g.epsilon_l1
+    return np.nan if g.epsilon_ub is None else g.epsilon_ub
+
+
 def seat_candidates(epsilon, tested, share: float) -> np.ndarray:
     """Which grasps to seat-test next, best first: indices of those not yet ``tested`` (N,) bool
     whose ``epsilon`` (N,) is within the top ``share`` of all N (at or above the quantile)."""
@@ -185,7 +200,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     from ngdata.hands import load_hand
     from ngdata.objects import load_object
     from ngdata.physics import GraspSimulator
-    from ngdata.sampler import fill_quality, sample_grasps
+    from ngdata.sampler import fill_quality, fill_top_quality, sample_grasps
 
     if n < 1:
         raise NgDataError(f"n={n}: ask for at least one grasp")
@@ -226,9 +241,10 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
 
     def seat_step(grasps) -> None:  # seat the best untested grasps until enough are seated
         t = time.time()
-        fill_quality(grasps, obj.max_radius_m, settings)  # the new grasps' epsilon ranks them
+        # the epsilons that decide the top share (hulls for those only; bounds rule out the rest)
+        eps = fill_top_quality(grasps, seat_rank_count(len(grasps), share), obj.max_radius_m, settings)
         tested = [g.seat_m is not None for g in grasps]
-        for i in seat_candidates([g.epsilon_l1 for g in grasps], tested, share):
+        for i in seat_candidates(eps, tested, share):
             if seen["seated"] >= want_seated:
                 break
             grasps[i].seat_m = seat_sim.seat(grasps[i].T_base, grasps[i].q, give_up_m=seat_max)
@@ -273,10 +289,10 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     t_bal = time.time()
     balanced = mark_balanced(result.grasps, obj, hand, settings, physics.gravity)
     t_bal = time.time() - t_bal + seen["seconds_balance"]
-    if share < 1:  # the selection ranks the balanced grasps by epsilon
-        fill_quality([g for g, b in zip(result.grasps, balanced, strict=True) if b], obj.max_radius_m, settings)
-    tiers = selection_tiers(balanced, [np.nan if g.epsilon_l1 is None else g.epsilon_l1 for g in result.grasps],
-                            share)
+    if share < 1:  # the selection ranks the balanced grasps by epsilon: the top share's exactly
+        fill_top_quality([g for g, b in zip(result.grasps, balanced, strict=True) if b],
+                         int(np.ceil(share * balanced.sum())), obj.max_radius_m, settings)
+    tiers = selection_tiers(balanced, [_epsilon_or_bound(g) for g in result.grasps], share)
     seated = np.array([g.seat_m is not None and g.seat_m < seat_max for g in result.grasps], bool)
     if seating:  # the seated grasps first, then the tiers as without the seat test
         tiers = np.where(seated, 0, tiers + 1)
@@ -308,6 +324,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         "balanced_selected": float(np.mean([g.squeeze_balanced for g in selected])),
         "quality_share": share,
         "top_quality_selected": float(np.mean(tiers[order] == 0)),
+        "epsilon_hulls": int(sum(g.epsilon_l1 is not None for g in result.grasps)),  # of the accepted
         "seat_max_m": seat_max if seating else None,
         "seat_tested": seen["seat_tested"], "seated": seen["seated"],
         "seated_selected": float(np.mean(seated[order])),

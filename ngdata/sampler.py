@@ -28,7 +28,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ngdata.closing import FingerSet
-from ngdata.quality import force_closure, grasp_quality
+from ngdata.quality import epsilon_upper_bound, force_closure, grasp_quality
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +104,7 @@ class Grasp:
     epsilon_linf: float | None = None
     min_sdf_m: float = 0.0  # deepest penetration (negative) or smallest clearance
     squeeze_balanced: bool | None = None  # the static squeeze test (set at selection)
+    epsilon_ub: float | None = None  # an upper bound of epsilon_l1 (fill_top_quality)
     seat_m: float | None = None  # how far the gravity-free squeeze moved the object (seat test; None: not
     # run; a failed test stops at the limit, so this is then how far it had got, >= the limit)
 
@@ -389,6 +390,29 @@ def fill_quality(grasps: list[Grasp], rho: float, settings: SamplerSettings, lin
         g.epsilon_l1, g.volume_l1 = qual.epsilon_l1, qual.volume_l1
         if linf:
             g.epsilon_linf = qual.epsilon_linf
+
+
+def fill_top_quality(grasps: list[Grasp], k: int, rho: float, settings: SamplerSettings) -> np.ndarray:
+    """Epsilon where it decides a top-``k`` ranking, and a bound where it cannot: (N,) values, the
+    exact ``epsilon_l1`` of at least the ``k`` best grasps and of every grasp that could be among
+    them, and for the others their :func:`ngdata.quality.epsilon_upper_bound`, below the k-th best
+    exact value. So the top k, their order and any quantile above the k-th value are those of the
+    exact epsilons, with hulls only for the grasps that could matter (in place: fills
+    ``epsilon_l1`` / ``volume_l1`` and ``epsilon_ub``)."""
+    for g in grasps:
+        if g.epsilon_l1 is None and g.epsilon_ub is None:
+            g.epsilon_ub = (1 + 1e-6) * epsilon_upper_bound(  # a margin for the hull's own rounding
+                g.contact_points, g.contact_normals, rho=rho, mu=settings.friction, edges=settings.cone_edges,
+                soft=settings.soft_contacts, torsion_m=settings.torsion_m)
+    k = min(k, len(grasps))
+    while True:
+        exact = np.sort([g.epsilon_l1 for g in grasps if g.epsilon_l1 is not None])[::-1]
+        kth = exact[k - 1] if k and len(exact) >= k else -np.inf
+        open_ = [g for g in grasps if g.epsilon_l1 is None and g.epsilon_ub >= kth]
+        if not open_ or k == 0:
+            break
+        fill_quality([max(open_, key=lambda g: g.epsilon_ub)], rho, settings)  # the most promising first
+    return np.array([g.epsilon_l1 if g.epsilon_l1 is not None else g.epsilon_ub for g in grasps], float)
 
 
 def sample_grasps(obj, hand_name: str, n_wanted: int, rng: np.random.Generator, settings: SamplerSettings,

@@ -160,3 +160,24 @@ def test_cross3_is_numpys_cross():
     assert np.array_equal(cross3(a, b), np.cross(a, b))
     assert np.array_equal(cross3(a[:, 0], b[:, 0]), np.cross(a[:, 0], b[:, 0]))
     assert np.allclose(cross3(np.array([1.0, 0, 0]), np.array([0, 1.0, 0])), [0, 0, 1])
+
+
+def test_epsilon_upper_bound_is_never_below_epsilon_and_often_tight():
+    from ngdata.quality import epsilon_upper_bound
+
+    rng = np.random.default_rng(5)
+    ratios = []
+    for _ in range(40):
+        d = rng.normal(size=(int(rng.integers(3, 8)), 3))
+        p = R * d / np.linalg.norm(d, axis=1, keepdims=True)
+        q = grasp_quality(p, -p / R, rho=R, mu=0.5)
+        bound = epsilon_upper_bound(p, -p / R, rho=R, mu=0.5)
+        if q.epsilon_l1 == 0:
+            assert bound >= 0
+            continue
+        ratios.append(bound / q.epsilon_l1)
+    assert len(ratios) > 20 and min(ratios) >= 1 - 1e-7  # an upper bound (the hull's rounding aside)
+    assert np.median(ratios) < 1.1  # the facet search ends at or near the closest facet
+    same_side = np.abs(rng.normal(size=(4, 3))) * [1, 0.2, 0.2]
+    p = R * same_side / np.linalg.norm(same_side, axis=1, keepdims=True)
+    assert epsilon_upper_bound(p, -p / R, rho=R, mu=0.3) == 0.0  # not force closure: a half-space holds all

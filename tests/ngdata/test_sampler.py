@@ -6,6 +6,7 @@ from ngdata.hands import Finger, Hand, HandSpec, load_hand
 from ngdata.hands.kinematics import Joint, KinematicTree, Link, transform
 from ngdata.objects import ObjectMesh
 from ngdata.sampler import (
+    Grasp,
     SamplerSettings,
     approach,
     auto_grasp,
@@ -206,3 +207,25 @@ def test_contacts_of_a_link_are_the_deepest_that_keep_their_spacing():
             if len(ref) == 4:
                 break
         assert _spread_out(p, d, 0.01, 4) == ref
+
+
+def test_fill_top_quality_ranks_the_best_exactly_with_fewer_hulls():
+    from ngdata.sampler import fill_top_quality
+
+    obj = box_object([0.06, 0.16, 0.2])
+    s = SamplerSettings(max_candidates=512, accept_factor=1000)
+    grasps = sample_grasps(obj, "human", 5, np.random.default_rng(2), s).grasps
+    assert len(grasps) > 20
+    ref = [Grasp(**{**g.__dict__}) for g in grasps]  # copies, filled in full
+    fill_quality(ref, obj.max_radius_m, s)
+    exact = np.array([g.epsilon_l1 for g in ref])
+    k = len(grasps) // 4
+    values = fill_top_quality(grasps, k, obj.max_radius_m, s)
+    top = np.argsort(-exact, kind="stable")[:k]
+    np.testing.assert_array_equal(np.argsort(-values, kind="stable")[:k], top)  # the same top k, same order
+    np.testing.assert_allclose(values[top], exact[top])
+    assert (values >= exact * (1 - 1e-7)).all()  # elsewhere a bound from above
+    hulls = sum(g.epsilon_l1 is not None for g in grasps)
+    assert k <= hulls < len(grasps)  # and not every hull was built
+    unknown = values[[g.epsilon_l1 is None for g in grasps]]
+    assert (unknown < exact[top].min()).all()
