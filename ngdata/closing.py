@@ -177,6 +177,7 @@ class FingerSet:
         mixed = prismatic.any(axis=1) & revolute.any(axis=1)
         bound[:, mixed[slot]] = np.inf
         return (bound * (1 + 1e-5) + 1e-9).astype(np.float32)  # a float32 margin
+
     def step_bounds(self, grid, T: np.ndarray, active: np.ndarray, bound: np.ndarray, contact_tol_m: float,
                     use_numpy: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Each link's smallest clearance (b, links) and each finger's largest safe step (b, F):
