@@ -1,6 +1,7 @@
 """A GraspIt-like grasp sampler: candidate palm poses, approach, auto-grasp, contacts, quality.
 
-Everything here is pure NumPy over batches of candidates and an explicit ``rng``:
+Everything here is pure array code over batches of candidates and an explicit ``rng`` (NumPy, and
+the Warp kernels of :mod:`ngdata.closing` and :mod:`ngdata.sdfgrid`):
 
 1. :func:`candidate_poses` draws palm poses around the object: approach directions along the inward
    normal of surface points (with a small tilt) plus a share from a sphere aimed at the centre,
@@ -10,13 +11,15 @@ Everything here is pure NumPy over batches of candidates and an explicit ``rng``
    off by a random standoff.
 3. :func:`auto_grasp` closes every finger along its synergy, GraspIt's autoGrasp: a link that
    touches stops the joints that move it, distal joints keep closing until they touch or reach
-   a limit. Steps are conservative (clearance / fastest point speed), so links stop at contact.
+   a limit. Steps are conservative (clearance / fastest point speed), so links stop at contact;
+   a step's array work is one kernel (:class:`ngdata.closing.FingerSet`).
 4. :func:`evaluate` checks the closed grasps exactly (the mesh's exact signed distance on the
    full hand samples): penetration, contacts (one per touching link), palm-only grasps, and force
    closure (the origin strictly inside the wrench space: epsilon > 0). The Ferrari-Canny epsilon
    and the wrench-space volume need the 6-D hull, the sampler's costliest step; they are computed
-   only for the grasps that need them (:func:`fill_quality`: the selected, and the balanced where a
-   hand's selection ranks them by epsilon).
+   only for the grasps that need them (:func:`fill_quality`: the selected; :func:`fill_top_quality`
+   where a ranking by epsilon needs them: a cheap upper bound first, a hull only where the bound
+   cannot rule a grasp out of the top share).
 """
 
 from __future__ import annotations
