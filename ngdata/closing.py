@@ -150,6 +150,11 @@ class FingerSet:
         """(b, F) which fingers still close: any of their joints ``active`` (b, dof)."""
         return (np.asarray(active, np.float32) @ self.masks.T.astype(np.float32)) > 0
 
+    def posed(self, T: np.ndarray) -> np.ndarray:
+        """(b, n, 3) the samples posed by link frames ``T`` (b, L, 4, 4)."""
+        Tk = np.asarray(T)[:, self.point_link]  # (b, n, 4, 4)
+        return (Tk[..., :3, :3] @ self.points[None, :, :, None])[..., 0] + Tk[..., :3, 3]
+
     def lever_bounds(self, T: np.ndarray) -> np.ndarray:
         """(b, n) an upper bound of each sample's speed per unit synergy step with every closing
         joint active, valid for as long as only the closing joints move: the sum over its chain of
@@ -167,8 +172,7 @@ class FingerSet:
         tail = np.concatenate([np.cumsum(between[..., ::-1], axis=-1)[..., ::-1],
                                np.zeros(between.shape[:2] + (1,))], axis=-1)  # joint c -> the chain's last joint
         last = np.maximum(used.sum(axis=1) - 1, 0)  # (S,)
-        Tk = T[:, self.point_link]  # (b, n, 4, 4)
-        p = (Tk[..., :3, :3] @ self.points[None, :, :, None])[..., 0] + Tk[..., :3, 3]
+        p = self.posed(T)
         to_sample = np.linalg.norm(p - o[:, self.point_slot, last[self.point_slot]], axis=-1)  # (b, n)
         rate = self.chain_rate[first]
         slot = self.point_slot
@@ -232,8 +236,7 @@ def step_bounds_numpy(grid, fs: FingerSet, T: np.ndarray, active: np.ndarray,
     S, F = len(fs.link_starts), len(fs.masks)
     if fs.n == 0:
         return np.full((b, S), NO_STEP, np.float32), np.full((b, F), NO_STEP, np.float32)
-    Tk = T[:, fs.point_link]  # (b, n, 4, 4)
-    p = np.einsum("bnij,nj->bni", Tk[..., :3, :3], fs.points) + Tk[..., :3, 3]
+    p = fs.posed(T)
     closing = fs.closing(active)[:, fs.point_finger]  # (b, n)
     d = np.where(closing, trilinear_numpy(grid, p), NO_STEP)
     speed = np.zeros((b, fs.n))

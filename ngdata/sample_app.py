@@ -150,13 +150,6 @@ def seat_rank_count(n: int, share: float) -> int:
     return n - int(np.floor((n - 1) * (1.0 - share))) if n else 0
 
 
-def _epsilon_or_bound(g) -> float:
-    """A grasp's epsilon, else its upper bound (:func:`ngdata.sampler.fill_top_quality`), else NaN."""
-    if g.epsilon_l1 is not None:
-        return g.epsilon_l1
-    return np.nan if g.epsilon_ub is None else g.epsilon_ub
-
-
 def seat_candidates(epsilon, tested, share: float) -> np.ndarray:
     """Which grasps to seat-test next, best first: indices of those not yet ``tested`` (N,) bool
     whose ``epsilon`` (N,) is within the top ``share`` of all N (at or above the quantile)."""
@@ -289,10 +282,12 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     t_bal = time.time()
     balanced = mark_balanced(result.grasps, obj, hand, settings, physics.gravity)
     t_bal = time.time() - t_bal + seen["seconds_balance"]
+    eps = np.full(len(result.grasps), np.nan)  # selection_tiers reads the balanced grasps' only
     if share < 1:  # the selection ranks the balanced grasps by epsilon: the top share's exactly
-        fill_top_quality([g for g, b in zip(result.grasps, balanced, strict=True) if b],
-                         int(np.ceil(share * balanced.sum())), obj.max_radius_m, settings)
-    tiers = selection_tiers(balanced, [_epsilon_or_bound(g) for g in result.grasps], share)
+        idx = np.flatnonzero(balanced)
+        eps[idx] = fill_top_quality([result.grasps[i] for i in idx], int(np.ceil(share * len(idx))),
+                                    obj.max_radius_m, settings)
+    tiers = selection_tiers(balanced, eps, share)
     seated = np.array([g.seat_m is not None and g.seat_m < seat_max for g in result.grasps], bool)
     if seating:  # the seated grasps first, then the tiers as without the seat test
         tiers = np.where(seated, 0, tiers + 1)

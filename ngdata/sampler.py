@@ -24,6 +24,7 @@ the Warp kernels of :mod:`ngdata.closing` and :mod:`ngdata.sdfgrid`):
 
 from __future__ import annotations
 
+import heapq
 import logging
 from collections import Counter
 from dataclasses import dataclass, field
@@ -408,14 +409,25 @@ def fill_top_quality(grasps: list[Grasp], k: int, rho: float, settings: SamplerS
                 g.contact_points, g.contact_normals, rho=rho, mu=settings.friction, edges=settings.cone_edges,
                 soft=settings.soft_contacts, torsion_m=settings.torsion_m)
     k = min(k, len(grasps))
-    while True:
-        exact = np.sort([g.epsilon_l1 for g in grasps if g.epsilon_l1 is not None])[::-1]
-        kth = exact[k - 1] if k and len(exact) >= k else -np.inf
-        open_ = [g for g in grasps if g.epsilon_l1 is None and g.epsilon_ub >= kth]
-        if not open_ or k == 0:
+    top: list[float] = []  # the k best exact epsilons so far, a min-heap: top[0] is the k-th
+    for g in grasps:
+        if g.epsilon_l1 is not None:
+            _keep_best(top, g.epsilon_l1, k)
+    # the most promising first; once a bound is below the k-th best, so are all after it
+    for g in sorted((g for g in grasps if g.epsilon_l1 is None), key=lambda g: -g.epsilon_ub):
+        if k == 0 or (len(top) == k and g.epsilon_ub < top[0]):
             break
-        fill_quality([max(open_, key=lambda g: g.epsilon_ub)], rho, settings)  # the most promising first
+        fill_quality([g], rho, settings)
+        _keep_best(top, g.epsilon_l1, k)
     return np.array([g.epsilon_l1 if g.epsilon_l1 is not None else g.epsilon_ub for g in grasps], float)
+
+
+def _keep_best(heap: list[float], value: float, k: int) -> None:
+    """Push ``value`` into the min-heap of the ``k`` largest values."""
+    if len(heap) < k:
+        heapq.heappush(heap, value)
+    elif value > heap[0]:
+        heapq.heapreplace(heap, value)
 
 
 def sample_grasps(obj, hand_name: str, n_wanted: int, rng: np.random.Generator, settings: SamplerSettings,
