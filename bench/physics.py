@@ -9,7 +9,8 @@ checks them with both finger controllers in one run; ``--rest off,on`` with and 
 rest (``physics.stop_at_rest``), pair by pair; ``--iterations 50,10`` and ``--residuals 1e-7,1e-4``
 with other Bullet contact-solver settings (``physics.solver_iterations``, ``physics.solver_residual``);
 ``--rates 240,120`` at other step rates (``physics.timestep_s``, with ``physics.link_inertia_kgm2``
-scaled by the timestep squared, so the impedance fingers stay as stable).
+scaled by the timestep squared, so the impedance fingers stay as stable); ``--breaking 0.02,0.005``
+with other Bullet contact breaking thresholds (``physics.contact_breaking_m``).
 Every row also counts the verdicts that differ from the pair's first setting in the same run.
 ``--grasps`` reads another benchmark's grasps and ``--range a:b`` checks only grasps a to b-1 of
 each pair.
@@ -40,7 +41,7 @@ GRASPS = Path("bench/results/grasps")
 
 def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str, rest: bool = True,
                grasps: Path = GRASPS, span: slice = slice(None), iterations: int | None = None,
-               residual: float | None = None, rate_hz: float | None = None) -> dict:
+               residual: float | None = None, rate_hz: float | None = None, breaking: float | None = None) -> dict:
     import numpy as np
     import zarr
 
@@ -56,7 +57,8 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str,
     physics.cached_hand_urdf = lambda h: physics.hand_urdf(h, folder)  # this tolerance's own link pieces
     try:
         t = time.time()
-        solver = {k: v for k, v in (("solver_iterations", iterations), ("solver_residual", residual)) if v is not None}
+        solver = {k: v for k, v in (("solver_iterations", iterations), ("solver_residual", residual),
+                                    ("contact_breaking_m", breaking)) if v is not None}
         if rate_hz is not None:  # another step rate; the links' inertia keeps sqrt(K / I) dt (stability)
             base = physics.PhysicsSettings()
             solver["timestep_s"] = 1.0 / rate_hz
@@ -82,6 +84,7 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str,
     return {"object": obj_name, "hand": hand_name, "hull_tolerance_m": tolerance, "controller": controller,
             "stop_at_rest": rest, "solver_iterations": settings.solver_iterations,
             "solver_residual": settings.solver_residual, "rate_hz": 1.0 / settings.timestep_s,
+            "contact_breaking_m": settings.contact_breaking_m,
             "link_inertia_kgm2": settings.link_inertia_kgm2, "grasps": int(len(held)), "first_grasp": span.start or 0,
             "settle_median_mm": float(np.median(settle) * 1e3),
             "sim_success_rate": float(held.mean()), "stored_sim_success_rate": float(stored.mean()),
@@ -104,6 +107,8 @@ def main() -> None:
     ap.add_argument("--residuals", default=None, help="comma-separated solver residual thresholds (default: the settings')")
     ap.add_argument("--rates", default=None, help="comma-separated physics steps per second (default: the settings'); "
                     "the links' inertia scales with the square of the timestep, for the same stability")
+    ap.add_argument("--breaking", default=None, help="comma-separated contact breaking thresholds, metres "
+                    "(default: the settings')")
     ap.add_argument("--grasps", default=str(GRASPS), help="folder of <object>/<hand>/grasps.zarr")
     ap.add_argument("--range", default=":", help="a:b, the grasps of each pair to check (default: all)")
     ap.add_argument("--part", default="0/1", help="i/k: every k-th pair from the i-th, to run k processes side by side")
@@ -122,6 +127,8 @@ def main() -> None:
     residuals = ([float(x) for x in a.residuals.split(",")] if a.residuals
                  else [physics.PhysicsSettings().solver_residual])
     rates = [float(x) for x in a.rates.split(",")] if a.rates else [1.0 / physics.PhysicsSettings().timestep_s]
+    breakings = ([float(x) for x in a.breaking.split(",")] if a.breaking
+                 else [physics.PhysicsSettings().contact_breaking_m])
     lo, hi = a.range.split(":")
     span = slice(int(lo) if lo else None, int(hi) if hi else None)
     objects = a.objects.split(",") if a.objects else sorted(p.name for p in grasps.iterdir() if p.is_dir())
@@ -130,9 +137,9 @@ def main() -> None:
              if (grasps / obj / hand / "grasps.zarr").exists()][part::parts]
     rows = []
     for obj, hand in pairs:
-        for tol, controller, rest, it, res, hz in itertools.product(tolerances, controllers, rests, iterations,
-                                                                     residuals, rates):
-            r = check_pair(obj, hand, tol, controller, rest, grasps, span, it, res, hz)
+        for tol, controller, rest, it, res, hz, br in itertools.product(tolerances, controllers, rests, iterations,
+                                                                         residuals, rates, breakings):
+            r = check_pair(obj, hand, tol, controller, rest, grasps, span, it, res, hz, br)
             first = next((x for x in rows if (x["object"], x["hand"]) == (obj, hand)), r)
             r["changed_vs_first_setting"] = int(np.sum(np.array(r["held"]) != np.array(first["held"])))
             r["speedup_vs_first_setting"] = first["seconds"] / r["seconds"]
@@ -143,7 +150,7 @@ def main() -> None:
             print(f"{obj:16s} {hand:8s} {controller:9s} tol {tol * 1e3:.1f} mm rest "
                   f"{'on ' if rest else 'off'} iterations {it} residual {res:g} {hz:g} Hz: held {r['sim_success_rate']:.2f} (stored "
                   f"{r['stored_sim_success_rate']:.2f}, {r['changed']} changed) settle "
-                  f"{r['settle_median_mm']:.1f} mm, {r['tests_ended_at_rest']:.0%} of tests ended at rest, "
+                  f"{r['settle_median_mm']:.1f} mm, breaking {br * 1e3:g} mm, {r['tests_ended_at_rest']:.0%} of tests ended at rest, "
                   f"{r['seconds']:.1f} s ({r['speedup_vs_first_setting']:.2f}x and {r['changed_vs_first_setting']} "
                   "verdicts changed against the first setting)", flush=True)
     if len(tolerances) > 1:
@@ -162,7 +169,8 @@ def main() -> None:
                   f"{sum(base.values()):.0f} s, speed-up per pair "
                   f"{min(r['speedup_vs_first_rest'] for r in sub):.2f}-{max(r['speedup_vs_first_rest'] for r in sub):.2f}x, "
                   f"{sum(r['changed'] for r in sub)} verdicts changed")
-    for name, values in (("solver_iterations", iterations), ("solver_residual", residuals), ("rate_hz", rates)):
+    for name, values in (("solver_iterations", iterations), ("solver_residual", residuals), ("rate_hz", rates),
+                         ("contact_breaking_m", breakings)):
         for v in values[1:]:
             sub = [r for r in rows if r[name] == v]
             base = [r for r in rows if r[name] == values[0]]
@@ -184,7 +192,7 @@ def main() -> None:
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps({"tolerances": tolerances, "controllers": controllers, "rest": rests,
                                        "solver_iterations": iterations, "solver_residuals": residuals,
-                                       "rates_hz": rates,
+                                       "rates_hz": rates, "contact_breaking_m": breakings,
                                        "grasps": str(grasps), "range": a.range, "pairs": rows},
                                       indent=2))
     print(f"wrote {a.out}")

@@ -80,6 +80,18 @@ def check_controller(name: str, setting: str) -> None:
         raise NgDataError(f"{setting}={name!r}: not a finger controller; use one of {', '.join(CONTROLLERS)}")
 
 
+def check_breaking(value: float, setting: str) -> None:
+    """A clear error unless ``value`` is a contact breaking threshold Bullet can use (metres > 0)."""
+    if not (np.isfinite(value) and value > 0):
+        raise NgDataError(f"{setting}={value}: must be a distance > 0 in metres (Bullet's default is 0.02)")
+
+
+def set_contact_breaking(pb, cid: int, value_m: float) -> None:
+    """Bullet's contact breaking threshold for the worlds of this process. It is one global value
+    in Bullet, read as contact manifolds form, so every simulator sets its own before it steps."""
+    pb.setPhysicsEngineParameter(contactBreakingThreshold=float(value_m), physicsClientId=cid)
+
+
 @dataclass
 class PhysicsSettings:
     """Settings of the physics check (``sampler.physics.*``)."""
@@ -112,6 +124,10 @@ class PhysicsSettings:
     rest_spin_rad_s: float = 0.02  # ... and its angular speed below this
     collision_margin_m: float = 0.0002  # Bullet's default convex margin (mm) would make the
     # grasp's sub-millimetre clearances read as penetrations and eject the object
+    contact_breaking_m: float = 0.02  # Bullet's contact breaking threshold (its default): it pads the
+    # broadphase's bounding boxes and sets when contact points merge and break. 2-5 mm made the checks
+    # 1.2-1.35x faster, but resting contacts then pop (a stop at rest no longer keeps every verdict);
+    # 1 cm keeps them, for 1.11x; measured, not adopted (docs/results.md)
 
     def __post_init__(self):
         check_controller(self.controller, "physics.controller")
@@ -119,6 +135,7 @@ class PhysicsSettings:
             raise NgDataError(f"physics.solver_iterations={self.solver_iterations!r}: must be a whole number >= 1")
         if not (np.isfinite(self.solver_residual) and self.solver_residual > 0):
             raise NgDataError(f"physics.solver_residual={self.solver_residual}: must be a number > 0")
+        check_breaking(self.contact_breaking_m, "physics.contact_breaking_m")
         for name in ("rest_speed_m_s", "rest_spin_rad_s"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
@@ -351,6 +368,7 @@ class GraspSimulator:
         pb.setTimeStep(self.s.timestep_s, physicsClientId=cid)
         pb.setPhysicsEngineParameter(numSolverIterations=self.s.solver_iterations,
                                      solverResidualThreshold=self.s.solver_residual, physicsClientId=cid)
+        set_contact_breaking(pb, cid, self.s.contact_breaking_m)
         self.obj_id = object_body(pb, cid, self.obj.mesh, object_mass(self.obj), self._obj_file, self.s, write=write)
         # no self-collision: neighbouring segments overlap at their joints by construction
         self.hand_id, self._joints = hand_body(pb, cid, self.urdf, self.s, fixed_base=True)

@@ -30,9 +30,11 @@ from ngdata.physics import (
     FingerControl,
     _pose7,
     cached_hand_urdf,
+    check_breaking,
     check_controller,
     hand_body,
     object_body,
+    set_contact_breaking,
     squeeze_offsets,
 )
 
@@ -71,9 +73,11 @@ class PickSettings:
     gravity: float = 9.81
     object_cells: list[int] = field(default_factory=lambda: [3, 3, 3])
     collision_margin_m: float = 0.0002
+    contact_breaking_m: float = 0.02  # Bullet's contact breaking threshold (its default)
 
     def __post_init__(self):
         check_controller(self.controller, "pick.controller")
+        check_breaking(self.contact_breaking_m, "pick.contact_breaking_m")
 
 
 @dataclass
@@ -124,6 +128,7 @@ class PickSimulator:
         self.hand_id, self._joints = hand_body(pb, cid, self.urdf, self.s, fixed_base=False)
         self.control = FingerControl(pb, cid, self.hand_id, self.hand, self._joints, self.s)
         pb.setTimeStep(self.s.timestep_s, physicsClientId=cid)
+        set_contact_breaking(pb, cid, self.s.contact_breaking_m)
         self._constraint = None
 
     def close(self) -> None:

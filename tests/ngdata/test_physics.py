@@ -92,6 +92,49 @@ def test_physics_settings_are_checked():
         PhysicsSettings(solver_iterations=0)
     with pytest.raises(NgDataError, match="solver_residual"):
         PhysicsSettings(solver_residual=-1.0)
+    with pytest.raises(NgDataError, match="physics.contact_breaking_m"):
+        PhysicsSettings(contact_breaking_m=0.0)
+    from ngdata.pick import PickSettings
+
+    with pytest.raises(NgDataError, match="pick.contact_breaking_m"):
+        PickSettings(contact_breaking_m=float("inf"))
+
+
+def test_the_contact_breaking_threshold_decides_which_near_pairs_keep_contact_points():
+    """Two convex boxes touch, then 1 mm apart: at Bullet's default threshold (2 cm) the pair keeps
+    contact points at a positive distance; at 5 mm it keeps none; each simulator sets its own value
+    whatever another one set before (the value is global in Bullet)."""
+    import pybullet as pb
+
+    from ngdata.physics import set_contact_breaking
+
+    cid = pb.connect(pb.DIRECT)
+    try:
+        corners = trimesh.creation.box(extents=[0.04] * 3).vertices.tolist()
+        shape = pb.createCollisionShape(pb.GEOM_MESH, vertices=corners, physicsClientId=cid)
+        pb.setGravity(0, 0, 0, physicsClientId=cid)
+
+        def kept_at(threshold_m: float) -> list[float]:
+            set_contact_breaking(pb, cid, threshold_m)
+            a = pb.createMultiBody(0, shape, basePosition=[0, 0, 0], physicsClientId=cid)
+            b = pb.createMultiBody(0.1, shape, basePosition=[0.0399, 0, 0], physicsClientId=cid)  # touching
+            for body in (a, b):
+                pb.changeDynamics(body, -1, collisionMargin=0.0002, physicsClientId=cid)
+            pb.stepSimulation(physicsClientId=cid)
+            pb.resetBasePositionAndOrientation(b, [0.041, 0, 0], [0, 0, 0, 1], physicsClientId=cid)  # 1 mm gap
+            pb.resetBaseVelocity(b, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+            pb.stepSimulation(physicsClientId=cid)
+            out = [c[8] for c in pb.getContactPoints(a, b, physicsClientId=cid)]
+            pb.removeBody(b, physicsClientId=cid)
+            pb.removeBody(a, physicsClientId=cid)
+            return out
+
+        near = kept_at(0.02)
+        assert near and all(d > 0 for d in near)  # speculative points across the gap
+        assert kept_at(0.005) == []
+        assert kept_at(0.02) == near
+    finally:
+        pb.disconnect(cid)
 
 
 def test_object_masses():
