@@ -33,7 +33,8 @@ OBJECTS = ["cracker_box", "soup_can", "mustard_bottle", "pudding_box", "gelatin_
 HANDS = ["fetch", "panda", "barrett", "allegro", "human"]
 
 
-def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: float | None = None) -> dict:
+def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: float | None = None,
+             adapt_floor: float | None = None, adapt_reward: str | None = None) -> dict:
     from ngdata.physics import PhysicsSettings
     from ngdata.sample_app import run_sample
     from ngdata.sampler import SamplerSettings
@@ -41,6 +42,10 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: floa
     settings = SamplerSettings()
     if seat_max_m is not None:  # another seat limit for the hands that have a seat test
         settings.seat_max_m = {h: seat_max_m for h in settings.seat_max_m}
+    if adapt_floor is not None:  # another adaptation floor for every hand (1: none, the base proposal)
+        settings.adapt_floor = {h: adapt_floor for h in HANDS}
+    if adapt_reward is not None:
+        settings.adapt_reward = adapt_reward
     t = time.time()
     try:
         s = run_sample(obj, hand, n, seed, out / obj / hand, settings, PhysicsSettings(), show_progress=False)
@@ -56,6 +61,7 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: floa
     # sheet (a picture for people, `sheet=false` skips it) is timed on its own
     r.update(seconds=s["seconds_to_selected"], seconds_sheet=s.get("seconds_sheet"), seconds_with_sheet=s["seconds"])
     r["accepted_per_minute"] = s["accepted"] / max(s["seconds_sampling"], 1e-9) * 60
+    r.update(adapt_floor=s["adapt_floor"], adapt_reward=settings.adapt_reward, approach_classes=s["approach_classes"], **spread(out / obj / hand, obj))
     if s.get("seat_max_m"):  # held rates of the selected grasps the squeeze seated and of the others
         import zarr
 
@@ -64,6 +70,29 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: floa
         r["held_seated"] = float(held[seated].mean()) if seated.any() else None
         r["held_unseated"] = float(held[~seated].mean()) if (~seated).any() else None
     return r
+
+
+def spread(folder: Path, obj_name: str) -> dict:
+    """How spread out the selected grasps are: the mean distance from each palm to the nearest other
+    one (mm, and the selection's pose distance), and how many approach classes they cover."""
+    import numpy as np
+    import zarr
+
+    from ngdata.fps import pose_distance
+    from ngdata.objects import load_object
+    from ngdata.sampler import approach_classes
+
+    g = zarr.open_group(str(folder / "grasps.zarr"), mode="r")
+    T = np.asarray(g["T_palm"][:]) if "T_palm" in g else None
+    if T is None or len(T) < 2:
+        return {}
+    gap_mm = np.linalg.norm(T[:, None, :3, 3] - T[None, :, :3, 3], axis=-1)
+    np.fill_diagonal(gap_mm, np.inf)
+    pose = np.array([pose_distance(T, np.zeros((len(T), 0)), i, 0.05, 0.0) for i in range(len(T))])
+    np.fill_diagonal(pose, np.inf)
+    axes = load_object(obj_name).mesh.principal_inertia_vectors
+    return {"nearest_palm_mm": float(1000 * gap_mm.min(axis=1).mean()), "nearest_pose": float(pose.min(axis=1).mean()),
+            "selected_classes": int(len(np.unique(approach_classes(T[:, :3, :3], axes))))}
 
 
 def _report(out: Path, name: str, rows: list[dict], columns: list[str] | None = None, cells=None) -> None:
@@ -342,6 +371,9 @@ def main() -> None:
     ap.add_argument("--lp", action="store_true", help="time the linear programs (highspy vs scipy's linprog)")
     ap.add_argument("--seat-max-m", type=float, default=None,
                     help="the seat limit (metres) of the hands with a seat test (default: the settings')")
+    ap.add_argument("--adapt-floor", type=float, default=None,
+                    help="sampler.adapt_floor for every hand (1: no adaptation; default: the settings')")
+    ap.add_argument("--adapt-reward", default=None, help="sampler.adapt_reward: accepted or seated")
     ap.add_argument("--hull", action="store_true", help="the epsilon hull: Qhull's default vs joggled (QJ)")
     ap.add_argument("--seat", action="store_true", help="the seat test with and without its stop at the limit")
     ap.add_argument("--closing", action="store_true", help="auto-grasp: the closing kernels vs their NumPy references")
@@ -377,7 +409,8 @@ def main() -> None:
     pairs = pairs[k::n]
     rows = []
     for obj, hand in pairs:
-        r = run_pair(obj, hand, args.n, args.seed, out / "grasps", args.seat_max_m)
+        r = run_pair(obj, hand, args.n, args.seed, out / "grasps", args.seat_max_m, args.adapt_floor,
+                     args.adapt_reward)
         rows.append(r)
         print(table([r]).splitlines()[-1], flush=True)
     subset = ("" if hands == HANDS else "_" + "-".join(hands)) + (

@@ -193,7 +193,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     from ngdata.hands import load_hand
     from ngdata.objects import load_object
     from ngdata.physics import GraspSimulator
-    from ngdata.sampler import fill_quality, fill_top_quality, sample_grasps
+    from ngdata.sampler import fill_quality, fill_top_quality, hand_adapt_floor, sample_grasps
 
     if n < 1:
         raise NgDataError(f"n={n}: ask for at least one grasp")
@@ -267,6 +267,8 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         "candidates": result.candidates, "accepted": result.accepted,
         "acceptance_rate": result.accepted / max(result.candidates, 1),
         "rejected": dict(result.rejected),
+        "adapt_floor": hand_adapt_floor(settings, hand_name),
+        "approach_classes": {"tried": result.approach_tried.tolist(), "accepted": result.approach_accepted.tolist()},
     }
     if result.accepted == 0:
         reasons = ", ".join(f"{k} {v}" for k, v in result.rejected.most_common(3))
@@ -347,6 +349,13 @@ def format_summary(s: dict) -> str:
         f"  candidates {s['candidates']}, accepted {s['accepted']} ({100 * s['acceptance_rate']:.1f} %), "
         f"selected {s['selected']} of {s['requested']} requested",
     ]
+    classes = s.get("approach_classes")
+    if s.get("adapt_floor", 1.0) < 1 and classes:
+        tried, acc = np.array(classes["tried"]), np.array(classes["accepted"])
+        rate = acc[tried > 0] / tried[tried > 0]
+        lines.append(f"  adaptive approaches (floor {s['adapt_floor']:g}): accepted {100 * rate.min():.1f}-"
+                     f"{100 * rate.max():.1f} % per class; the best class got {100 * tried.max() / tried.sum():.0f} "
+                     "% of the candidates")
     if s.get("selected"):
         e = s["epsilon_l1"]
         lines.append(f"  epsilon (L1) median {e['median']:.4f} [q25 {e['q25']:.4f}, q75 {e['q75']:.4f}]")

@@ -5,7 +5,9 @@ the Warp kernels of :mod:`ngdata.closing` and :mod:`ngdata.sdfgrid`):
 
 1. :func:`candidate_poses` draws palm poses around the object: approach directions along the inward
    normal of surface points (with a small tilt) plus a share from a sphere aimed at the centre,
-   a roll about the approach axis, and the hand's pre-shape joints.
+   a roll about the approach axis, and the hand's pre-shape joints. :class:`ApproachProposal`
+   (``sampler.adapt_floor``: the human hand by default) draws them more often from the approach
+   classes that have been accepted more often so far.
 2. :func:`approach` moves each hand along its approach axis until first contact (sphere tracing on
    the object's signed-distance grid: a step never exceeds the smallest clearance), then backs
    off by a random standoff.
@@ -32,6 +34,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ngdata.closing import FingerSet
+from ngdata.errors import NgDataError
 from ngdata.quality import epsilon_upper_bound, force_closure, grasp_quality
 
 log = logging.getLogger(__name__)
@@ -90,6 +93,15 @@ class SamplerSettings:
     # those whose object moves less than this are selected first, and sampling goes on until
     # balanced_factor x n are seated. The human hand's balanced grasps are rare on heavy objects
     # and its squeeze pushes many grasps out of the hand before gravity is applied (docs/grasps.md)
+    adapt_floor: dict[str, float] = field(default_factory=lambda: {"human": 0.1})  # per hand (hands not
+    # named: 1, no adaptation): candidates are drawn more often from the approach classes (ApproachProposal)
+    # that have been accepted more often so far; a class's weight is its smoothed acceptance rate, never
+    # below this share of the best class's. The human hand accepts 6-15 % of its candidates, and most of
+    # its rejections come from a few classes (on the cracker box, 0.8 % from the large faces against 14 %)
+    adapt_oversample: int = 4  # with adaptation: each batch is chosen among this many x batch base candidates
+    adapt_prior: float = 20.0  # with adaptation: pseudo-candidates at the overall rate in every class's rate
+    adapt_reward: str = "seated"  # with adaptation, what a class's rate counts: "accepted" grasps, or
+    # "seated": where the hand has a seat test (seat_max_m), its seated grasps once any has seated
 
 
 @dataclass
@@ -111,6 +123,7 @@ class Grasp:
     epsilon_ub: float | None = None  # an upper bound of epsilon_l1 (fill_top_quality)
     seat_m: float | None = None  # how far the gravity-free squeeze moved the object (seat test; None: not
     # run; a failed test stops at the limit, so this is then how far it had got, >= the limit)
+    approach_class: int = -1  # its candidate's approach_classes id
 
 
 @dataclass
@@ -118,6 +131,8 @@ class SampleResult:
     grasps: list[Grasp]
     candidates: int
     rejected: Counter = field(default_factory=Counter)
+    approach_tried: np.ndarray = field(default_factory=lambda: np.zeros(APPROACH_CLASSES, int))  # per class
+    approach_accepted: np.ndarray = field(default_factory=lambda: np.zeros(APPROACH_CLASSES, int))
 
     @property
     def accepted(self) -> int:
@@ -166,6 +181,93 @@ def candidate_poses(obj, hand, n: int, rng: np.random.Generator, settings: Sampl
         j = hand.joint_names.index(joint)
         q[:, j] = rng.uniform(max(lo, hand.lower[j]), min(hi, hand.upper[j]), n)
     return R, aim, q
+
+
+#: Approach classes (:func:`approach_classes`): 3 principal axes x 2 signs x 3 roll axes (12 occur).
+APPROACH_CLASSES = 18
+ADAPT_REWARDS = ("accepted", "seated")
+
+
+def approach_classes(R_palm: np.ndarray, axes: np.ndarray) -> np.ndarray:
+    """(B,) class ids in [0, APPROACH_CLASSES) of palm rotations (B, 3, 3) in the object frame.
+
+    ``axes`` (3, 3): the object's principal axes as rows. A class is the axis nearest the approach
+    (the palm's z), the approach's sign along it, and which of the two other axes the palm's y is
+    nearest: on a box, which face the hand comes at and which way its fingers lie across it.
+    """
+    z = np.asarray(R_palm)[:, :, 2] @ axes.T  # (B, 3) components along the principal axes
+    y = np.abs(np.asarray(R_palm)[:, :, 1] @ axes.T)
+    rows = np.arange(len(z))
+    a = np.argmax(np.abs(z), axis=1)
+    sign = (z[rows, a] > 0).astype(int)
+    y[rows, a] = -1.0  # the roll axis is one of the other two
+    return a * 6 + sign * 3 + np.argmax(y, axis=1)
+
+
+def hand_adapt_floor(settings: SamplerSettings, hand_name: str) -> float:
+    """The hand's ``sampler.adapt_floor`` (1: no adaptation); a clear error if out of (0, 1]."""
+    for name, floor in settings.adapt_floor.items():
+        if not (np.isfinite(floor) and 0 < floor <= 1):
+            raise NgDataError(f"sampler.adapt_floor.{name}={floor}: must be in (0, 1] (1: no adaptation)")
+    if not (isinstance(settings.adapt_oversample, int) and settings.adapt_oversample >= 1):
+        raise NgDataError(f"sampler.adapt_oversample={settings.adapt_oversample!r}: must be a whole number >= 1")
+    if not (np.isfinite(settings.adapt_prior) and settings.adapt_prior > 0):
+        raise NgDataError(f"sampler.adapt_prior={settings.adapt_prior}: must be a number of candidates > 0")
+    if settings.adapt_reward not in ADAPT_REWARDS:
+        raise NgDataError(f"sampler.adapt_reward={settings.adapt_reward!r}: must be one of {', '.join(ADAPT_REWARDS)}")
+    return float(settings.adapt_floor.get(hand_name, 1.0))
+
+
+class ApproachProposal:
+    """Candidate poses drawn where the hand has been accepted before (a cross-entropy-like search).
+
+    With ``floor`` 1 this is :func:`candidate_poses` itself (the same draws from ``rng``). Below 1,
+    once a batch has been accepted, each batch is chosen among ``oversample`` x batch candidates of
+    :func:`candidate_poses`, without replacement, with probability proportional to the weight of its
+    :func:`approach_classes` class: the class's success rate so far (successes per candidate tried),
+    smoothed by ``prior`` pseudo-candidates at the overall rate, and never below ``floor`` x the best
+    class's weight, so that every class keeps being tried (the selection's diversity needs the rare
+    ones too). The successes are the accepted grasps, or ``seated`` (per class) once that is set and
+    not all zero. The roll, tilt, standoff and pre-shape within a class stay those of the base
+    proposal.
+    """
+
+    def __init__(self, axes: np.ndarray, floor: float = 1.0, oversample: int = 4, prior: float = 20.0):
+        self.axes, self.floor, self.oversample, self.prior = np.asarray(axes, float), floor, oversample, prior
+        self.tried = np.zeros(APPROACH_CLASSES, int)
+        self.accepted = np.zeros(APPROACH_CLASSES, int)
+        self.seated: np.ndarray | None = None  # (APPROACH_CLASSES,) seated grasps per class, if counted
+
+    def successes(self) -> np.ndarray:
+        """(APPROACH_CLASSES,) what the weights count: ``seated`` once any has seated, else ``accepted``."""
+        return self.seated if self.seated is not None and self.seated.sum() > 0 else self.accepted
+
+    def weights(self) -> np.ndarray | None:
+        """(APPROACH_CLASSES,) the classes' weights, or None while nothing has succeeded (or without
+        adaptation)."""
+        success = self.successes()
+        if self.floor >= 1 or success.sum() == 0:
+            return None
+        overall = success.sum() / self.tried.sum()
+        rate = (success + self.prior * overall) / (self.tried + self.prior)
+        return np.maximum(rate, self.floor * rate.max())
+
+    def draw(self, obj, hand, n: int, rng: np.random.Generator, settings: SamplerSettings):
+        """Palm rotations (n, 3, 3), aim points (n, 3), pre-shapes (n, dof) and classes (n,)."""
+        w = self.weights()
+        if w is None:
+            R, aim, q = candidate_poses(obj, hand, n, rng, settings)
+            return R, aim, q, approach_classes(R, self.axes)
+        R, aim, q = candidate_poses(obj, hand, self.oversample * n, rng, settings)
+        cls = approach_classes(R, self.axes)
+        keys = np.log(w[cls]) + rng.gumbel(size=len(cls))  # Gumbel top-n: weighted, without replacement
+        pick = np.sort(np.argsort(-keys, kind="stable")[:n])
+        return R[pick], aim[pick], q[pick], cls[pick]
+
+    def update(self, cls: np.ndarray, accepted: np.ndarray) -> None:
+        """Count a batch: classes (n,) and whether each candidate was accepted (n,) bool."""
+        np.add.at(self.tried, cls, 1)
+        np.add.at(self.accepted, cls, np.asarray(accepted, int))
 
 
 def _max_aperture(hand) -> float:
@@ -444,10 +546,18 @@ def sample_grasps(obj, hand_name: str, n_wanted: int, rng: np.random.Generator, 
         grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=settings.grid_spacing_m, cache=True)
     target = int(np.ceil(settings.accept_factor * n_wanted))
     result = SampleResult([], 0)
+    proposal = ApproachProposal(obj.mesh.principal_inertia_vectors, hand_adapt_floor(settings, hand_name),
+                                settings.adapt_oversample, settings.adapt_prior)
+    seat_limit = settings.seat_max_m.get(hand_name) if settings.adapt_reward == "seated" else None
     while result.candidates < settings.max_candidates and (
             result.accepted < target or (enough is not None and not enough(result.grasps))):
         B = min(settings.batch, settings.max_candidates - result.candidates)
-        R, aim, q_pre = candidate_poses(obj, coarse, B, rng, settings)
+        if seat_limit is not None:  # the seat tests (run by ``enough``) so far, per class
+            proposal.seated = np.bincount([g.approach_class for g in result.grasps
+                                           if g.seat_m is not None and g.seat_m < seat_limit],
+                                          minlength=APPROACH_CLASSES)
+        R, aim, q_pre, cls = proposal.draw(obj, coarse, B, rng, settings)
+        good = np.zeros(B, bool)
         c, status = approach(grid, coarse, R, aim, q_pre, obj.max_radius_m, settings, rng)
         result.rejected["collision_at_start"] += int((status == 1).sum())
         result.rejected["no_contact_on_approach"] += int((status == 2).sum())
@@ -461,9 +571,13 @@ def sample_grasps(obj, hand_name: str, n_wanted: int, rng: np.random.Generator, 
                     result.rejected[reason] += 1
                     continue
                 T_palm = T_base[i] @ coarse.T_base_palm
+                good[ok[i]] = True
                 result.grasps.append(Grasp(T_base=T_base[i], T_palm=T_palm, q=q[i],
-                                           candidate=result.candidates + int(ok[i]), **fields))
+                                           candidate=result.candidates + int(ok[i]),
+                                           approach_class=int(cls[ok[i]]), **fields))
+        proposal.update(cls, good)
         result.candidates += B
         if progress is not None:
             progress(B, result.accepted)
+    result.approach_tried, result.approach_accepted = proposal.tried.copy(), proposal.accepted.copy()
     return result

@@ -229,3 +229,75 @@ def test_fill_top_quality_ranks_the_best_exactly_with_fewer_hulls():
     assert k <= hulls < len(grasps)  # and not every hull was built
     unknown = values[[g.epsilon_l1 is None for g in grasps]]
     assert (unknown < exact[top].min()).all()
+
+
+def _frame(z, y) -> np.ndarray:
+    z, y = np.asarray(z, float), np.asarray(y, float)
+    return np.stack([np.cross(y, z), y, z], axis=-1)
+
+
+def test_approach_classes_name_the_face_and_the_roll():
+    from ngdata.sampler import APPROACH_CLASSES, approach_classes
+
+    axes = np.eye(3)
+    R = np.array([_frame([1, 0, 0], [0, 0, 1]), _frame([0, -1, 0], [1, 0, 0]), _frame([0, -1, 0], [-1, 0, 0])])
+    assert approach_classes(R, axes).tolist() == [5, 6, 6]  # +x face, fingers along z; -y face along x (either way)
+    E = np.eye(3)
+    frames = [_frame(s * E[i], t * E[j]) for i in range(3) for j in range(3) if i != j for s in (1, -1) for t in (1, -1)]
+    ids = approach_classes(np.array(frames), axes)
+    assert len(set(ids.tolist())) == 12 and ids.min() >= 0 and ids.max() < APPROACH_CLASSES
+    turn = trimesh.transformations.rotation_matrix(0.7, [1, 2, 3])[:3, :3]  # classes follow the object's axes
+    np.testing.assert_array_equal(approach_classes(turn @ np.array(frames), (turn @ axes.T).T), ids)
+
+
+def test_the_adaptive_proposal_draws_more_where_grasps_were_accepted():
+    from ngdata.sampler import ApproachProposal
+
+    obj = box_object([0.04, 0.12, 0.16])
+    hand = load_hand("panda")
+    s = SamplerSettings()
+    axes = obj.mesh.principal_inertia_vectors
+    base = ApproachProposal(axes, floor=1.0)  # no adaptation: the base proposal's draws, exactly
+    for x, y in zip(base.draw(obj, hand, 64, np.random.default_rng(2), s)[:3],
+                    candidate_poses(obj, hand, 64, np.random.default_rng(2), s), strict=True):
+        np.testing.assert_array_equal(x, y)
+    p = ApproachProposal(axes, floor=0.1, oversample=4, prior=20.0)
+    assert p.weights() is None  # nothing accepted yet: the base proposal
+    *_, cls0 = p.draw(obj, hand, 2048, np.random.default_rng(3), s)
+    favoured = int(np.bincount(cls0).argmax())
+    p.update(cls0, cls0 == favoured)  # one class accepted every time, the others never
+    w = p.weights()
+    tried = np.bincount(cls0, minlength=18) > 0
+    others = tried & (np.arange(18) != favoured)
+    assert w[favoured] == w.max() and np.allclose(w[others], 0.1 * w.max())  # tried, never accepted: the floor
+    assert np.allclose(w[~tried], np.mean(cls0 == favoured))  # never tried: the overall rate
+    a = p.draw(obj, hand, 512, np.random.default_rng(4), s)
+    b = p.draw(obj, hand, 512, np.random.default_rng(4), s)
+    for x, y in zip(a, b, strict=True):  # seeded
+        np.testing.assert_array_equal(x, y)
+    base_share = np.bincount(cls0, minlength=18) / len(cls0)
+    share = np.bincount(a[3], minlength=18) / len(a[3])
+    assert share[favoured] > 2 * base_share[favoured]
+    assert (share[base_share > 0.05] > 0).all()  # the floor: every common class is still tried
+    p.seated = np.zeros(18, int)
+    assert p.successes() is p.accepted  # nothing seated yet: the accepted count
+    other = int(np.flatnonzero(others)[0])
+    p.seated[other] = 3  # once the seat test has seated grasps, they are the successes
+    assert p.weights().argmax() == other and np.isclose(p.weights()[favoured], 0.1 * p.weights().max())
+
+
+def test_sampling_with_adaptation_is_reproducible_and_counts_its_classes():
+    from ngdata.errors import NgDataError
+
+    obj = box_object([0.04, 0.06, 0.07])
+    s = SamplerSettings(max_candidates=384, batch=128, accept_factor=100, adapt_floor={"panda": 0.1})
+    a = sample_grasps(obj, "panda", 5, np.random.default_rng(3), s)
+    b = sample_grasps(obj, "panda", 5, np.random.default_rng(3), s)
+    assert a.accepted > 5 and a.accepted == b.accepted
+    np.testing.assert_array_equal(np.array([g.T_base for g in a.grasps]), np.array([g.T_base for g in b.grasps]))
+    assert a.approach_tried.sum() == a.candidates and a.approach_accepted.sum() == a.accepted
+    plain = sample_grasps(obj, "panda", 5, np.random.default_rng(3), SamplerSettings(
+        max_candidates=384, batch=128, accept_factor=100))
+    assert [g.candidate for g in plain.grasps[:3]] == [g.candidate for g in a.grasps[:3]]  # the first batch is shared
+    with pytest.raises(NgDataError, match=r"sampler.adapt_floor.panda=0"):
+        sample_grasps(obj, "panda", 5, np.random.default_rng(3), SamplerSettings(adapt_floor={"panda": 0.0}))
