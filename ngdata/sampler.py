@@ -100,8 +100,10 @@ class SamplerSettings:
     # its rejections come from a few classes (on the cracker box, 0.8 % from the large faces against 14 %)
     adapt_oversample: int = 4  # with adaptation: each batch is chosen among this many x batch base candidates
     adapt_prior: float = 20.0  # with adaptation: pseudo-candidates at the overall rate in every class's rate
-    adapt_reward: str = "seated"  # with adaptation, what a class's rate counts: "accepted" grasps, or
-    # "seated": where the hand has a seat test (seat_max_m), its seated grasps once any has seated
+    adapt_reward: str = "accepted"  # with adaptation, what a class's rate counts: "accepted" grasps, or
+    # "seated": where the hand has a seat test (seat_max_m), its seated grasps once any has seated (the
+    # human pairs 1.0-1.46x faster instead of 1.0-1.39x, but the selected grasps cover fewer approach
+    # classes: measured, not the default; docs/results.md "Adaptive approaches")
 
 
 @dataclass
