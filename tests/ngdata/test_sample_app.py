@@ -6,7 +6,7 @@ import pytest
 from ngdata.cli import main
 from ngdata.errors import NgDataError
 from ngdata.physics import PhysicsSettings
-from ngdata.sample_app import read_grasps, run_sample
+from ngdata.sample_app import format_summary, read_grasps, run_sample
 from ngdata.sampler import SamplerSettings
 
 SMALL = SamplerSettings(max_candidates=512, batch=128, accept_factor=3)
@@ -150,6 +150,10 @@ def test_the_seat_test_selects_seated_grasps_first(tmp_path):
     assert s["seat_max_m"] == 0.01 and s["seat_tested"] >= s["seated"] > 0
     assert s["seated_selected"] == pytest.approx(min(1.0, s["seated"] / 2))
     assert s["seated"] <= 2 or s["candidates"] == 1024  # sampling stops once n are seated
+    # the human hand's approaches adapt by default: the classes' counts add up, and the summary says so
+    tried, acc = np.array(s["approach_classes"]["tried"]), np.array(s["approach_classes"]["accepted"])
+    assert s["adapt_floor"] == 0.1 and tried.sum() == s["candidates"] and acc.sum() == s["accepted"]
+    assert "adaptive approaches (floor 0.1)" in format_summary(s)
     # physics off: no seat test (it needs the simulator); the plain tiers as before
     off = run_sample("cracker_box", "human", 2, 3, tmp_path / "off", settings, PhysicsSettings(enabled=False),
                      sheet=False)
