@@ -46,6 +46,7 @@ from __future__ import annotations
 import logging
 import os
 import tempfile
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -435,8 +436,28 @@ class GraspSimulator:
     def check(self, T_base: np.ndarray, q: np.ndarray) -> tuple[bool, np.ndarray]:
         """(sim_success, displacements (6,) in metres) of one grasp. ``last_rest_s`` (6,) keeps when
         each gravity test ended at rest (NaN: it ran in full, dropped or was not reached)."""
+        return self._gravity_tests(self._settle(T_base, q))
+
+    def seat_and_check(self, T_base: np.ndarray, q: np.ndarray,
+                       give_up_m: float) -> tuple[float, tuple[bool, np.ndarray] | None]:
+        """The seat test (``seat(T_base, q, give_up_m)``) and, for a grasp that seats (moved less
+        than ``give_up_m``), the check's gravity tests straight on from its settled world: a seated
+        grasp's settle ran in full, so this is the state ``check`` would settle to in its own fresh
+        world, and the verdict is ``check``'s without settling twice. Returns (seat distance in
+        metres, (sim_success, displacements (6,)) or None for a grasp that did not seat);
+        ``last_gravity_s`` is the wall time of the gravity tests (0 when they did not run)."""
+        settled = self._settle(T_base, q, give_up_m)
+        self.last_gravity_s = 0.0
+        if self.last_settle_m >= give_up_m:
+            return self.last_settle_m, None
+        t = time.perf_counter()
+        verdict = self._gravity_tests(settled)
+        self.last_gravity_s = time.perf_counter() - t
+        return self.last_settle_m, verdict
+
+    def _gravity_tests(self, settled: np.ndarray) -> tuple[bool, np.ndarray]:
+        """The six gravity tests from the world as the settle left it (object at ``settled`` (3,))."""
         pb, cid = self.pb, self.cid
-        settled = self._settle(T_base, q)
         state = pb.saveState(physicsClientId=cid)
         disp = np.full(len(DIRECTIONS), np.nan)
         steps = int(round(self.s.duration_s / self.s.timestep_s))

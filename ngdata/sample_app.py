@@ -87,12 +87,12 @@ def write_grasps(path: Path, grasps, hand, attrs: dict) -> None:
     for name in ("epsilon_l1", "volume_l1", "epsilon_linf"):
         put(name, np.array([np.nan if getattr(g, name) is None else getattr(g, name) for g in grasps], float),
             "1", f"grasp wrench space {name.replace('_', ' ')}")
-    put("sim_success", np.array([bool(getattr(g, "sim_success", False)) for g in grasps]), "1", "physics verdict")
-    put("sim_displacement_m", np.array([getattr(g, "sim_displacement_m", np.full(6, np.nan)) for g in grasps],
-                                       np.float32).reshape(K, 6), "m",
+    put("sim_success", np.array([bool(g.sim_success) for g in grasps]), "1", "physics verdict")
+    put("sim_displacement_m", np.array([np.full(6, np.nan) if g.sim_displacement_m is None else g.sim_displacement_m
+                                        for g in grasps], np.float32).reshape(K, 6), "m",
         "object displacement under gravity along +x, -x, +y, -y, +z, -z")
-    put("sim_settle_m", np.array([getattr(g, "sim_settle_m", np.nan) for g in grasps], np.float32), "m",
-        "object displacement while the grip settled")
+    put("sim_settle_m", np.array([np.nan if g.sim_settle_m is None else g.sim_settle_m for g in grasps], np.float32),
+        "m", "object displacement while the grip settled")
     put("squeeze_balanced", np.array([bool(g.squeeze_balanced) for g in grasps]), "1",
         "fixed squeeze forces with friction hold the object statically (quality.squeeze_balanced)")
     put("candidate", np.array([g.candidate for g in grasps], np.int64), "1", "candidate index")
@@ -213,7 +213,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     bar = tqdm(total=target, desc=f"{obj.name}/{hand.name} accepted", unit="grasp", disable=not show_progress,
                leave=False)
     seen = {"candidates": 0, "balanced": 0, "seconds_balance": 0.0, "seated": 0, "seat_tested": 0,
-            "seconds_seat": 0.0}
+            "seconds_seat": 0.0, "seconds_seated_checks": 0.0}
     want_balanced = int(np.ceil(settings.balanced_factor * n / share)) if settings.select_balanced else 0
     want_seated = int(np.ceil(settings.balanced_factor * n)) if seating else 0
     if seating:  # the stop is the seated count instead
@@ -232,6 +232,10 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         bar.update(min(accepted, target) - bar.n)
         postfix()
 
+    # Every seated grasp is selected when no more than n are wanted (the selection takes the seated
+    # first), so a grasp that seats goes on to the check's gravity tests from the seat test's world.
+    check_seated = want_seated <= n and physics.enabled
+
     def seat_step(grasps) -> None:  # seat the best untested grasps until enough are seated
         t = time.time()
         # the epsilons that decide the top share (hulls for those only; bounds rule out the rest)
@@ -240,9 +244,16 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         for i in seat_candidates(eps, tested, share):
             if seen["seated"] >= want_seated:
                 break
-            grasps[i].seat_m = seat_sim.seat(grasps[i].T_base, grasps[i].q, give_up_m=seat_max)
+            g = grasps[i]
+            if check_seated:
+                g.seat_m, verdict = seat_sim.seat_and_check(g.T_base, g.q, give_up_m=seat_max)
+                if verdict is not None:
+                    (g.sim_success, g.sim_displacement_m), g.sim_settle_m = verdict, g.seat_m
+                    seen["seconds_seated_checks"] += seat_sim.last_gravity_s
+            else:
+                g.seat_m = seat_sim.seat(g.T_base, g.q, give_up_m=seat_max)
             seen["seat_tested"] += 1
-            seen["seated"] += int(grasps[i].seat_m < seat_max)
+            seen["seated"] += int(g.seat_m < seat_max)
         seen["seconds_seat"] += time.time() - t
 
     def enough(grasps) -> bool:  # the tests on the new grasps only, once the accept target is met
@@ -298,13 +309,14 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     selected = [result.grasps[i] for i in order]
     fill_quality(selected, obj.max_radius_m, settings, linf=True)
     t_phys = time.time()
-    if physics.enabled:
+    unchecked = [g for g in selected if g.sim_success is None]  # the seated ones were checked as they seated
+    if physics.enabled and unchecked:
         with GraspSimulator(obj, hand, physics) as sim:
-            for g in tqdm(selected, desc=f"{obj.name}/{hand.name} physics", unit="grasp", disable=not show_progress,
+            for g in tqdm(unchecked, desc=f"{obj.name}/{hand.name} physics", unit="grasp", disable=not show_progress,
                           leave=False):
                 g.sim_success, g.sim_displacement_m = sim.check(g.T_base, g.q)
                 g.sim_settle_m = sim.last_settle_m
-    t_phys = time.time() - t_phys
+    t_phys = time.time() - t_phys + seen["seconds_seated_checks"]
     attrs = {"object": obj.name, "object_source": obj.source, "hand": hand.name, "seed": seed,
              "select_metric": select_metric, "sampler": asdict(settings), "physics": asdict(physics),
              "hand_provenance": hand.provenance}
@@ -325,7 +337,8 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         "seat_max_m": seat_max if seating else None,
         "seat_tested": seen["seat_tested"], "seated": seen["seated"],
         "seated_selected": float(np.mean(seated[order])),
-        "seconds_balance_test": t_bal, "seconds_seat_test": seen["seconds_seat"],
+        "seconds_balance_test": t_bal, "seconds_seat_test": seen["seconds_seat"] - seen["seconds_seated_checks"],
+        "checked_as_seated": len(selected) - len(unchecked),
         "seconds_sampling": t_sample, "seconds_physics": t_phys,
         "candidates_per_second": result.candidates / max(t_sample, 1e-9),
         "settings": asdict(settings), "physics": asdict(physics),

@@ -126,6 +126,9 @@ class Grasp:
     seat_m: float | None = None  # how far the gravity-free squeeze moved the object (seat test; None: not
     # run; a failed test stops at the limit, so this is then how far it had got, >= the limit)
     approach_class: int = -1  # its candidate's approach_classes id
+    sim_success: bool | None = None  # the physics check's verdict (None: not checked)
+    sim_displacement_m: np.ndarray | None = None  # (6,) per gravity direction (NaN: not run)
+    sim_settle_m: float | None = None  # how far the check's settle moved the object
 
 
 @dataclass

@@ -205,3 +205,19 @@ def test_seat_is_the_checks_gravity_free_first_phase():
         held, _ = sim.check(T, q)
         assert sim.last_settle_m == pytest.approx(seat, abs=1e-9)
     assert held and 0 < seat < 0.015  # the squeeze seats the box about 1 cm into the grip, and it holds
+
+
+def test_a_seated_grasp_goes_on_to_the_checks_verdict_from_the_seat_tests_world():
+    hand = load_hand("barrett")
+    obj = _box([0.06, 0.04, 0.1])
+    T, q = _centred_grasp(hand, obj, depth=0.04)
+    with GraspSimulator(obj, hand, PhysicsSettings()) as sim:
+        held, disp = sim.check(T, q)
+        settle = sim.last_settle_m
+    with GraspSimulator(obj, hand, PhysicsSettings()) as sim:
+        seat, verdict = sim.seat_and_check(T, q, give_up_m=0.05)
+        assert seat == settle and sim.last_gravity_s > 0
+        assert verdict[0] == held and np.array_equal(verdict[1], disp, equal_nan=True)  # bit for bit
+        # a limit the squeeze passes: the seat test fails there and no gravity test runs
+        seat, verdict = sim.seat_and_check(T, q, give_up_m=0.002)
+        assert verdict is None and seat >= 0.002 and sim.last_gravity_s == 0

@@ -5,7 +5,9 @@ import pytest
 
 from ngdata.cli import main
 from ngdata.errors import NgDataError
-from ngdata.physics import PhysicsSettings
+from ngdata.hands import load_hand
+from ngdata.objects import load_object
+from ngdata.physics import GraspSimulator, PhysicsSettings
 from ngdata.sample_app import format_summary, read_grasps, run_sample
 from ngdata.sampler import SamplerSettings
 
@@ -150,6 +152,14 @@ def test_the_seat_test_selects_seated_grasps_first(tmp_path):
     assert s["seat_max_m"] == 0.01 and s["seat_tested"] >= s["seated"] > 0
     assert s["seated_selected"] == pytest.approx(min(1.0, s["seated"] / 2))
     assert s["seated"] <= 2 or s["candidates"] == 1024  # sampling stops once n are seated
+    # the seated grasps went on to the gravity tests as they seated: the verdicts of a check of their own
+    assert s["checked_as_seated"] == min(s["seated"], 2)
+    stored = read_grasps(tmp_path / "seat" / "grasps.zarr")
+    with GraspSimulator(load_object("cracker_box"), load_hand("human"), PhysicsSettings(duration_s=0.2)) as sim:
+        for T, q, ok, disp in zip(stored["T_base"], stored["q"], stored["sim_success"], stored["sim_displacement_m"],
+                                  strict=True):
+            held, d = sim.check(T, q)
+            assert held == ok and np.allclose(d.astype(np.float32), disp, rtol=0, atol=0, equal_nan=True)
     # the human hand's approaches adapt by default: the classes' counts add up, and the summary says so
     tried, acc = np.array(s["approach_classes"]["tried"]), np.array(s["approach_classes"]["accepted"])
     assert s["adapt_floor"] == 0.1 and tried.sum() == s["candidates"] and acc.sum() == s["accepted"]
