@@ -382,9 +382,11 @@ def format_summary(s: dict) -> str:
             lines.append(f"  top {100 * s['quality_share']:.0f} % of the balanced by epsilon: "
                          f"{100 * s['top_quality_selected']:.0f} % of the selected")
         if s.get("sim_success_rate") is not None:
-            lines.append(f"  physics: {100 * s['sim_success_rate']:.0f} % held in all six gravity directions")
+            early = (f" ({s['checked_as_seated']} checked as they seated)" if s.get("checked_as_seated") else "")
+            lines.append(f"  physics: {100 * s['sim_success_rate']:.0f} % held in all six gravity directions{early}")
+        seat = f", seat tests {s['seconds_seat_test']:.1f} s" if s.get("seat_max_m") else ""
         lines.append(f"  time {s['seconds']:.1f} s (sampling {s['seconds_sampling']:.1f} s at "
-                     f"{s['candidates_per_second']:.0f} candidates/s, physics {s['seconds_physics']:.1f} s)")
+                     f"{s['candidates_per_second']:.0f} candidates/s{seat}, physics {s['seconds_physics']:.1f} s)")
     rej = sorted(s["rejected"].items(), key=lambda kv: -kv[1])
     lines.append("  rejected: " + ", ".join(f"{k} {v}" for k, v in rej if v))
     return "\n".join(lines)

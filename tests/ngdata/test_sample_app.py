@@ -154,6 +154,7 @@ def test_the_seat_test_selects_seated_grasps_first(tmp_path):
     assert s["seated"] <= 2 or s["candidates"] == 1024  # sampling stops once n are seated
     # the seated grasps went on to the gravity tests as they seated: the verdicts of a check of their own
     assert s["checked_as_seated"] == min(s["seated"], 2)
+    assert f"({s['checked_as_seated']} checked as they seated)" in format_summary(s)
     stored = read_grasps(tmp_path / "seat" / "grasps.zarr")
     with GraspSimulator(load_object("cracker_box"), load_hand("human"), PhysicsSettings(duration_s=0.2)) as sim:
         for T, q, ok, disp in zip(stored["T_base"], stored["q"], stored["sim_success"], stored["sim_displacement_m"],
