@@ -10,7 +10,9 @@ rest (``physics.stop_at_rest``), pair by pair; ``--iterations 50,10`` and ``--re
 with other Bullet contact-solver settings (``physics.solver_iterations``, ``physics.solver_residual``);
 ``--rates 240,120`` at other step rates (``physics.timestep_s``, with ``physics.link_inertia_kgm2``
 scaled by the timestep squared, so the impedance fingers stay as stable); ``--breaking 0.02,0.005``
-with other Bullet contact breaking thresholds (``physics.contact_breaking_m``).
+with other Bullet contact breaking thresholds (``physics.contact_breaking_m``); ``--jitter 0,0.1,0.5``
+with every hand base moved that many millimetres in a random direction (seeded per pair), for how
+often a verdict flips under a pose change far below anything the sampler resolves.
 Every row also counts the verdicts that differ from the pair's first setting in the same run.
 ``--grasps`` reads another benchmark's grasps and ``--range a:b`` checks only grasps a to b-1 of
 each pair.
@@ -22,6 +24,8 @@ each pair.
         --rest off,on --out bench/results/physics_rest.json
     python bench/physics.py --grasps bench/results/seat/grasps --range 0:15 --iterations 50,20,10 \
         --out bench/results/solver/physics_iter.json
+    python bench/physics.py --hands human --grasps bench/results/adapt/new/grasps --jitter 0,0.1,0.5 \
+        --out bench/results/jitter/human.json
 """
 
 from __future__ import annotations
@@ -41,7 +45,8 @@ GRASPS = Path("bench/results/grasps")
 
 def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str, rest: bool = True,
                grasps: Path = GRASPS, span: slice = slice(None), iterations: int | None = None,
-               residual: float | None = None, rate_hz: float | None = None, breaking: float | None = None) -> dict:
+               residual: float | None = None, rate_hz: float | None = None, breaking: float | None = None,
+               jitter_m: float = 0.0) -> dict:
     import numpy as np
     import zarr
 
@@ -67,7 +72,11 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str,
         with physics.GraspSimulator(obj, hand, settings) as sim:
             t_setup = time.time() - t
             held, settle, disp, rested = [], [], [], []
+            rng = np.random.default_rng(0)  # the same directions for every setting of the pair
             for T, q in zip(g["T_base"][span], g["q"][span], strict=True):
+                step = rng.normal(size=3)
+                T = np.array(T, float)
+                T[:3, 3] += jitter_m * step / np.linalg.norm(step)
                 ok, d = sim.check(T, q)
                 held.append(ok)
                 disp.append(d)
@@ -84,7 +93,7 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str,
     return {"object": obj_name, "hand": hand_name, "hull_tolerance_m": tolerance, "controller": controller,
             "stop_at_rest": rest, "solver_iterations": settings.solver_iterations,
             "solver_residual": settings.solver_residual, "rate_hz": 1.0 / settings.timestep_s,
-            "contact_breaking_m": settings.contact_breaking_m,
+            "contact_breaking_m": settings.contact_breaking_m, "jitter_m": jitter_m,
             "link_inertia_kgm2": settings.link_inertia_kgm2, "grasps": int(len(held)), "first_grasp": span.start or 0,
             "settle_median_mm": float(np.median(settle) * 1e3),
             "sim_success_rate": float(held.mean()), "stored_sim_success_rate": float(stored.mean()),
@@ -109,6 +118,8 @@ def main() -> None:
                     "the links' inertia scales with the square of the timestep, for the same stability")
     ap.add_argument("--breaking", default=None, help="comma-separated contact breaking thresholds, metres "
                     "(default: the settings')")
+    ap.add_argument("--jitter", default="0", help="comma-separated millimetres: each hand base moved that far in a "
+                    "random direction (seeded) before its check")
     ap.add_argument("--grasps", default=str(GRASPS), help="folder of <object>/<hand>/grasps.zarr")
     ap.add_argument("--range", default=":", help="a:b, the grasps of each pair to check (default: all)")
     ap.add_argument("--part", default="0/1", help="i/k: every k-th pair from the i-th, to run k processes side by side")
@@ -129,6 +140,7 @@ def main() -> None:
     rates = [float(x) for x in a.rates.split(",")] if a.rates else [1.0 / physics.PhysicsSettings().timestep_s]
     breakings = ([float(x) for x in a.breaking.split(",")] if a.breaking
                  else [physics.PhysicsSettings().contact_breaking_m])
+    jitters = [float(x) / 1000 for x in a.jitter.split(",")]
     lo, hi = a.range.split(":")
     span = slice(int(lo) if lo else None, int(hi) if hi else None)
     objects = a.objects.split(",") if a.objects else sorted(p.name for p in grasps.iterdir() if p.is_dir())
@@ -137,9 +149,9 @@ def main() -> None:
              if (grasps / obj / hand / "grasps.zarr").exists()][part::parts]
     rows = []
     for obj, hand in pairs:
-        for tol, controller, rest, it, res, hz, br in itertools.product(tolerances, controllers, rests, iterations,
-                                                                         residuals, rates, breakings):
-            r = check_pair(obj, hand, tol, controller, rest, grasps, span, it, res, hz, br)
+        for tol, controller, rest, it, res, hz, br, jit in itertools.product(tolerances, controllers, rests, iterations,
+                                                                              residuals, rates, breakings, jitters):
+            r = check_pair(obj, hand, tol, controller, rest, grasps, span, it, res, hz, br, jit)
             first = next((x for x in rows if (x["object"], x["hand"]) == (obj, hand)), r)
             r["changed_vs_first_setting"] = int(np.sum(np.array(r["held"]) != np.array(first["held"])))
             r["speedup_vs_first_setting"] = first["seconds"] / r["seconds"]
@@ -150,7 +162,8 @@ def main() -> None:
             print(f"{obj:16s} {hand:8s} {controller:9s} tol {tol * 1e3:.1f} mm rest "
                   f"{'on ' if rest else 'off'} iterations {it} residual {res:g} {hz:g} Hz: held {r['sim_success_rate']:.2f} (stored "
                   f"{r['stored_sim_success_rate']:.2f}, {r['changed']} changed) settle "
-                  f"{r['settle_median_mm']:.1f} mm, breaking {br * 1e3:g} mm, {r['tests_ended_at_rest']:.0%} of tests ended at rest, "
+                  f"{r['settle_median_mm']:.1f} mm, breaking {br * 1e3:g} mm, jitter {jit * 1e3:g} mm, "
+                  f"{r['tests_ended_at_rest']:.0%} of tests ended at rest, "
                   f"{r['seconds']:.1f} s ({r['speedup_vs_first_setting']:.2f}x and {r['changed_vs_first_setting']} "
                   "verdicts changed against the first setting)", flush=True)
     if len(tolerances) > 1:
@@ -170,7 +183,7 @@ def main() -> None:
                   f"{min(r['speedup_vs_first_rest'] for r in sub):.2f}-{max(r['speedup_vs_first_rest'] for r in sub):.2f}x, "
                   f"{sum(r['changed'] for r in sub)} verdicts changed")
     for name, values in (("solver_iterations", iterations), ("solver_residual", residuals), ("rate_hz", rates),
-                         ("contact_breaking_m", breakings)):
+                         ("contact_breaking_m", breakings), ("jitter_m", jitters)):
         for v in values[1:]:
             sub = [r for r in rows if r[name] == v]
             base = [r for r in rows if r[name] == values[0]]
@@ -181,18 +194,18 @@ def main() -> None:
                     print(f"{name} {v:g} against {values[0]:g}, {hand:8s}: {sum(r['seconds'] for r in b):.0f} s -> "
                           f"{sum(r['seconds'] for r in h):.0f} s, {sum(r['changed_vs_first_setting'] for r in h)} "
                           f"of {sum(r['grasps'] for r in h)} verdicts changed")
-    for controller in controllers:
-        for rest in rests:
-            for hand in a.hands.split(","):
-                rates = [r["sim_success_rate"] for r in rows
-                         if r["hand"] == hand and r["controller"] == controller and r["stop_at_rest"] == rest]
-                if rates:
-                    print(f"{hand:8s} {controller:9s} rest {'on ' if rest else 'off'} held mean {np.mean(rates):.2f} "
-                          f"[min {min(rates):.2f}, max {max(rates):.2f}] over {len(rates)} objects")
+    for controller, rest, jit in itertools.product(controllers, rests, jitters):
+        for hand in a.hands.split(","):
+            held_rates = [r["sim_success_rate"] for r in rows if r["hand"] == hand and r["controller"] == controller
+                          and r["stop_at_rest"] == rest and r["jitter_m"] == jit]
+            if held_rates:
+                print(f"{hand:8s} {controller:9s} rest {'on ' if rest else 'off'} jitter {jit * 1e3:g} mm held mean "
+                      f"{np.mean(held_rates):.2f} [min {min(held_rates):.2f}, max {max(held_rates):.2f}] over "
+                      f"{len(held_rates)} objects")
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps({"tolerances": tolerances, "controllers": controllers, "rest": rests,
                                        "solver_iterations": iterations, "solver_residuals": residuals,
-                                       "rates_hz": rates, "contact_breaking_m": breakings,
+                                       "rates_hz": rates, "contact_breaking_m": breakings, "jitter_m": jitters,
                                        "grasps": str(grasps), "range": a.range, "pairs": rows},
                                       indent=2))
     print(f"wrote {a.out}")
