@@ -233,8 +233,9 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         postfix()
 
     # Every seated grasp is selected when no more than n are wanted (the selection takes the seated
-    # first), so a grasp that seats goes on to the check's gravity tests from the seat test's world.
-    check_seated = want_seated <= n and physics.enabled
+    # first), so a grasp that seats goes on to the check's gravity tests from the seat test's world
+    # (seating needs the physics check, so it is on whenever seat_step runs).
+    check_seated = want_seated <= n
 
     def seat_step(grasps) -> None:  # seat the best untested grasps until enough are seated
         t = time.time()
