@@ -12,7 +12,9 @@ with other Bullet contact-solver settings (``physics.solver_iterations``, ``phys
 scaled by the timestep squared, so the impedance fingers stay as stable); ``--breaking 0.02,0.005``
 with other Bullet contact breaking thresholds (``physics.contact_breaking_m``); ``--jitter 0,0.1,0.5``
 with every hand base moved that many millimetres in a random direction (seeded per pair), for how
-often a verdict flips under a pose change far below anything the sampler resolves.
+often a verdict flips under a pose change far below anything the sampler resolves; ``--fits 0,0.001``
+with the object colliding as the 3 x 3 x 3 grid's pieces (0) and as pieces fitted to 1 mm
+(``physics.object_fit_m``).
 Every row also counts the verdicts that differ from the pair's first setting in the same run.
 ``--grasps`` reads another benchmark's grasps and ``--range a:b`` checks only grasps a to b-1 of
 each pair.
@@ -26,6 +28,7 @@ each pair.
         --out bench/results/solver/physics_iter.json
     python bench/physics.py --hands human --grasps bench/results/adapt/new/grasps --jitter 0,0.1,0.5 \
         --out bench/results/jitter/human.json
+    python bench/physics.py --grasps bench/results/fitted/new/grasps --fits 0,0.001 --range 0:15
 """
 
 from __future__ import annotations
@@ -46,7 +49,7 @@ GRASPS = Path("bench/results/grasps")
 def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str, rest: bool = True,
                grasps: Path = GRASPS, span: slice = slice(None), iterations: int | None = None,
                residual: float | None = None, rate_hz: float | None = None, breaking: float | None = None,
-               jitter_m: float = 0.0) -> dict:
+               jitter_m: float = 0.0, fit_m: float | None = None) -> dict:
     import numpy as np
     import zarr
 
@@ -63,7 +66,7 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str,
     try:
         t = time.time()
         solver = {k: v for k, v in (("solver_iterations", iterations), ("solver_residual", residual),
-                                    ("contact_breaking_m", breaking)) if v is not None}
+                                    ("contact_breaking_m", breaking), ("object_fit_m", fit_m)) if v is not None}
         if rate_hz is not None:  # another step rate; the links' inertia keeps sqrt(K / I) dt (stability)
             base = physics.PhysicsSettings()
             solver["timestep_s"] = 1.0 / rate_hz
@@ -93,7 +96,7 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str,
     return {"object": obj_name, "hand": hand_name, "hull_tolerance_m": tolerance, "controller": controller,
             "stop_at_rest": rest, "solver_iterations": settings.solver_iterations,
             "solver_residual": settings.solver_residual, "rate_hz": 1.0 / settings.timestep_s,
-            "contact_breaking_m": settings.contact_breaking_m, "jitter_m": jitter_m,
+            "contact_breaking_m": settings.contact_breaking_m, "jitter_m": jitter_m, "object_fit_m": settings.object_fit_m,
             "link_inertia_kgm2": settings.link_inertia_kgm2, "grasps": int(len(held)), "first_grasp": span.start or 0,
             "settle_median_mm": float(np.median(settle) * 1e3),
             "sim_success_rate": float(held.mean()), "stored_sim_success_rate": float(stored.mean()),
@@ -120,6 +123,8 @@ def main() -> None:
                     "(default: the settings')")
     ap.add_argument("--jitter", default="0", help="comma-separated millimetres: each hand base moved that far in a "
                     "random direction (seeded) before its check")
+    ap.add_argument("--fits", default=None, help="comma-separated object fits, metres (physics.object_fit_m; 0: the "
+                    "grid of physics.object_cells; default: the settings')")
     ap.add_argument("--grasps", default=str(GRASPS), help="folder of <object>/<hand>/grasps.zarr")
     ap.add_argument("--range", default=":", help="a:b, the grasps of each pair to check (default: all)")
     ap.add_argument("--part", default="0/1", help="i/k: every k-th pair from the i-th, to run k processes side by side")
@@ -141,6 +146,7 @@ def main() -> None:
     breakings = ([float(x) for x in a.breaking.split(",")] if a.breaking
                  else [physics.PhysicsSettings().contact_breaking_m])
     jitters = [float(x) / 1000 for x in a.jitter.split(",")]
+    fits = [float(x) for x in a.fits.split(",")] if a.fits else [physics.PhysicsSettings().object_fit_m]
     lo, hi = a.range.split(":")
     span = slice(int(lo) if lo else None, int(hi) if hi else None)
     objects = a.objects.split(",") if a.objects else sorted(p.name for p in grasps.iterdir() if p.is_dir())
@@ -149,9 +155,9 @@ def main() -> None:
              if (grasps / obj / hand / "grasps.zarr").exists()][part::parts]
     rows = []
     for obj, hand in pairs:
-        for tol, controller, rest, it, res, hz, br, jit in itertools.product(tolerances, controllers, rests, iterations,
-                                                                              residuals, rates, breakings, jitters):
-            r = check_pair(obj, hand, tol, controller, rest, grasps, span, it, res, hz, br, jit)
+        for tol, controller, rest, it, res, hz, br, jit, fit in itertools.product(
+                tolerances, controllers, rests, iterations, residuals, rates, breakings, jitters, fits):
+            r = check_pair(obj, hand, tol, controller, rest, grasps, span, it, res, hz, br, jit, fit)
             first = next((x for x in rows if (x["object"], x["hand"]) == (obj, hand)), r)
             r["changed_vs_first_setting"] = int(np.sum(np.array(r["held"]) != np.array(first["held"])))
             r["speedup_vs_first_setting"] = first["seconds"] / r["seconds"]
@@ -162,7 +168,7 @@ def main() -> None:
             print(f"{obj:16s} {hand:8s} {controller:9s} tol {tol * 1e3:.1f} mm rest "
                   f"{'on ' if rest else 'off'} iterations {it} residual {res:g} {hz:g} Hz: held {r['sim_success_rate']:.2f} (stored "
                   f"{r['stored_sim_success_rate']:.2f}, {r['changed']} changed) settle "
-                  f"{r['settle_median_mm']:.1f} mm, breaking {br * 1e3:g} mm, jitter {jit * 1e3:g} mm, "
+                  f"{r['settle_median_mm']:.1f} mm, breaking {br * 1e3:g} mm, jitter {jit * 1e3:g} mm, fit {fit * 1e3:g} mm, "
                   f"{r['tests_ended_at_rest']:.0%} of tests ended at rest, "
                   f"{r['seconds']:.1f} s ({r['speedup_vs_first_setting']:.2f}x and {r['changed_vs_first_setting']} "
                   "verdicts changed against the first setting)", flush=True)
@@ -183,7 +189,7 @@ def main() -> None:
                   f"{min(r['speedup_vs_first_rest'] for r in sub):.2f}-{max(r['speedup_vs_first_rest'] for r in sub):.2f}x, "
                   f"{sum(r['changed'] for r in sub)} verdicts changed")
     for name, values in (("solver_iterations", iterations), ("solver_residual", residuals), ("rate_hz", rates),
-                         ("contact_breaking_m", breakings), ("jitter_m", jitters)):
+                         ("contact_breaking_m", breakings), ("jitter_m", jitters), ("object_fit_m", fits)):
         for v in values[1:]:
             sub = [r for r in rows if r[name] == v]
             base = [r for r in rows if r[name] == values[0]]
@@ -206,6 +212,7 @@ def main() -> None:
     Path(a.out).write_text(json.dumps({"tolerances": tolerances, "controllers": controllers, "rest": rests,
                                        "solver_iterations": iterations, "solver_residuals": residuals,
                                        "rates_hz": rates, "contact_breaking_m": breakings, "jitter_m": jitters,
+                                       "object_fit_m": fits,
                                        "grasps": str(grasps), "range": a.range, "pairs": rows},
                                       indent=2))
     print(f"wrote {a.out}")

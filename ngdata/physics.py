@@ -34,7 +34,9 @@ the same at 3e-3 and with 2 sub-steps, and damping alone held nothing).
 Collision shapes: PyBullet uses the convex hull of each mesh for moving bodies, so every mesh is
 cut into a grid of pieces whose hulls form a compound shape that follows concave surfaces to
 within a piece's bulge: hand links 2 x 2 x 2 (concave palms; a convex link is one piece), the object
-``object_cells``. Each
+``object_cells``; or, with ``object_fit_m`` > 0, the object is cut where its pieces' hulls bulge past
+its surface (``ngdata.watertight.fitted_pieces``: at 1 mm as close a fit as the grid's or closer, with
+3-8 pieces instead of 27-32; measured, not the default, docs/results.md). Each
 piece's hull is then thinned to the vertices it needs to stay within ``HULL_TOLERANCE_M`` (1 mm,
 the sampler's contact tolerance) of the full hull: Bullet's convex collision cost grows with the
 vertex count, and the finely tessellated curved pieces made the Allegro's checks 1.1-1.75x slower
@@ -54,7 +56,7 @@ import numpy as np
 
 from ngdata.errors import NgDataError
 from ngdata.quality import GRAVITY_DIRECTIONS
-from ngdata.watertight import convex_pieces, simplify_hull
+from ngdata.watertight import convex_pieces, fitted_pieces, simplify_hull
 
 log = logging.getLogger(__name__)
 
@@ -67,6 +69,7 @@ YCB_MASS_KG = {
 DEFAULT_DENSITY = 400.0  # kg/m^3 for objects without a known mass
 LINK_CELLS = (2, 2, 2)  # each link collides as the hulls of a 2 x 2 x 2 grid of its pieces
 URDF_VERSION = 4  # bumped when the exported URDF changes
+PIECES_VERSION = 3  # bumped when fitted_pieces changes (the cache key of an object's pieces)
 CONVEX_VOLUME_RATIO = 0.99  # a mesh this close to its hull collides as the hull (collision_pieces)
 DROP_CHECK_S = 0.1  # how often a gravity test looks whether the object has dropped (or is at rest)
 REST_LOOKS = 2  # stop_at_rest: looks in a row at rest that end a gravity test
@@ -85,6 +88,16 @@ def check_breaking(value: float, setting: str) -> None:
     """A clear error unless ``value`` is a contact breaking threshold Bullet can use (metres > 0)."""
     if not (np.isfinite(value) and value > 0):
         raise NgDataError(f"{setting}={value}: must be a distance > 0 in metres (Bullet's default is 0.02)")
+
+
+def check_object_pieces(settings, group: str) -> None:
+    """A clear error for an object fit that is not a distance >= 0 or a piece cap below 1."""
+    fit = settings.object_fit_m
+    if not (isinstance(fit, int | float) and np.isfinite(fit) and 0 <= fit < 0.05):
+        raise NgDataError(f"{group}.object_fit_m={fit!r}: must be a distance in metres in [0, 0.05) "
+                          "(0: the grid of object_cells)")
+    if not (isinstance(settings.object_max_pieces, int) and settings.object_max_pieces >= 1):
+        raise NgDataError(f"{group}.object_max_pieces={settings.object_max_pieces!r}: must be a whole number >= 1")
 
 
 def set_contact_breaking(pb, cid: int, value_m: float) -> None:
@@ -118,7 +131,11 @@ class PhysicsSettings:
     damping_nms_per_rad: float = 0.1  # impedance: D
     preload_nm: float = 2.5  # impedance: the seated grip's torque per joint (q_ref = grasp + preload / K)
     link_inertia_kgm2: float = 1e-3  # impedance: hand links' inertia, for a stable explicit stiffness
-    object_cells: list[int] = field(default_factory=lambda: [3, 3, 3])  # convex pieces (grid cuts)
+    object_fit_m: float = 0.0  # > 0: the object collides as convex pieces fitted to this (99 % of its
+    # surface within it: ngdata.watertight.fitted_pieces, at most object_max_pieces); 0: the grid of
+    # object_cells. 1e-3 fits as closely or more so with 3-8 pieces, but measured, not adopted (docs/results.md)
+    object_max_pieces: int = 8
+    object_cells: list[int] = field(default_factory=lambda: [3, 3, 3])  # object_fit_m=0: grid cuts
     stop_at_drop: bool = True  # end a grasp's check at its first drop (2 cm): the rest is NaN
     stop_at_rest: bool = True  # end a gravity test once the object is at rest (REST_LOOKS looks)
     rest_speed_m_s: float = 1e-3  # at rest: the object's speed below this ...
@@ -137,6 +154,7 @@ class PhysicsSettings:
         if not (np.isfinite(self.solver_residual) and self.solver_residual > 0):
             raise NgDataError(f"physics.solver_residual={self.solver_residual}: must be a number > 0")
         check_breaking(self.contact_breaking_m, "physics.contact_breaking_m")
+        check_object_pieces(self, "physics")
         for name in ("rest_speed_m_s", "rest_spin_rad_s"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
@@ -212,6 +230,56 @@ def collision_pieces(mesh, cells) -> list:
     return [simplify_hull(p, HULL_TOLERANCE_M) for p in pieces] if HULL_TOLERANCE_M > 0 else pieces
 
 
+def object_pieces(mesh, settings) -> list:
+    """The convex pieces the object collides as (object frame, metres): ``fitted_pieces`` to
+    ``settings.object_fit_m`` (cached in the user cache, keyed by the mesh, the fit and the geometry
+    libraries' versions; the YCB objects' take 2-12 s), or the grid of ``settings.object_cells`` when
+    that is 0. Each hull is then thinned as in :func:`collision_pieces`."""
+    if not settings.object_fit_m:
+        return collision_pieces(mesh, settings.object_cells)
+    if mesh.volume >= CONVEX_VOLUME_RATIO * mesh.convex_hull.volume:
+        pieces = [mesh.convex_hull]
+    else:
+        pieces = _cached_fitted_pieces(mesh, float(settings.object_fit_m), int(settings.object_max_pieces))
+    return [simplify_hull(p, HULL_TOLERANCE_M) for p in pieces] if HULL_TOLERANCE_M > 0 else pieces
+
+
+def _cached_fitted_pieces(mesh, tol_m: float, max_pieces: int) -> list:
+    import hashlib
+
+    import trimesh
+
+    from ngdata.assets import cache_root
+    from ngdata.hands.specs import libraries_tag
+
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(mesh.vertices, np.float64).tobytes())
+    h.update(np.ascontiguousarray(mesh.faces, np.int64).tobytes())
+    h.update(f"{tol_m!r}/{max_pieces}/v{PIECES_VERSION}/{libraries_tag()}".encode())  # cut with manifold3d
+    path = cache_root() / "pieces" / f"{h.hexdigest()[:32]}.npz"
+    if path.exists():
+        try:
+            with np.load(path) as z:
+                v, f, nv, nf = z["vertices"], z["faces"], z["n_vertices"], z["n_faces"]
+            vs, fs = np.split(v, np.cumsum(nv)[:-1]), np.split(f, np.cumsum(nf)[:-1])
+            return [trimesh.Trimesh(a, b, process=False) for a, b in zip(vs, fs, strict=True)]
+        except (OSError, ValueError, KeyError) as exc:
+            log.warning("%s: unreadable cached collision pieces (%s), recomputing", path, exc)
+    t = time.perf_counter()
+    pieces = fitted_pieces(mesh, tol_m, max_pieces=max_pieces)
+    log.info("object collision: %d convex pieces fitted to %.1f mm in %.1f s", len(pieces), 1e3 * tol_m,
+             time.perf_counter() - t)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.partial")
+    with os.fdopen(fd, "wb") as out:
+        np.savez(out, vertices=np.concatenate([p.vertices for p in pieces]),
+                 faces=np.concatenate([p.faces for p in pieces]),
+                 n_vertices=np.array([len(p.vertices) for p in pieces]),
+                 n_faces=np.array([len(p.faces) for p in pieces]))
+    os.replace(tmp, path)
+    return pieces
+
+
 def write_pieces_obj(pieces, path: Path) -> None:
     """One OBJ with an object per convex piece (PyBullet loads it as a compound of hulls)."""
     lines, base = [], 1
@@ -247,11 +315,11 @@ def _contact_dynamics(settings) -> tuple[float, float]:
 
 
 def object_body(pb, cid: int, mesh, mass_kg: float, pieces_file: Path, settings, write: bool = True) -> int:
-    """A dynamic object body: the mesh as a compound of ``settings.object_cells`` convex pieces
-    (written to ``pieces_file``; ``write=False`` reuses that file), with the settings' friction and
-    collision margin."""
+    """A dynamic object body: the mesh as a compound of convex pieces (:func:`object_pieces`, written
+    to ``pieces_file``; ``write=False`` reuses that file), with the settings' friction and collision
+    margin."""
     if write:
-        write_pieces_obj(collision_pieces(mesh, settings.object_cells), pieces_file)
+        write_pieces_obj(object_pieces(mesh, settings), pieces_file)
     mu, spin = _contact_dynamics(settings)
     col = pb.createCollisionShape(pb.GEOM_MESH, fileName=str(pieces_file), physicsClientId=cid)
     body = pb.createMultiBody(baseMass=float(mass_kg), baseCollisionShapeIndex=col, basePosition=[0, 0, 0],

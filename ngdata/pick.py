@@ -32,6 +32,7 @@ from ngdata.physics import (
     cached_hand_urdf,
     check_breaking,
     check_controller,
+    check_object_pieces,
     hand_body,
     object_body,
     set_contact_breaking,
@@ -71,6 +72,8 @@ class PickSettings:
     table_friction: float = 0.5
     timestep_s: float = 1.0 / 240.0
     gravity: float = 9.81
+    object_fit_m: float = 0.0  # the object's collision pieces, as in ngdata.physics.PhysicsSettings
+    object_max_pieces: int = 8
     object_cells: list[int] = field(default_factory=lambda: [3, 3, 3])
     collision_margin_m: float = 0.0002
     contact_breaking_m: float = 0.02  # Bullet's contact breaking threshold (its default)
@@ -78,6 +81,7 @@ class PickSettings:
     def __post_init__(self):
         check_controller(self.controller, "pick.controller")
         check_breaking(self.contact_breaking_m, "pick.contact_breaking_m")
+        check_object_pieces(self, "pick")
 
 
 @dataclass

@@ -187,6 +187,69 @@ def convex_pieces(mesh: trimesh.Trimesh, cells=(3, 3, 3)) -> list[trimesh.Trimes
     return out
 
 
+def hull_depths(hull: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
+    """(N,) how deep each of ``points`` (N, 3) lies inside the convex ``hull`` (the smallest distance
+    to the planes of its faces; negative outside), in the points' units."""
+    n = hull.face_normals
+    d = np.einsum("fk,fk->f", hull.triangles[:, 0], n)
+    return (d[None] - np.asarray(points, float) @ n.T).min(1)
+
+
+def _parts(solid: m3d.Manifold) -> list[m3d.Manifold]:
+    return [p for p in solid.decompose() if p.volume() > 1e-12]
+
+
+def fitted_pieces(mesh: trimesh.Trimesh, tol_m: float = 1e-3, quantile: float = 0.99, max_pieces: int = 8,
+                  samples: int = 3000, seed: int = 0) -> list[trimesh.Trimesh]:
+    """Convex hulls of pieces of the solid, split where their hulls bulge past its surface.
+
+    A body colliding as a compound of convex hulls feels the union of the hulls, which covers the
+    solid and bulges past its concave parts. Starting from the whole solid's hull, the piece whose
+    hull bulges most (summed over ``samples`` seeded points of the mesh's surface, the depth of each
+    inside the union beyond ``tol_m``) is cut by whichever of nine planes (a quarter, half and three
+    quarters along each axis of its bounding box, leaving at most ``max_pieces`` and no part under 1 %
+    of the piece's volume) leaves the least
+    bulge, until the ``quantile`` of the surface points' depths is at most ``tol_m`` or no cut is
+    left. A box with a dent gets a few pieces around the dent instead of a grid's 27 everywhere:
+    Bullet's cost per step grows with the pieces near each finger (docs/results.md, data version 13).
+    """
+    solid = to_manifold(mesh.vertices, mesh.faces)
+    if solid is None:
+        raise ValueError("fitted_pieces needs a watertight manifold")
+    p, _ = trimesh.sample.sample_surface(mesh, samples, seed=seed)
+    parts = [(s, from_manifold(s.hull())) for s in _parts(solid)]
+    depth = np.stack([hull_depths(h, p) for _, h in parts])  # (pieces, samples)
+    while len(parts) < max_pieces:
+        union = depth.max(0)
+        if np.quantile(union, quantile) <= tol_m:
+            break
+        excess = np.bincount(depth.argmax(0), np.maximum(union - tol_m, 0.0), minlength=len(parts))
+        k = int(excess.argmax())
+        rest = np.delete(depth, k, 0).max(0) if len(parts) > 1 else np.full(len(p), -np.inf)
+        solid_k = parts[k][0]
+        box = np.asarray(solid_k.bounding_box(), float)  # (min x, y, z, max x, y, z)
+        best = None
+        for axis in range(3):
+            normal = [0.0, 0.0, 0.0]
+            normal[axis] = 1.0
+            for f in (0.5, 0.25, 0.75):
+                halves = solid_k.split_by_plane(normal, float(box[axis] + f * (box[axis + 3] - box[axis])))
+                new = [q for half in halves if not half.is_empty() for q in _parts(half)]
+                if (len(new) < 2 or len(parts) - 1 + len(new) > max_pieces
+                        or min(q.volume() for q in new) < 0.01 * solid_k.volume()):  # no slivers
+                    continue
+                hulls = [from_manifold(q.hull()) for q in new]
+                d_new = np.stack([hull_depths(h, p) for h in hulls])
+                cost = float(np.maximum(np.maximum(d_new.max(0), rest) - tol_m, 0.0).sum())
+                if best is None or cost < best[0]:
+                    best = (cost, list(zip(new, hulls, strict=True)), d_new)
+        if best is None:  # nothing left to cut
+            break
+        parts = parts[:k] + parts[k + 1:] + best[1]
+        depth = np.concatenate([np.delete(depth, k, 0), best[2]])
+    return [h for _, h in parts]
+
+
 def _sphere_directions(k: int) -> np.ndarray:
     """(k, 3) unit vectors spread evenly over the sphere (a Fibonacci lattice)."""
     i = np.arange(k) + 0.5

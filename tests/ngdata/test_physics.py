@@ -191,6 +191,40 @@ def test_a_convex_link_collides_as_one_hull_and_a_concave_one_as_pieces():
     assert sum(p.volume for p in pieces) < 0.9 * ell.convex_hull.volume
 
 
+def test_an_object_collides_as_pieces_fitted_to_its_surface_and_they_are_cached(tmp_path, monkeypatch):
+    from ngdata.errors import NgDataError
+    from ngdata.physics import collision_pieces, object_pieces
+    from ngdata.pick import PickSettings
+    from ngdata.watertight import hull_depths
+
+    monkeypatch.setenv("NGDATA_CACHE", str(tmp_path))
+    ell = trimesh.boolean.union([trimesh.creation.box([0.12, 0.04, 0.04]),
+                                 trimesh.creation.box([0.04, 0.12, 0.04], transform=trimesh.transformations.
+                                                      translation_matrix([-0.04, 0.04, 0]))])
+    surface, _ = trimesh.sample.sample_surface(ell, 2000, seed=3)
+    fitted = object_pieces(ell, PhysicsSettings(object_fit_m=1e-3))
+    grid = object_pieces(ell, PhysicsSettings())  # the default: a 3 x 3 x 3 grid
+    assert [len(p.vertices) for p in grid] == [len(p.vertices) for p in collision_pieces(ell, [3, 3, 3])]
+    assert len(grid) >= 9 and len(fitted) < len(grid)
+
+    def bulge(pieces):  # depth of the surface inside the compound (m)
+        return np.quantile(np.stack([hull_depths(h, surface) for h in pieces]).max(0), 0.99)
+
+    # 99 % of the fit's own surface samples within 1 mm; on other samples, about that
+    assert bulge(fitted) < 2e-3 and bulge(fitted) < 0.5 * bulge([ell.convex_hull])
+    (cached,) = (tmp_path / "pieces").glob("*.npz")
+    again = object_pieces(ell, PhysicsSettings(object_fit_m=1e-3))  # read back from the cache
+    np.testing.assert_array_equal(np.concatenate([p.vertices for p in again]),
+                                  np.concatenate([p.vertices for p in fitted]))
+    cached.write_bytes(b"not an npz")  # a damaged cache entry is recomputed, not trusted
+    np.testing.assert_array_equal(np.concatenate([p.vertices for p in object_pieces(ell, PhysicsSettings(object_fit_m=1e-3))]),
+                                  np.concatenate([p.vertices for p in fitted]))
+    with pytest.raises(NgDataError, match="physics.object_fit_m"):
+        PhysicsSettings(object_fit_m=-0.001)
+    with pytest.raises(NgDataError, match="pick.object_max_pieces"):
+        PickSettings(object_max_pieces=0)
+
+
 def test_seat_is_the_checks_gravity_free_first_phase():
     hand = load_hand("barrett")
     obj = _box([0.06, 0.04, 0.1])

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from ngdata.watertight import make_watertight, surface_deviation, union
+from ngdata.watertight import fitted_pieces, hull_depths, make_watertight, surface_deviation, union
 
 
 def test_watertight_input_is_kept():
@@ -65,3 +65,42 @@ def test_simplified_hull_keeps_a_box_and_thins_a_sphere_within_tolerance():
     assert thin.volume <= sphere.volume and thin.is_convex  # from inside: never larger than the piece
     finer = simplify_hull(sphere, 2e-4)
     assert len(thin.vertices) < len(finer.vertices)  # a tighter tolerance keeps more vertices
+
+
+def _ell() -> trimesh.Trimesh:
+    """An L of two 12 x 4 x 4 cm bars: its hull fills the inner corner, 8 cm deep."""
+    return union([trimesh.creation.box([0.12, 0.04, 0.04], transform=trimesh.transformations.translation_matrix([0.04, 0, 0])),
+                  trimesh.creation.box([0.04, 0.12, 0.04], transform=trimesh.transformations.translation_matrix([0, 0.04, 0]))])
+
+
+def _bulge(pieces, mesh, n=2000):
+    """(n,) how far inside the union of ``pieces`` points on ``mesh``'s surface lie (m)."""
+    p, _ = trimesh.sample.sample_surface(mesh, n, seed=5)
+    return np.stack([hull_depths(h, p) for h in pieces]).max(0)
+
+
+def test_hull_depths_of_a_box():
+    box = trimesh.creation.box([0.02, 0.04, 0.06])
+    d = hull_depths(box, np.array([[0.0, 0.0, 0.0], [0.009, 0.0, 0.0], [0.0, 0.0, 0.04]]))
+    np.testing.assert_allclose(d, [0.01, 0.001, -0.01], atol=1e-12)
+
+
+def test_fitted_pieces_follow_a_concave_corner_within_the_tolerance():
+    ell = _ell()
+    assert np.quantile(_bulge([ell.convex_hull], ell), 0.99) > 0.01  # the hull bulges by centimetres
+    pieces = fitted_pieces(ell, tol_m=1e-3)
+    assert 2 <= len(pieces) <= 6  # cuts near the corner, not a grid's 27
+    assert np.quantile(_bulge(pieces, ell), 0.99) <= 1e-3
+    # the pieces still cover the solid: its points lie inside some hull
+    inside = trimesh.sample.volume_mesh(ell, 500)
+    assert (np.stack([hull_depths(h, inside) for h in pieces]).max(0) >= -1e-9).all()
+    again = fitted_pieces(ell, tol_m=1e-3)  # seeded: the same pieces
+    assert [len(p.vertices) for p in again] == [len(p.vertices) for p in pieces]
+    np.testing.assert_array_equal(np.concatenate([p.vertices for p in again]), np.concatenate([p.vertices for p in pieces]))
+
+
+def test_fitted_pieces_of_a_convex_solid_and_the_piece_cap():
+    box = trimesh.creation.box([0.05, 0.03, 0.02])
+    (piece,) = fitted_pieces(box, tol_m=1e-3)
+    assert piece.volume == pytest.approx(box.volume, rel=1e-9)
+    assert len(fitted_pieces(_ell(), tol_m=1e-6, max_pieces=3)) == 3
