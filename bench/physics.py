@@ -200,12 +200,13 @@ def main() -> None:
                     print(f"{name} {v:g} against {values[0]:g}, {hand:8s}: {sum(r['seconds'] for r in b):.0f} s -> "
                           f"{sum(r['seconds'] for r in h):.0f} s, {sum(r['changed_vs_first_setting'] for r in h)} "
                           f"of {sum(r['grasps'] for r in h)} verdicts changed")
-    for controller, rest, jit in itertools.product(controllers, rests, jitters):
+    for controller, rest, jit, fit in itertools.product(controllers, rests, jitters, fits):
         for hand in a.hands.split(","):
             held_rates = [r["sim_success_rate"] for r in rows if r["hand"] == hand and r["controller"] == controller
-                          and r["stop_at_rest"] == rest and r["jitter_m"] == jit]
+                          and r["stop_at_rest"] == rest and r["jitter_m"] == jit and r["object_fit_m"] == fit]
             if held_rates:
-                print(f"{hand:8s} {controller:9s} rest {'on ' if rest else 'off'} jitter {jit * 1e3:g} mm held mean "
+                print(f"{hand:8s} {controller:9s} rest {'on ' if rest else 'off'} jitter {jit * 1e3:g} mm "
+                      f"fit {fit * 1e3:g} mm held mean "
                       f"{np.mean(held_rates):.2f} [min {min(held_rates):.2f}, max {max(held_rates):.2f}] over "
                       f"{len(held_rates)} objects")
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
