@@ -208,10 +208,10 @@ def fitted_pieces(mesh: trimesh.Trimesh, tol_m: float = 1e-3, quantile: float = 
     hull bulges most (summed over ``samples`` seeded points of the mesh's surface, the depth of each
     inside the union beyond ``tol_m``) is cut by whichever of nine planes (a quarter, half and three
     quarters along each axis of its bounding box, leaving at most ``max_pieces`` and no part under 1 %
-    of the piece's volume) leaves the least
-    bulge, until the ``quantile`` of the surface points' depths is at most ``tol_m`` or no cut is
-    left. A box with a dent gets a few pieces around the dent instead of a grid's 27 everywhere:
-    Bullet's cost per step grows with the pieces near each finger (docs/results.md, data version 13).
+    of the piece's volume) leaves the least bulge, until the ``quantile`` of the surface points'
+    depths is at most ``tol_m`` or no piece that bulges can be cut. A box with a dent gets a few
+    pieces around the dent instead of a grid's 27 everywhere (docs/results.md, "Objects fitted with
+    fewer collision pieces").
     """
     solid = to_manifold(mesh.vertices, mesh.faces)
     if solid is None:
@@ -219,11 +219,15 @@ def fitted_pieces(mesh: trimesh.Trimesh, tol_m: float = 1e-3, quantile: float = 
     p, _ = trimesh.sample.sample_surface(mesh, samples, seed=seed)
     parts = [(s, from_manifold(s.hull())) for s in _parts(solid)]
     depth = np.stack([hull_depths(h, p) for _, h in parts])  # (pieces, samples)
+    stuck = np.zeros(len(parts), bool)  # pieces no allowed cut splits
     while len(parts) < max_pieces:
         union = depth.max(0)
         if np.quantile(union, quantile) <= tol_m:
             break
         excess = np.bincount(depth.argmax(0), np.maximum(union - tol_m, 0.0), minlength=len(parts))
+        excess[stuck] = 0.0
+        if not excess.max() > 0:
+            break
         k = int(excess.argmax())
         rest = np.delete(depth, k, 0).max(0) if len(parts) > 1 else np.full(len(p), -np.inf)
         solid_k = parts[k][0]
@@ -243,10 +247,12 @@ def fitted_pieces(mesh: trimesh.Trimesh, tol_m: float = 1e-3, quantile: float = 
                 cost = float(np.maximum(np.maximum(d_new.max(0), rest) - tol_m, 0.0).sum())
                 if best is None or cost < best[0]:
                     best = (cost, list(zip(new, hulls, strict=True)), d_new)
-        if best is None:  # nothing left to cut
-            break
+        if best is None:
+            stuck[k] = True
+            continue
         parts = parts[:k] + parts[k + 1:] + best[1]
         depth = np.concatenate([np.delete(depth, k, 0), best[2]])
+        stuck = np.concatenate([np.delete(stuck, k), np.zeros(len(best[1]), bool)])
     return [h for _, h in parts]
 
 
