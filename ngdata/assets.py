@@ -182,6 +182,18 @@ def fetch_wheels(dest: str | Path) -> list[Path]:
     return out
 
 
+def mesh_cache_file(kind: str, vertices, faces, tag: str, suffix: str) -> Path:
+    """``<cache>/<kind>/<key><suffix>``: a file computed from a mesh, keyed by a hash of its float64
+    vertices, int64 faces and ``tag`` (the computation's parameters and version)."""
+    import numpy as np
+
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(vertices, np.float64).tobytes())
+    h.update(np.ascontiguousarray(faces, np.int64).tobytes())
+    h.update(tag.encode())
+    return cache_root() / kind / f"{h.hexdigest()[:32]}{suffix}"
+
+
 def atomic_savez(path: Path, **arrays) -> None:
     """``np.savez`` to a temporary file beside ``path``, renamed into place (never half-written)."""
     import numpy as np

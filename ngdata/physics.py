@@ -217,46 +217,38 @@ def hand_urdf(hand, folder: Path) -> Path:
     return path
 
 
-def collision_pieces(mesh, cells) -> list:
-    """The convex pieces a body collides as: ``convex_pieces`` of the mesh on a grid of ``cells``, each
-    hull thinned to within ``HULL_TOLERANCE_M`` (see the module docstring). A convex mesh (volume at
-    least ``CONVEX_VOLUME_RATIO`` x its hull's) is its own single piece: cutting it changes no
+def collision_pieces(mesh, cells, fit_m: float = 0.0, max_pieces: int = 8) -> list:
+    """The convex pieces a body collides as: ``convex_pieces`` of the mesh on a grid of ``cells``, or
+    with ``fit_m`` > 0 ``fitted_pieces`` to ``fit_m`` (at most ``max_pieces``; cached in the user cache,
+    keyed by the mesh, the fit and the geometry libraries' versions; the YCB objects' take 2-12 s);
+    each hull thinned to within ``HULL_TOLERANCE_M`` (see the module docstring). A convex mesh (volume
+    at least ``CONVEX_VOLUME_RATIO`` x its hull's) is its own single piece: cutting it changes no
     surface, only multiplies the shapes Bullet tests (the human hand's fifteen finger segments: the
     checks took 1.7x as long)."""
     if mesh.volume >= CONVEX_VOLUME_RATIO * mesh.convex_hull.volume:
         pieces = [mesh.convex_hull]
+    elif fit_m > 0:
+        pieces = _cached_fitted_pieces(mesh, float(fit_m), int(max_pieces))
     else:
         pieces = convex_pieces(mesh, cells)
     return [simplify_hull(p, HULL_TOLERANCE_M) for p in pieces] if HULL_TOLERANCE_M > 0 else pieces
 
 
 def object_pieces(mesh, settings) -> list:
-    """The convex pieces the object collides as (object frame, metres): ``fitted_pieces`` to
-    ``settings.object_fit_m`` (cached in the user cache, keyed by the mesh, the fit and the geometry
-    libraries' versions; the YCB objects' take 2-12 s), or the grid of ``settings.object_cells`` when
-    that is 0. Each hull is then thinned as in :func:`collision_pieces`."""
-    if not settings.object_fit_m:
-        return collision_pieces(mesh, settings.object_cells)
-    if mesh.volume >= CONVEX_VOLUME_RATIO * mesh.convex_hull.volume:
-        pieces = [mesh.convex_hull]
-    else:
-        pieces = _cached_fitted_pieces(mesh, float(settings.object_fit_m), int(settings.object_max_pieces))
-    return [simplify_hull(p, HULL_TOLERANCE_M) for p in pieces] if HULL_TOLERANCE_M > 0 else pieces
+    """The convex pieces the object collides as (object frame, metres): :func:`collision_pieces` with
+    the settings' ``object_cells``, ``object_fit_m`` and ``object_max_pieces``."""
+    return collision_pieces(mesh, settings.object_cells, settings.object_fit_m, settings.object_max_pieces)
 
 
 def _cached_fitted_pieces(mesh, tol_m: float, max_pieces: int) -> list:
-    import hashlib
-
     import trimesh
 
-    from ngdata.assets import cache_root
+    from ngdata.assets import atomic_savez, mesh_cache_file
     from ngdata.hands.specs import libraries_tag
 
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(mesh.vertices, np.float64).tobytes())
-    h.update(np.ascontiguousarray(mesh.faces, np.int64).tobytes())
-    h.update(f"{tol_m!r}/{max_pieces}/v{PIECES_VERSION}/{libraries_tag()}".encode())  # cut with manifold3d
-    path = cache_root() / "pieces" / f"{h.hexdigest()[:32]}.npz"
+    # cut with manifold3d and sampled with trimesh: their versions are part of the key
+    path = mesh_cache_file("pieces", mesh.vertices, mesh.faces,
+                           f"{tol_m!r}/{max_pieces}/v{PIECES_VERSION}/{libraries_tag()}", ".npz")
     if path.exists():
         try:
             with np.load(path) as z:
@@ -269,14 +261,9 @@ def _cached_fitted_pieces(mesh, tol_m: float, max_pieces: int) -> list:
     pieces = fitted_pieces(mesh, tol_m, max_pieces=max_pieces)
     log.info("object collision: %d convex pieces fitted to %.1f mm in %.1f s", len(pieces), 1e3 * tol_m,
              time.perf_counter() - t)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.partial")
-    with os.fdopen(fd, "wb") as out:
-        np.savez(out, vertices=np.concatenate([p.vertices for p in pieces]),
+    atomic_savez(path, vertices=np.concatenate([p.vertices for p in pieces]),
                  faces=np.concatenate([p.faces for p in pieces]),
-                 n_vertices=np.array([len(p.vertices) for p in pieces]),
-                 n_faces=np.array([len(p.faces) for p in pieces]))
-    os.replace(tmp, path)
+                 n_vertices=np.array([len(p.vertices) for p in pieces]), n_faces=np.array([len(p.faces) for p in pieces]))
     return pieces
 
 

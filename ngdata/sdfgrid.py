@@ -18,7 +18,6 @@ every sampler run on an object needs the same ones.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 import tempfile
@@ -154,13 +153,9 @@ class SDFGrid:
 def _cache_path(vertices: np.ndarray, faces: np.ndarray, spacing: float, margin: float) -> Path:
     """Where a grid's node values are cached: a hash of the mesh (float64 vertices, int64 faces),
     spacing, margin and :data:`GRID_VERSION`."""
-    from ngdata.assets import cache_root
+    from ngdata.assets import mesh_cache_file
 
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(vertices, np.float64).tobytes())
-    h.update(np.ascontiguousarray(faces, np.int64).tobytes())
-    h.update(f"{spacing!r}/{float(margin)!r}/v{GRID_VERSION}".encode())
-    return cache_root() / "sdfgrid" / f"{h.hexdigest()[:32]}.npy"
+    return mesh_cache_file("sdfgrid", vertices, faces, f"{spacing!r}/{float(margin)!r}/v{GRID_VERSION}", ".npy")
 
 
 def _load_cached(path: Path, shape: tuple[int, ...]) -> np.ndarray | None:
