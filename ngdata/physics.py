@@ -406,9 +406,12 @@ class GraspSimulator:
     def __init__(self, obj, hand, settings: PhysicsSettings | None = None):
         import pybullet as pb
 
-
         self.pb, self.obj, self.hand = pb, obj, hand
         self.s = settings or PhysicsSettings()
+        # called as look_hook(direction index, seconds into the test, settled object position (3,)) at
+        # each of a gravity test's looks (every DROP_CHECK_S), before its drop and rest checks: for
+        # traces of the tests (bench/gravity_trace.py)
+        self.look_hook = None
         self.cid = pb.connect(pb.DIRECT)
         self.urdf = cached_hand_urdf(hand)
         self._obj_file = Path(tempfile.mkdtemp(prefix="ngdata-obj-")) / "object.obj"
@@ -537,6 +540,8 @@ class GraspSimulator:
                 pb.stepSimulation(physicsClientId=cid)
                 if step % every or step == steps:
                     continue
+                if self.look_hook is not None:
+                    self.look_hook(k, step * self.s.timestep_s, settled)
                 if self.s.stop_at_drop and moved() >= self.s.max_displacement_m:
                     break  # moved 2 cm: a drop (the limit holds at every look, not only at the end)
                 resting = resting + 1 if self.s.stop_at_rest and at_rest() else 0

@@ -59,8 +59,14 @@ def test_a_test_ends_once_the_object_is_at_rest_with_the_verdict_of_the_full_sec
         dropped, _ = sim.check(T, hand.q_open)
         assert np.isnan(sim.last_rest_s).all()  # a falling object is never at rest
     with GraspSimulator(obj, hand, PhysicsSettings(stop_at_rest=False)) as sim:
+        looks = []
+        sim.look_hook = lambda k, t, settled: looks.append((k, t, np.linalg.norm(
+            np.array(sim.pb.getBasePositionAndOrientation(sim.obj_id, physicsClientId=sim.cid)[0]) - settled)))
         full_held, full = sim.check(T, q)
         assert np.isnan(sim.last_rest_s).all()
+    # the hook saw every look of the six full tests (0.1 ... 0.9 s) and the displacement they measure
+    assert [(k, round(t, 6)) for k, t, _ in looks] == [(k, round(0.1 * i, 6)) for k in range(6) for i in range(1, 10)]
+    assert abs(looks[-1][2] - full[5]) < 1e-3
     assert held and full_held and not dropped
     ended = rest[np.isfinite(rest)]  # the grip that creeps (a few mm/s here) is not at rest: its tests run on
     assert len(ended) >= 1 and (ended >= 0.2 - 1e-9).all() and (ended < 1.0).all()
