@@ -43,7 +43,7 @@ def cmd_objects(args) -> int:
 
     rows = list_objects()
     if args.all is False:
-        rows = [r for r in rows if r["paper"]] if not args.json else rows
+        rows = [r for r in rows if r["paper"]]
     if args.json:
         print(json.dumps(rows, indent=2))
     else:

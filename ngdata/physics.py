@@ -108,7 +108,7 @@ def set_contact_breaking(pb, cid: int, value_m: float) -> None:
 
 @dataclass
 class PhysicsSettings:
-    """Settings of the physics check (``sampler.physics.*``)."""
+    """Settings of the physics check (``physics.*`` in the sample and build apps)."""
 
     enabled: bool = True
     duration_s: float = 1.0  # per gravity direction

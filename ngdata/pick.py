@@ -90,7 +90,7 @@ class PickResult:
     lift_m: float  # how far the object rose from where it rested
     touches_hand: bool
     touches_table: bool
-    reason: str  # "held", "dropped", "not lifted", "pushed off" ...
+    reason: str  # "held", "slipped", "not lifted", "pushed off" ...
 
 
 def standoff_pose(T_base: np.ndarray, approach_axis_base: np.ndarray, standoff_m: float) -> np.ndarray:

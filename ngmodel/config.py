@@ -1,4 +1,5 @@
-"""Typed schemas of ngmodel's Hydra configs (conf/train.yaml and the model/, trainer/, experiment/ groups)."""
+"""Typed schemas of ngmodel's Hydra apps (conf/train.yaml, eval.yaml, transfer.yaml, pose.yaml); the model/,
+trainer/ and experiment/ groups fill the train schema's fields."""
 
 from __future__ import annotations
 

@@ -48,6 +48,11 @@ def test_objects_lists_the_paper_seven(capsys):
     assert main(["objects"]) == 0
     out = capsys.readouterr().out
     assert "cracker_box" in out and "bleach_cleanser" in out
+    assert main(["objects", "--json"]) == 0  # the same seven as JSON; --all: every YCB object
+    rows = json.loads(capsys.readouterr().out)
+    assert len(rows) == 7 and all(r["paper"] for r in rows)
+    assert main(["objects", "--json", "--all"]) == 0
+    assert len(json.loads(capsys.readouterr().out)) > 7
 
 
 def test_demo_writes_facts_and_pictures(tmp_path):
