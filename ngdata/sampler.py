@@ -88,8 +88,9 @@ class SamplerSettings:
     # human hand's held rate follows its epsilon (docs/grasps.md); GraspIt's planner, which
     # optimises quality, likewise keeps the best grasps it finds
     seat_max_m: dict[str, float] = field(default_factory=lambda: {"human": 0.01})  # per hand (hands not
-    # named: no seat test; add one with a leading +: +sampler.seat_max_m.allegro=0.01): with select_balanced and physics on, the top quality_share by epsilon of
-    # the accepted grasps are seated in PyBullet (the physics check's gravity-free squeeze alone),
+    # named: no seat test; add one with a leading +: +sampler.seat_max_m.allegro=0.01): with
+    # select_balanced and physics on, the top quality_share by epsilon of the accepted grasps are
+    # seated in PyBullet (the physics check's gravity-free squeeze alone),
     # those whose object moves less than this are selected first, and sampling goes on until
     # balanced_factor x n are seated. The human hand's balanced grasps are rare on heavy objects
     # and its squeeze pushes many grasps out of the hand before gravity is applied (docs/grasps.md)
