@@ -57,7 +57,12 @@ class TransferConf:
     out: str | None = None  # default: <run folder>/eval
     codes: str | None = None  # codes_test.pt of `ngmodel eval` (default: <out>/codes_test.pt if it matches)
     source: str | None = None  # one query: HAND:INDEX of a store grasp (e.g. human:3)
-    cloud: str | None = None  # one query: .npz with points, normals (object frame, metres), labels (0 object)
+    cloud: str | None = None  # one query: .npz with points, normals (metres), labels (0 object, > 0 hand)
+    hand_mesh: str | None = None  # one query: a posed hand mesh file (OBJ/STL/PLY/GLB, metres); the
+    # object's surface is added from its own mesh
+    object_pose: str | None = None  # 4 x 4 pose of the object in the frame the cloud or hand mesh is
+    # given in (T_frame_object; .npy or a whitespace text file); default: they are in the object frame
+    query_points: int = 4000  # hand_mesh: surface points sampled from the hand, and as many from the object
     target: str = "fetch"  # target hand of a query
     top: int = 5  # grasps listed per query
     held_only: bool = True  # retrieve among the target hand's grasps that held in the store's physics
@@ -169,7 +174,7 @@ def run_transfer(conf: TransferConf) -> dict:
     from ngdata.physics import object_mass
     from ngmodel.data import load_scenes
 
-    if conf.source or conf.cloud:
+    if conf.source or conf.cloud or conf.hand_mesh:
         return transfer_query(conf)
     t0 = time.time()
     ckpt, module, ds, obj, train, hands, folder = _setup(conf.checkpoint, conf.dataset, conf.out)
@@ -254,25 +259,92 @@ def _parse_source(source: str, obj) -> tuple[str, int]:
     return h, i
 
 
+def load_object_pose(path: str) -> np.ndarray:
+    """The rigid 4 x 4 ``T_frame_object`` in ``path`` (.npy, or text with 16 numbers)."""
+    file = Path(path)
+    if not file.is_file():
+        raise NgModelError(f"object_pose={path}: no such file")
+    try:
+        T = np.load(file) if file.suffix == ".npy" else np.loadtxt(file)
+        T = np.asarray(T, float).reshape(4, 4)
+    except ValueError as e:
+        raise NgModelError(f"object_pose={path}: expected a 4 x 4 matrix ({e})") from None
+    R = T[:3, :3]
+    if not (np.isfinite(T).all() and np.allclose(T[3], [0, 0, 0, 1]) and np.allclose(R @ R.T, np.eye(3), atol=1e-4)
+            and np.linalg.det(R) > 0):
+        raise NgModelError(f"object_pose={path}: not a rigid transform (rotation and translation in metres, "
+                           "last row 0 0 0 1)")
+    return T
+
+
+def to_object_frame(points_f: np.ndarray, normals_f: np.ndarray, T_frame_object: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Points (N, 3) and normals (N, 3) given in a frame where the object sits at ``T_frame_object``,
+    in the object frame."""
+    R, t = T_frame_object[:3, :3], T_frame_object[:3, 3]
+    return (points_f - t) @ R, normals_f @ R
+
+
+def mesh_query_cloud(hand_mesh, object_mesh, T_frame_object: np.ndarray, n: int, seed: int = 0
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A labelled cloud of a grasp from a posed hand mesh (in the frame where the object sits at
+    ``T_frame_object``) and the object's own mesh (object frame): ``n`` area-weighted surface points
+    of each with their outward normals, all in the object frame (metres); labels 0 object, 1 hand.
+    Returns points (2n, 3), normals (2n, 3), labels (2n,)."""
+    import trimesh
+
+    hp, hf = trimesh.sample.sample_surface(hand_mesh, n, seed=seed)
+    op, of = trimesh.sample.sample_surface(object_mesh, n, seed=seed + 1)
+    hp, hn = to_object_frame(np.asarray(hp), np.asarray(hand_mesh.face_normals)[hf], T_frame_object)
+    return (np.concatenate([op, hp]), np.concatenate([np.asarray(object_mesh.face_normals)[of], hn]),
+            np.concatenate([np.zeros(n, int), np.ones(n, int)]))
+
+
+def _query_cloud(conf: TransferConf, obj) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """The query's labelled cloud in the object frame (metres) and what it was made from."""
+    T = load_object_pose(conf.object_pose) if conf.object_pose else np.eye(4)
+    if conf.hand_mesh:
+        import trimesh
+
+        file = Path(conf.hand_mesh)
+        if not file.is_file():
+            raise NgModelError(f"hand_mesh={conf.hand_mesh}: no such file")
+        mesh = trimesh.load(file, force="mesh")
+        if len(getattr(mesh, "faces", ())) == 0:
+            raise NgModelError(f"hand_mesh={conf.hand_mesh}: no triangles in the file")
+        if conf.query_points < 10:
+            raise NgModelError(f"query_points={conf.query_points}: sample at least 10 points of each surface")
+        pts, nrm, lab = mesh_query_cloud(mesh, obj.load_object().mesh, T, conf.query_points, conf.seed)
+        return pts, nrm, lab, f"hand mesh {conf.hand_mesh}"
+    data = np.load(conf.cloud)
+    for key in ("points", "normals", "labels"):
+        if key not in data:
+            raise NgModelError(f"cloud={conf.cloud}: missing array {key!r} (need points, normals, labels)")
+    pts, nrm = to_object_frame(np.asarray(data["points"], float), np.asarray(data["normals"], float), T)
+    return pts, nrm, np.asarray(data["labels"]), f"cloud {conf.cloud}"
+
+
 def transfer_query(conf: TransferConf) -> dict:
-    """Rank the target hand's training grasps for one demonstration (a store grasp or a cloud file)."""
+    """Rank the target hand's training grasps for one demonstration: a store grasp (``source``), a
+    labelled cloud (``cloud``) or a posed hand mesh (``hand_mesh``), the last two in the object frame
+    or with the object's pose in their frame (``object_pose``)."""
     ckpt, module, ds, obj, train, hands, folder = _setup(conf.checkpoint, conf.dataset, conf.out)
     if conf.target not in hands:
         raise NgModelError(f"target={conf.target!r}: the model was trained on hands {', '.join(hands)}")
-    if conf.cloud:
-        data = np.load(conf.cloud)
-        for key in ("points", "normals", "labels"):
-            if key not in data:
-                raise NgModelError(f"cloud={conf.cloud}: missing array {key!r} (need points, normals, labels)")
-        pts = obj.to_normalised(data["points"])
+    given = [k for k in ("source", "cloud", "hand_mesh") if getattr(conf, k)]
+    if len(given) > 1:
+        raise NgModelError(f"{' and '.join(given)} given: a query is one of source, cloud or hand_mesh")
+    if conf.cloud or conf.hand_mesh:
+        pts_m, nrm, lab, label = _query_cloud(conf, obj)
+        what = "hand_mesh" if conf.hand_mesh else "cloud"
+        pts = obj.to_normalised(pts_m)
         if np.abs(pts).max() > 1.5:
-            raise NgModelError(f"cloud={conf.cloud}: points reach {np.abs(pts).max():.1f} normalised units from the "
-                               "object's centre; expected metres in the object frame")
+            raise NgModelError(f"{what}={getattr(conf, what)}: points reach {np.abs(pts).max():.1f} normalised units "
+                               "from the object's centre; expected metres, in the object frame or with "
+                               "object_pose=FILE")
         x, v = sdf_samples_from_cloud(torch.as_tensor(pts, dtype=torch.float32),
-                                      torch.as_tensor(data["normals"], dtype=torch.float32),
-                                      torch.as_tensor(data["labels"]))
+                                      torch.as_tensor(nrm, dtype=torch.float32), torch.as_tensor(lab))
         z, _ = infer_latents(module, x[None], v[None], conf.infer, balanced=False)
-        label = f"cloud {conf.cloud}"
     else:
         h, i = _parse_source(conf.source, obj)
         xyz, val = obj.hand(h).sdf(i)
@@ -290,7 +362,7 @@ def transfer_query(conf: TransferConf) -> dict:
                        "T_base": tdata.array("T_base", i).tolist(), "q": tdata.array("q", i).tolist(),
                        "joint_names": tdata.joint_names, "sim_success": bool(tdata.array("sim_success", i))})
     out = {"query": label, "target": conf.target, "ranked": ranked}
-    tag = (conf.source or Path(conf.cloud).stem).replace(":", "_")
+    tag = (conf.source or Path(conf.cloud or conf.hand_mesh).stem).replace(":", "_")
     (folder / f"transfer_{tag}_{conf.target}.json").write_text(json.dumps(out, indent=2))
     try:
         from ngmodel.report_figures import query_figure

@@ -60,6 +60,42 @@ def test_transfer_query_ranks_the_target_hand_and_bad_requests_are_named(smoke_r
         run_transfer(_transfer(smoke_run, tmp_path, cloud=str(bad)))
 
 
+def test_a_posed_hand_mesh_queries_transfer_in_any_frame_it_comes_in(smoke_run, tmp_path):
+    from ngdata.hands import load_hand
+    from ngmodel.downstream import _setup
+
+    _, _, _, obj, _, _, _ = _setup(str(smoke_run), None, str(tmp_path))
+    hd = obj.hand("barrett")
+    mesh = load_hand("barrett").mesh(hd.array("T_base", 0), hd.array("q", 0))  # the store grasp, object frame
+    in_object = tmp_path / "hand_o.ply"
+    mesh.export(in_object)
+    rng = np.random.default_rng(3)  # the same grasp seen from a camera: object at T_camera_object
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R * np.sign(np.linalg.det(R)), [0.1, -0.2, 0.6]
+    in_camera = tmp_path / "hand_c.ply"
+    mesh.copy().apply_transform(T).export(in_camera)
+    np.savetxt(tmp_path / "T.txt", T)
+    a = run_transfer(_transfer(smoke_run, tmp_path, hand_mesh=str(in_object), target="fetch", top=3))
+    b = run_transfer(_transfer(smoke_run, tmp_path, hand_mesh=str(in_camera), object_pose=str(tmp_path / "T.txt"),
+                               target="fetch", top=3))
+    assert [g["index"] for g in a["ranked"]] == [g["index"] for g in b["ranked"]]
+    assert np.allclose([g["latent_l1"] for g in a["ranked"]], [g["latent_l1"] for g in b["ranked"]], atol=1e-3)
+    assert "hand mesh" in a["query"]
+    with pytest.raises(NgModelError, match="expected metres"):  # the camera-frame mesh read as object frame
+        run_transfer(_transfer(smoke_run, tmp_path, hand_mesh=str(in_camera), target="fetch"))
+    np.savetxt(tmp_path / "bad.txt", 2 * T)
+    with pytest.raises(NgModelError, match="not a rigid transform"):
+        run_transfer(_transfer(smoke_run, tmp_path, hand_mesh=str(in_camera), object_pose=str(tmp_path / "bad.txt")))
+    np.savetxt(tmp_path / "short.txt", np.eye(3))
+    with pytest.raises(NgModelError, match="4 x 4"):
+        run_transfer(_transfer(smoke_run, tmp_path, hand_mesh=str(in_camera), object_pose=str(tmp_path / "short.txt")))
+    with pytest.raises(NgModelError, match="one of source, cloud or hand_mesh"):
+        run_transfer(_transfer(smoke_run, tmp_path, hand_mesh=str(in_object), source="barrett:0"))
+    with pytest.raises(NgModelError, match="no such file"):
+        run_transfer(_transfer(smoke_run, tmp_path, hand_mesh=str(tmp_path / "missing.ply")))
+
+
 def test_pose_run_records_errors_and_pick_outcomes(smoke_run, tmp_path):
     conf = PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), poses=2, figures=1,
                        pose=PoseConf(iterations=15, contact_iterations=10, restarts=1, grid_deg=90, max_points=200))
