@@ -300,8 +300,9 @@ def mesh_query_cloud(hand_mesh, object_mesh, T_frame_object: np.ndarray, n: int,
             np.concatenate([np.zeros(n, int), np.ones(n, int)]))
 
 
-def _query_cloud(conf: TransferConf, obj) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
-    """The query's labelled cloud in the object frame (metres) and what it was made from."""
+def _query_cloud(conf: TransferConf, obj) -> tuple[np.ndarray, np.ndarray, np.ndarray, str, dict | None]:
+    """The query's labelled cloud in the object frame (metres), what it was made from, and how to draw
+    it (None: a cloud is not drawn)."""
     T = load_object_pose(conf.object_pose) if conf.object_pose else np.eye(4)
     if conf.hand_mesh:
         import trimesh
@@ -315,13 +316,14 @@ def _query_cloud(conf: TransferConf, obj) -> tuple[np.ndarray, np.ndarray, np.nd
         if conf.query_points < 10:
             raise NgModelError(f"query_points={conf.query_points}: sample at least 10 points of each surface")
         pts, nrm, lab = mesh_query_cloud(mesh, obj.load_object().mesh, T, conf.query_points, conf.seed)
-        return pts, nrm, lab, f"hand mesh {conf.hand_mesh}"
+        hand_o = mesh.copy().apply_transform(np.linalg.inv(T))  # the hand in the object frame, to draw
+        return pts, nrm, lab, f"hand mesh {conf.hand_mesh}", {"mesh": hand_o, "label": "query: hand mesh"}
     data = np.load(conf.cloud)
     for key in ("points", "normals", "labels"):
         if key not in data:
             raise NgModelError(f"cloud={conf.cloud}: missing array {key!r} (need points, normals, labels)")
     pts, nrm = to_object_frame(np.asarray(data["points"], float), np.asarray(data["normals"], float), T)
-    return pts, nrm, np.asarray(data["labels"]), f"cloud {conf.cloud}"
+    return pts, nrm, np.asarray(data["labels"]), f"cloud {conf.cloud}", None
 
 
 def transfer_query(conf: TransferConf) -> dict:
@@ -335,7 +337,7 @@ def transfer_query(conf: TransferConf) -> dict:
     if len(given) > 1:
         raise NgModelError(f"{' and '.join(given)} given: a query is one of source, cloud or hand_mesh")
     if conf.cloud or conf.hand_mesh:
-        pts_m, nrm, lab, label = _query_cloud(conf, obj)
+        pts_m, nrm, lab, label, view = _query_cloud(conf, obj)
         what = "hand_mesh" if conf.hand_mesh else "cloud"
         pts = obj.to_normalised(pts_m)
         if np.abs(pts).max() > 1.5:
@@ -350,6 +352,8 @@ def transfer_query(conf: TransferConf) -> dict:
         xyz, val = obj.hand(h).sdf(i)
         z, _ = infer_latents(module, torch.from_numpy(xyz)[None], torch.from_numpy(val)[None], conf.infer)
         label = f"{h} grasp {i}"
+        view = {"hand": h, "T_base": obj.hand(h).array("T_base", i), "q": obj.hand(h).array("q", i),
+                "label": f"query: {h}/{i}"}
     t = hands.index(conf.target)
     tdata = obj.hand(conf.target)
     cand = _candidates(train, t, tdata, conf.held_only)
@@ -367,7 +371,8 @@ def transfer_query(conf: TransferConf) -> dict:
     try:
         from ngmodel.report_figures import query_figure
 
-        out["figure"] = str(query_figure(folder / "fig" / f"transfer_{tag}_{conf.target}.png", obj, conf, ranked))
+        out["figure"] = str(query_figure(folder / "fig" / f"transfer_{tag}_{conf.target}.png", obj, conf, ranked,
+                                         view))
     except Exception as e:
         log.warning("query figure failed: %s", e)
     return out

@@ -178,14 +178,25 @@ def transfer_figure(path: Path, obj, test, train, dz: np.ndarray, picks, target:
     return save_png(np.concatenate(rows, axis=0), path)
 
 
-def query_figure(path: Path, obj, conf, ranked: list[dict]) -> Path:
-    """The ranked target-hand grasps of one transfer query."""
+def query_figure(path: Path, obj, conf, ranked: list[dict], query: dict | None = None) -> Path:
+    """The ranked target-hand grasps of one transfer query, after the query itself where it can be
+    drawn: ``query`` {"hand", "T_base", "q", "label"} (a store grasp) or {"mesh", "label"} (a posed
+    hand mesh in the object frame)."""
+    from PIL import Image, ImageDraw
+
     from ngdata.hands import load_hand
-    from ngdata.render import save_png
+    from ngdata.render import PALETTE, render, save_png
     om = obj.load_object()
     hand = load_hand(conf.target)
-    tiles = [_tile(om, hand, np.array(r["T_base"]), np.array(r["q"]),
-                   f"#{r['rank']} {conf.target}/{r['index']} d={r['latent_l1']:.2f}") for r in ranked]
+    tiles = []
+    if query is not None and "mesh" in query:
+        im = Image.fromarray(render([(om.mesh, PALETTE["object"]), (query["mesh"], PALETTE["palm"])], size=200))
+        ImageDraw.Draw(im).text((4, 4), query["label"], fill=(0, 0, 0))
+        tiles.append(np.asarray(im))
+    elif query is not None:
+        tiles.append(_tile(om, load_hand(query["hand"]), query["T_base"], query["q"], query["label"]))
+    tiles += [_tile(om, hand, np.array(r["T_base"]), np.array(r["q"]),
+                    f"#{r['rank']} {conf.target}/{r['index']} d={r['latent_l1']:.2f}") for r in ranked]
     return save_png(np.concatenate(tiles, axis=1), path)
 
 

@@ -1,6 +1,7 @@
 """Transfer and pose runs end to end on the tiny store's smoke model; bad requests are named."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -82,6 +83,7 @@ def test_a_posed_hand_mesh_queries_transfer_in_any_frame_it_comes_in(smoke_run, 
     assert [g["index"] for g in a["ranked"]] == [g["index"] for g in b["ranked"]]
     assert np.allclose([g["latent_l1"] for g in a["ranked"]], [g["latent_l1"] for g in b["ranked"]], atol=1e-3)
     assert "hand mesh" in a["query"]
+    assert a["figure"].endswith("transfer_hand_o_fetch.png") and Path(a["figure"]).stat().st_size > 1000
     with pytest.raises(NgModelError, match="expected metres"):  # the camera-frame mesh read as object frame
         run_transfer(_transfer(smoke_run, tmp_path, hand_mesh=str(in_camera), target="fetch"))
     np.savetxt(tmp_path / "bad.txt", 2 * T)
