@@ -75,7 +75,18 @@ def _downstream_app(name: str):
 
         def run(conf) -> None:
             if name == "pose":
-                s = run_pose(conf)["summary"]
+                r = run_pose(conf)
+                if "summary" not in r:  # one cloud
+                    import numpy as np
+
+                    T = np.asarray(r.get("T_contact", r["T_baseline"]))
+                    print(f"{r['query']}: {r['object']} at (m) {np.round(T[:3, 3], 4).tolist()}, "
+                          f"{'with contact' if 'T_contact' in r else 'baseline (no reachable grasp)'}")
+                    if r["grasp"] is not None:
+                        print(f"  execute {r['grasp_hand']} grasp {r['grasp']}: T_world_base and q in "
+                              f"{r['file']}")
+                    return
+                s = r["summary"]
                 print(f"pick success over {s['trials']} trials: baseline {s['success_baseline']:.3f}, with contact "
                       f"{s['success_contact']:.3f}, true pose {s['success_true_pose']:.3f}")
                 if "baseline" in s:

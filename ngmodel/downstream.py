@@ -36,6 +36,7 @@ from ngmodel.infer import InferConf, infer_latents, sdf_samples_from_cloud
 from ngmodel.metrics import l1_distances
 from ngmodel.pose import (
     PoseConf,
+    check_cloud,
     contact_points_world,
     estimate_baseline,
     match_contacts,
@@ -99,6 +100,9 @@ class PoseRunConf:
     rest_on_table: bool = True  # both estimates are moved along z until the object touches the table
     # (ngmodel.pose.rest_on_table); false: the fits as they come
     figures: int = 3
+    cloud: str | None = None  # one query instead of the trials: .npz with `points` (N, 3), an observed cloud of
+    # the object in the table's frame (metres, z up, the table at z = 0), and optionally `eye` (3,), the camera
+    # position (for pose.depth_shifts); writes the estimates and the grasp to execute (pose_<name>.json)
     pose: PoseConf = field(default_factory=PoseConf)
     pick: PickSettings = field(default_factory=PickSettings)
 
@@ -423,44 +427,137 @@ def first_reachable(hypotheses: list, choose) -> tuple[int, int | None]:
     return 0, None
 
 
-def run_pose(conf: PoseRunConf) -> dict:
-    """Pose estimation (baseline, with contact) and the pick test on seeded table-top scenes."""
-    from tqdm import tqdm
+@dataclass
+class _PoseContext:
+    """What every pose estimate of one object needs: the grasp hand's held training grasps and their
+    contact maps and codes, and the object's shape (metres, object frame)."""
 
+    hand: object
+    T_base: np.ndarray  # (G, 4, 4) the grasp hand's training grasps
+    q: np.ndarray  # (G, dof)
+    ok: np.ndarray  # (G,) held in the store's physics check
+    phi: np.ndarray  # (G, P) contact maps
+    rows: np.ndarray  # (G,) their rows of the training table
+    store_idx: np.ndarray  # (G,) their indices in the store
+    codes: torch.Tensor  # (rows, latent) every training code
+    points_m: np.ndarray  # (P, 3) the object's contact-map points
+    centre: np.ndarray
+    radius: float
+    axes: np.ndarray  # (3, 3) principal axes (rows)
+    home: np.ndarray
+    z_any: torch.Tensor  # the code whose object SDF the baseline fits
+
+
+def _pose_context(conf: PoseRunConf, module, obj, train, hands, rng: np.random.Generator) -> _PoseContext:
     from ngdata.hands import load_hand
-    from ngdata.physics import object_mass
-    from ngdata.views import render_partial
 
-    t_start = time.time()
-    ckpt, module, ds, obj, train, hands, folder = _setup(conf.checkpoint, conf.dataset, conf.out)
     if conf.grasp_hand not in hands:
         raise NgModelError(f"grasp_hand={conf.grasp_hand!r}: the model was trained on hands {', '.join(hands)}")
-    if conf.poses < 1:
-        raise NgModelError(f"poses={conf.poses}: need at least one")
     if conf.pose.code not in ("typical", "random"):
         raise NgModelError(f"pose.code={conf.pose.code!r}: expected 'typical' or 'random'")
-    om = obj.load_object()
-    mesh = om.mesh
-    rng = np.random.default_rng(conf.seed)
-    hand = load_hand(conf.grasp_hand)
+    mesh = obj.load_object().mesh
     hd = obj.hand(conf.grasp_hand)
-    t_idx = hands.index(conf.grasp_hand)
-    train_rows = np.flatnonzero(train.hand.numpy() == t_idx)  # rows of the training table
-    store_idx = train.index.numpy()[train_rows]
-    T_base = hd.array("T_base")[store_idx]
-    q = hd.array("q")[store_idx]
-    ok = hd.array("sim_success")[store_idx].astype(bool)
-    phi = train.contact.numpy()[train_rows]
+    rows = np.flatnonzero(train.hand.numpy() == hands.index(conf.grasp_hand))  # rows of the training table
+    store_idx = train.index.numpy()[rows]
     codes = module.codes.weight.detach().float()
     points_m = obj.to_metres(obj.points)
-    centre = 0.5 * (mesh.bounds[0] + mesh.bounds[1])
-    radius = float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]) / 2)
-    axes = np.asarray(mesh.principal_inertia_vectors, float)  # (3, 3) rows: the twins' turning axes
     z_any = codes[int(rng.integers(len(codes)))]  # "an arbitrary training grasp" (the object SDF is shared)
     if conf.pose.code == "typical":
         probe = points_m + np.random.default_rng([conf.seed, 7]).normal(0.0, 0.01, points_m.shape)  # near the surface
         z_any = codes[typical_code(module, codes, probe, obj.offset_m, obj.scale_m, conf.pose.bf16)]
-    home = np.asarray(conf.home_m, float)
+    return _PoseContext(hand=load_hand(conf.grasp_hand), T_base=hd.array("T_base")[store_idx],
+                        q=hd.array("q")[store_idx], ok=hd.array("sim_success")[store_idx].astype(bool),
+                        phi=train.contact.numpy()[rows], rows=rows, store_idx=store_idx, codes=codes,
+                        points_m=points_m, centre=0.5 * (mesh.bounds[0] + mesh.bounds[1]),
+                        radius=float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]) / 2),
+                        axes=np.asarray(mesh.principal_inertia_vectors, float),
+                        home=np.asarray(conf.home_m, float), z_any=z_any)
+
+
+def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, view_dir, conf: PoseRunConf, key: list[int]):
+    """Baseline pose, the grasp it leaves reachable, and the pose refined with that grasp's contact:
+    (baseline, hypotheses, index of the hypothesis used, grasp (row of ``ctx``) or None, refined or
+    None, matched contact points, seconds {"baseline", "contact"}). ``key`` seeds the two random steps."""
+    t0 = time.time()
+
+    def choose(T):
+        return choose_grasp(ctx.hand, ctx.T_base, ctx.q, ctx.ok, T, ctx.home, conf.clearance_m)
+
+    base = estimate_baseline(module, ctx.z_any, points_w, obj.offset_m, obj.scale_m, ctx.centre, ctx.radius,
+                             conf.pose, np.random.default_rng([*key, 1]), view_dir=view_dir, axes_o=ctx.axes)
+    hyps = [T for T, _ in base.alternatives] or [base.T_world_object]
+    if conf.rest_on_table:
+        hyps = [rest_on_table(T, ctx.points_m) for T in hyps]
+    h, g = first_reachable(hyps, choose)
+    base.T_world_object = hyps[h]
+    seconds = {"baseline": time.time() - t0, "contact": 0.0}
+    if g is None:
+        return base, hyps, h, None, None, None, seconds
+    t1 = time.time()
+    contacts = contact_points_world(ctx.phi[g], ctx.points_m, base.T_world_object, conf.pose)
+    matched = match_contacts(contacts, points_w, conf.pose.contact_match_m)
+    refined = refine_with_contact(module, ctx.codes[ctx.rows[g]], points_w, matched, base, obj.offset_m,
+                                  obj.scale_m, ctx.radius, conf.pose, np.random.default_rng([*key, 2]))
+    if conf.rest_on_table:
+        refined.T_world_object = rest_on_table(refined.T_world_object, ctx.points_m)
+    seconds["contact"] = time.time() - t1
+    return base, hyps, h, g, refined, matched, seconds
+
+
+def pose_query(conf: PoseRunConf) -> dict:
+    """The pose of one observed cloud (``conf.cloud``): baseline and with contact, and the grasp the
+    with-contact pose leaves to execute (``T_world_base`` and joint values); ``pose_<name>.json``."""
+    ckpt, module, ds, obj, train, hands, folder = _setup(conf.checkpoint, conf.dataset, conf.out)
+    file = Path(conf.cloud)
+    if not file.is_file():
+        raise NgModelError(f"cloud={conf.cloud}: no such file")
+    data = np.load(file)
+    if "points" not in data:
+        raise NgModelError(f"cloud={conf.cloud}: missing array 'points' (N, 3), metres in the table's frame")
+    ctx = _pose_context(conf, module, obj, train, hands, np.random.default_rng(conf.seed))
+    points_w = check_cloud(np.asarray(data["points"], float), ctx.radius)
+    view_dir = None
+    if "eye" in data:
+        eye = np.asarray(data["eye"], float).reshape(-1)
+        if eye.shape != (3,) or not np.isfinite(eye).all():
+            raise NgModelError(f"cloud={conf.cloud}: 'eye' must be the camera position, 3 numbers in metres")
+        view_dir = points_w.mean(0) - eye
+    base, hyps, h, g, refined, matched, seconds = _estimate(ctx, module, obj, points_w, view_dir, conf,
+                                                            [conf.seed, 0])
+    out = {"query": str(file), "object": obj.name, "checkpoint": str(ckpt), "points": len(points_w),
+           "T_baseline": base.T_world_object.tolist(), "baseline_objective": base.objective,
+           "hypotheses": len(hyps), "hypothesis": h, "grasp_hand": conf.grasp_hand, "grasp": None}
+    if g is not None:
+        T_est = refined.T_world_object
+        out.update(T_contact=T_est.tolist(), contact_points=len(matched), contact_kept=refined.contact_kept,
+                   grasp=int(ctx.store_idx[g]), T_world_base=(T_est @ ctx.T_base[g]).tolist(), q=ctx.q[g].tolist(),
+                   joint_names=obj.hand(conf.grasp_hand).joint_names)
+    out["seconds"] = seconds
+    path = folder / f"pose_{file.stem}.json"
+    path.write_text(json.dumps(out, indent=2))
+    out["file"] = str(path)
+    return out
+
+
+def run_pose(conf: PoseRunConf) -> dict:
+    """Pose estimation (baseline, with contact) and the pick test on seeded table-top scenes; with
+    ``conf.cloud``, the pose of that one cloud (:func:`pose_query`)."""
+    from tqdm import tqdm
+
+    from ngdata.physics import object_mass
+    from ngdata.views import render_partial
+
+    if conf.cloud:
+        return pose_query(conf)
+    t_start = time.time()
+    ckpt, module, ds, obj, train, hands, folder = _setup(conf.checkpoint, conf.dataset, conf.out)
+    if conf.poses < 1:
+        raise NgModelError(f"poses={conf.poses}: need at least one")
+    rng = np.random.default_rng(conf.seed)
+    ctx = _pose_context(conf, module, obj, train, hands, rng)
+    om = obj.load_object()
+    mesh = om.mesh
+    hand, T_base, q, ok, points_m, home = ctx.hand, ctx.T_base, ctx.q, ctx.ok, ctx.points_m, ctx.home
     trials, figs = [], []
     # table clearance does not depend on yaw or position: one check per resting pose
     graspable = ((lambda T: choose_grasp(hand, T_base, q, ok, T, home, conf.clearance_m) is not None)
@@ -468,23 +565,15 @@ def run_pose(conf: PoseRunConf) -> dict:
     sim = PickSimulator(mesh, object_mass(om), hand, conf.pick)
     try:
         for k, T_true in enumerate(tqdm(_scene_poses(mesh, conf, rng, graspable), desc="pose", disable=None)):
-            t0 = time.time()
             cloud = render_partial(mesh, T_true, conf.camera_distance_m, conf.camera_elevation_deg, 0.0,
                                    conf.image_size, depth_noise_m=conf.depth_noise_m,
                                    rng=np.random.default_rng([conf.seed, k]))
             eye = -cloud.extrinsics[:3, :3].T @ cloud.extrinsics[:3, 3]  # camera position (world)
-            base = estimate_baseline(module, z_any, cloud.points, obj.offset_m, obj.scale_m, centre, radius,
-                                     conf.pose, np.random.default_rng([conf.seed, k, 1]),
-                                     view_dir=cloud.points.mean(0) - eye, axes_o=axes)
-            hyps = [T for T, _ in base.alternatives] or [base.T_world_object]
-            if conf.rest_on_table:
-                hyps = [rest_on_table(T, points_m) for T in hyps]
-            t_base = time.time() - t0
-            h, g = first_reachable(hyps, lambda T: choose_grasp(hand, T_base, q, ok, T, home, conf.clearance_m))
-            base.T_world_object = hyps[h]
+            base, hyps, h, g, refined, matched, seconds = _estimate(ctx, module, obj, cloud.points,
+                                                                    cloud.points.mean(0) - eye, conf, [conf.seed, k])
             row = {"trial": k, "points": len(cloud.points), "baseline": pose_errors(base.T_world_object, T_true,
-                                                                                      points_m, centre),
-                   "baseline_objective": base.objective, "baseline_runs": base.runs, "seconds_baseline": t_base,
+                                                                                      points_m, ctx.centre),
+                   "baseline_objective": base.objective, "baseline_runs": base.runs, "seconds_baseline": seconds["baseline"],
                    "hypotheses": len(hyps), "hypothesis": h,
                    "T_true": T_true.tolist(), "T_baseline": base.T_world_object.tolist()}
             # the oracle: the same rule with a perfect pose (for a symmetric object the estimate may be
@@ -500,16 +589,9 @@ def run_pose(conf: PoseRunConf) -> dict:
                            reason_baseline="no reachable grasp", reason_contact="no reachable grasp")
                 trials.append(row)
                 continue
-            t1 = time.time()
-            contacts = contact_points_world(phi[g], points_m, base.T_world_object, conf.pose)
-            matched = match_contacts(contacts, cloud.points, conf.pose.contact_match_m)
-            refined = refine_with_contact(module, codes[train_rows[g]], cloud.points, matched, base, obj.offset_m,
-                                          obj.scale_m, radius, conf.pose, np.random.default_rng([conf.seed, k, 2]))
-            if conf.rest_on_table:
-                refined.T_world_object = rest_on_table(refined.T_world_object, points_m)
-            row.update(grasp=int(store_idx[g]), contact_points=len(matched), seconds_contact=time.time() - t1,
+            row.update(grasp=int(ctx.store_idx[g]), contact_points=len(matched), seconds_contact=seconds["contact"],
                        contact_kept=refined.contact_kept,
-                       contact=pose_errors(refined.T_world_object, T_true, points_m, centre),
+                       contact=pose_errors(refined.T_world_object, T_true, points_m, ctx.centre),
                        T_contact=refined.T_world_object.tolist())
             for key, T_est in (("baseline", base.T_world_object), ("contact", refined.T_world_object)):
                 r = sim.pick(T_true, T_est @ T_base[g], q[g])

@@ -114,6 +114,35 @@ def test_pose_run_records_errors_and_pick_outcomes(smoke_run, tmp_path):
         run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), grasp_hand="human"))
 
 
+def test_a_pose_query_estimates_one_observed_cloud_and_names_bad_ones(smoke_run, tmp_path):
+    from ngdata.views import render_partial
+    from ngmodel.downstream import _scene_poses, _setup
+
+    _, _, _, obj, _, _, _ = _setup(str(smoke_run), None, str(tmp_path))
+    mesh = obj.load_object().mesh
+    T_true = _scene_poses(mesh, PoseRunConf(poses=1), np.random.default_rng(0))[0]
+    cloud = render_partial(mesh, T_true, 0.6, 45.0, 0.0, 96, depth_noise_m=0.0, rng=np.random.default_rng(0))
+    eye = -cloud.extrinsics[:3, :3].T @ cloud.extrinsics[:3, 3]
+    np.savez(tmp_path / "obs.npz", points=cloud.points, eye=eye)
+    small = PoseConf(iterations=15, contact_iterations=10, restarts=1, grid_deg=90, max_points=200)
+    r = run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), cloud=str(tmp_path / "obs.npz"), pose=small))
+    T = np.asarray(r["T_baseline"])
+    assert T.shape == (4, 4) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-4)
+    assert r["points"] == len(cloud.points) and set(r["seconds"]) == {"baseline", "contact"}
+    if r["grasp"] is not None:  # the grasp to execute, in the table's frame under the with-contact pose
+        assert np.asarray(r["T_world_base"]).shape == (4, 4) and len(r["q"]) == len(r["joint_names"])
+    assert json.loads((tmp_path / "pose_obs.json").read_text())["T_baseline"] == r["T_baseline"]
+    np.savez(tmp_path / "few.npz", points=cloud.points[:5])
+    with pytest.raises(NgModelError, match="at least 30"):
+        run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), cloud=str(tmp_path / "few.npz")))
+    np.savez(tmp_path / "nopoints.npz", xyz=cloud.points)
+    with pytest.raises(NgModelError, match="missing array 'points'"):
+        run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), cloud=str(tmp_path / "nopoints.npz")))
+    np.savez(tmp_path / "eye.npz", points=cloud.points, eye=np.zeros(2))
+    with pytest.raises(NgModelError, match="camera position"):
+        run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), cloud=str(tmp_path / "eye.npz")))
+
+
 def test_scene_poses_keep_only_graspable_resting_poses():
     import trimesh
 
