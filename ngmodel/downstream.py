@@ -314,7 +314,10 @@ def _query_cloud(conf: TransferConf, obj) -> tuple[np.ndarray, np.ndarray, np.nd
         file = Path(conf.hand_mesh)
         if not file.is_file():
             raise NgModelError(f"hand_mesh={conf.hand_mesh}: no such file")
-        mesh = trimesh.load(file, force="mesh")
+        try:
+            mesh = trimesh.load(file, force="mesh")
+        except Exception as e:  # trimesh raises ValueError, KeyError ... for what it cannot read
+            raise NgModelError(f"hand_mesh={conf.hand_mesh}: not a mesh file trimesh can read ({e})") from None
         if len(getattr(mesh, "faces", ())) == 0:
             raise NgModelError(f"hand_mesh={conf.hand_mesh}: no triangles in the file")
         if conf.query_points < 10:
@@ -322,6 +325,8 @@ def _query_cloud(conf: TransferConf, obj) -> tuple[np.ndarray, np.ndarray, np.nd
         pts, nrm, lab = mesh_query_cloud(mesh, obj.load_object().mesh, T, conf.query_points, conf.seed)
         hand_o = mesh.copy().apply_transform(np.linalg.inv(T))  # the hand in the object frame, to draw
         return pts, nrm, lab, f"hand mesh {conf.hand_mesh}", {"mesh": hand_o, "label": "query: hand mesh"}
+    if not Path(conf.cloud).is_file():
+        raise NgModelError(f"cloud={conf.cloud}: no such file")
     data = np.load(conf.cloud)
     for key in ("points", "normals", "labels"):
         if key not in data:

@@ -96,6 +96,11 @@ def test_a_posed_hand_mesh_queries_transfer_in_any_frame_it_comes_in(smoke_run, 
         run_transfer(_transfer(smoke_run, tmp_path, hand_mesh=str(in_object), source="barrett:0"))
     with pytest.raises(NgModelError, match="no such file"):
         run_transfer(_transfer(smoke_run, tmp_path, hand_mesh=str(tmp_path / "missing.ply")))
+    with pytest.raises(NgModelError, match="no such file"):
+        run_transfer(_transfer(smoke_run, tmp_path, cloud=str(tmp_path / "missing.npz")))
+    (tmp_path / "junk.ply").write_text("not a mesh")
+    with pytest.raises(NgModelError, match="hand_mesh="):
+        run_transfer(_transfer(smoke_run, tmp_path, hand_mesh=str(tmp_path / "junk.ply")))
 
 
 def test_pose_run_records_errors_and_pick_outcomes(smoke_run, tmp_path):
