@@ -30,9 +30,12 @@ from pathlib import Path
 
 os.environ.setdefault("NGDATA_THREADS", "1")
 
-LIMIT_M = 0.02
-DURATION_S = 1.0
-REST = (1e-3, 0.02)  # physics.PhysicsSettings' rest_speed_m_s, rest_spin_rad_s
+from ngdata.physics import REST_LOOKS, PhysicsSettings  # noqa: E402  (after the thread setting)
+
+_DEFAULTS = PhysicsSettings()  # the rules replay the physics check's own limits
+LIMIT_M = _DEFAULTS.max_displacement_m
+DURATION_S = _DEFAULTS.duration_s
+REST = (_DEFAULTS.rest_speed_m_s, _DEFAULTS.rest_spin_rad_s)
 FULL = "full"  # the rule that never stops a test before its second (the reference)
 RULES = [FULL, None, (4, 0.5, 3), (4, 0.5, 2), (2, 0.5, 2), (2, 0.5, 1), (1, 0.5, 1)]
 
@@ -49,8 +52,6 @@ def trace_pair(grasps: Path, obj_name: str, hand_name: str) -> dict:
 
     g = zarr.open_group(str(grasps / obj_name / hand_name / "grasps.zarr"), mode="r")
     settings = physics.PhysicsSettings(stop_at_rest=False)
-    assert (settings.duration_s, settings.max_displacement_m) == (DURATION_S, LIMIT_M)
-    assert (settings.rest_speed_m_s, settings.rest_spin_rad_s) == REST
     t0, traces, finals = time.time(), [], []
     with physics.GraspSimulator(load_object(obj_name), load_hand(hand_name), settings) as sim:
         pb, cid = sim.pb, sim.cid
@@ -84,7 +85,7 @@ def replay(rows: list, final_m: float, rule) -> tuple[bool, float]:
         if rule == FULL:
             continue
         rest = rest + 1 if v < REST[0] and w < REST[1] else 0
-        if rest >= 2:
+        if rest >= REST_LOOKS:
             return True, t
         if rule is not None:
             f, frac, n = rule

@@ -437,6 +437,7 @@ class _PoseContext:
     """What every pose estimate of one object needs: the grasp hand's held training grasps and their
     contact maps and codes, and the object's shape (metres, object frame)."""
 
+    om: object  # the watertight object (ngdata.objects.Object)
     hand: object
     T_base: np.ndarray  # (G, 4, 4) the grasp hand's training grasps
     q: np.ndarray  # (G, dof)
@@ -450,7 +451,12 @@ class _PoseContext:
     radius: float
     axes: np.ndarray  # (3, 3) principal axes (rows)
     home: np.ndarray
+    clearance_m: float
     z_any: torch.Tensor  # the code whose object SDF the baseline fits
+
+    def choose(self, T_world_object: np.ndarray) -> int | None:
+        """The grasp (row) :func:`choose_grasp` picks under this object pose, or None."""
+        return choose_grasp(self.hand, self.T_base, self.q, self.ok, T_world_object, self.home, self.clearance_m)
 
 
 def _pose_context(conf: PoseRunConf, module, obj, train, hands, rng: np.random.Generator) -> _PoseContext:
@@ -460,7 +466,8 @@ def _pose_context(conf: PoseRunConf, module, obj, train, hands, rng: np.random.G
         raise NgModelError(f"grasp_hand={conf.grasp_hand!r}: the model was trained on hands {', '.join(hands)}")
     if conf.pose.code not in ("typical", "random"):
         raise NgModelError(f"pose.code={conf.pose.code!r}: expected 'typical' or 'random'")
-    mesh = obj.load_object().mesh
+    om = obj.load_object()
+    mesh = om.mesh
     hd = obj.hand(conf.grasp_hand)
     rows = np.flatnonzero(train.hand.numpy() == hands.index(conf.grasp_hand))  # rows of the training table
     store_idx = train.index.numpy()[rows]
@@ -470,13 +477,13 @@ def _pose_context(conf: PoseRunConf, module, obj, train, hands, rng: np.random.G
     if conf.pose.code == "typical":
         probe = points_m + np.random.default_rng([conf.seed, 7]).normal(0.0, 0.01, points_m.shape)  # near the surface
         z_any = codes[typical_code(module, codes, probe, obj.offset_m, obj.scale_m, conf.pose.bf16)]
-    return _PoseContext(hand=load_hand(conf.grasp_hand), T_base=hd.array("T_base")[store_idx],
+    return _PoseContext(om=om, hand=load_hand(conf.grasp_hand), T_base=hd.array("T_base")[store_idx],
                         q=hd.array("q")[store_idx], ok=hd.array("sim_success")[store_idx].astype(bool),
                         phi=train.contact.numpy()[rows], rows=rows, store_idx=store_idx, codes=codes,
                         points_m=points_m, centre=0.5 * (mesh.bounds[0] + mesh.bounds[1]),
                         radius=float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]) / 2),
                         axes=np.asarray(mesh.principal_inertia_vectors, float),
-                        home=np.asarray(conf.home_m, float), z_any=z_any)
+                        home=np.asarray(conf.home_m, float), clearance_m=conf.clearance_m, z_any=z_any)
 
 
 def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, view_dir, conf: PoseRunConf, key: list[int]):
@@ -484,16 +491,12 @@ def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, view_dir, co
     (baseline, hypotheses, index of the hypothesis used, grasp (row of ``ctx``) or None, refined or
     None, matched contact points, seconds {"baseline", "contact"}). ``key`` seeds the two random steps."""
     t0 = time.time()
-
-    def choose(T):
-        return choose_grasp(ctx.hand, ctx.T_base, ctx.q, ctx.ok, T, ctx.home, conf.clearance_m)
-
     base = estimate_baseline(module, ctx.z_any, points_w, obj.offset_m, obj.scale_m, ctx.centre, ctx.radius,
                              conf.pose, np.random.default_rng([*key, 1]), view_dir=view_dir, axes_o=ctx.axes)
     hyps = [T for T, _ in base.alternatives] or [base.T_world_object]
     if conf.rest_on_table:
         hyps = [rest_on_table(T, ctx.points_m) for T in hyps]
-    h, g = first_reachable(hyps, choose)
+    h, g = first_reachable(hyps, ctx.choose)
     base.T_world_object = hyps[h]
     seconds = {"baseline": time.time() - t0, "contact": 0.0}
     if g is None:
@@ -560,14 +563,12 @@ def run_pose(conf: PoseRunConf) -> dict:
         raise NgModelError(f"poses={conf.poses}: need at least one")
     rng = np.random.default_rng(conf.seed)
     ctx = _pose_context(conf, module, obj, train, hands, rng)
-    om = obj.load_object()
-    mesh = om.mesh
-    hand, T_base, q, ok, points_m, home = ctx.hand, ctx.T_base, ctx.q, ctx.ok, ctx.points_m, ctx.home
+    mesh = ctx.om.mesh
+    T_base, q, points_m = ctx.T_base, ctx.q, ctx.points_m
     trials, figs = [], []
     # table clearance does not depend on yaw or position: one check per resting pose
-    graspable = ((lambda T: choose_grasp(hand, T_base, q, ok, T, home, conf.clearance_m) is not None)
-                 if conf.graspable_poses else None)
-    sim = PickSimulator(mesh, object_mass(om), hand, conf.pick)
+    graspable = (lambda T: ctx.choose(T) is not None) if conf.graspable_poses else None
+    sim = PickSimulator(mesh, object_mass(ctx.om), ctx.hand, conf.pick)
     try:
         for k, T_true in enumerate(tqdm(_scene_poses(mesh, conf, rng, graspable), desc="pose", disable=None)):
             cloud = render_partial(mesh, T_true, conf.camera_distance_m, conf.camera_elevation_deg, 0.0,
@@ -583,7 +584,7 @@ def run_pose(conf: PoseRunConf) -> dict:
                    "T_true": T_true.tolist(), "T_baseline": base.T_world_object.tolist()}
             # the oracle: the same rule with a perfect pose (for a symmetric object the estimate may be
             # a symmetric twin of the truth, so the grasp is chosen again under the true pose)
-            g_true = choose_grasp(hand, T_base, q, ok, T_true, home, conf.clearance_m)
+            g_true = ctx.choose(T_true)
             if g_true is None:
                 row["success_true_pose"], row["reason_true_pose"] = False, "no reachable grasp"
             else:
