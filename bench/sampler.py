@@ -34,7 +34,8 @@ HANDS = ["fetch", "panda", "barrett", "allegro", "human"]
 
 
 def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: float | None = None,
-             adapt_floor: float | None = None, adapt_reward: str | None = None) -> dict:
+             adapt_floor: float | None = None, adapt_reward: str | None = None,
+             repose_max_m: float | None = None) -> dict:
     from ngdata.physics import PhysicsSettings
     from ngdata.sample_app import run_sample
     from ngdata.sampler import SamplerSettings
@@ -46,6 +47,8 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: floa
         settings.adapt_floor = {h: adapt_floor for h in HANDS}
     if adapt_reward is not None:
         settings.adapt_reward = adapt_reward
+    if repose_max_m is not None:  # another re-pose limit for the hands that re-pose (0: none re-poses)
+        settings.repose_max_m = {h: repose_max_m for h in settings.repose_max_m} if repose_max_m > 0 else {}
     t = time.time()
     try:
         s = run_sample(obj, hand, n, seed, out / obj / hand, settings, PhysicsSettings(), show_progress=False)
@@ -56,7 +59,8 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: floa
             "balanced_accepted", "balanced_selected", "quality_share", "top_quality_selected")
     r = {"object": obj, "hand": hand, **{k: s[k] for k in keys}}
     r.update({k: s.get(k) for k in ("seat_max_m", "seat_tested", "seated", "seated_selected", "seconds_seat_test",
-                                    "seconds_balance_test")})
+                                    "seconds_balance_test", "repose_max_m", "reposed_tested", "reposed",
+                                    "reposed_selected", "repose_rejected")})
     # seconds to 60 selected grasps: sampled, selected, physics-checked and written; the contact
     # sheet (a picture for people, `sheet=false` skips it) is timed on its own
     r.update(seconds=s["seconds_to_selected"], seconds_sheet=s.get("seconds_sheet"), seconds_with_sheet=s["seconds"])
@@ -374,6 +378,8 @@ def main() -> None:
     ap.add_argument("--adapt-floor", type=float, default=None,
                     help="sampler.adapt_floor for every hand (1: no adaptation; default: the settings')")
     ap.add_argument("--adapt-reward", default=None, help="sampler.adapt_reward: accepted or seated")
+    ap.add_argument("--repose-max-m", type=float, default=None,
+                    help="sampler.repose_max_m (metres) of the hands that re-pose (0: none; default: the settings')")
     ap.add_argument("--hull", action="store_true", help="the epsilon hull: Qhull's default vs joggled (QJ)")
     ap.add_argument("--seat", action="store_true", help="the seat test with and without its stop at the limit")
     ap.add_argument("--closing", action="store_true", help="auto-grasp: the closing kernels vs their NumPy references")
@@ -410,7 +416,7 @@ def main() -> None:
     rows = []
     for obj, hand in pairs:
         r = run_pair(obj, hand, args.n, args.seed, out / "grasps", args.seat_max_m, args.adapt_floor,
-                     args.adapt_reward)
+                     args.adapt_reward, args.repose_max_m)
         rows.append(r)
         print(table([r]).splitlines()[-1], flush=True)
     subset = ("" if hands == HANDS else "_" + "-".join(hands)) + (

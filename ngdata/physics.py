@@ -432,6 +432,7 @@ class GraspSimulator:
         # no self-collision: neighbouring segments overlap at their joints by construction
         self.hand_id, self._joints = hand_body(pb, cid, self.urdf, self.s, fixed_base=True)
         self.control = FingerControl(pb, cid, self.hand_id, self.hand, self._joints, self.s)
+        self._dof_index = [self._joints[j.name.replace(":", "_")][0] for j in self.hand.tree.dof_joints]
 
     def close(self) -> None:
         self.pb.disconnect(self.cid)
@@ -462,6 +463,18 @@ class GraspSimulator:
         """
         return float(np.linalg.norm(self._settle(T_base, q, give_up_m)))
 
+    def held_grasp(self) -> tuple[np.ndarray, np.ndarray]:
+        """The grasp as this world holds it now: ``T_base`` (4, 4), the hand's base in the object's
+        frame where the object is now, and ``q`` (dof,), the hand's joint values (within its limits).
+        After a settle in which the object moved, this is the grasp the squeeze moved it into."""
+        pb, cid = self.pb, self.cid
+        pos, orn = pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)
+        T_world_object = np.eye(4)
+        T_world_object[:3, :3] = np.array(pb.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        T_world_object[:3, 3] = pos
+        q = np.array([s[0] for s in pb.getJointStates(self.hand_id, self._dof_index, physicsClientId=cid)])
+        return np.linalg.inv(T_world_object) @ self._T_world_base, np.clip(q, self.hand.lower, self.hand.upper)
+
     def _settle(self, T_base: np.ndarray, q: np.ndarray, give_up_m: float | None = None) -> np.ndarray:
         """In a fresh world, pose the hand and object and run the gravity-free squeeze; the object's
         settled position (3,) (with ``give_up_m``: its position once it got that far, if it did)."""
@@ -469,6 +482,7 @@ class GraspSimulator:
         q = np.asarray(q, float)
         pos, orn = _pose7(T_base)
         self._build()
+        self._T_world_base = np.array(T_base, float)  # the object starts at the world's origin
         pb.resetBasePositionAndOrientation(self.hand_id, pos, orn, physicsClientId=cid)
         pb.resetBasePositionAndOrientation(self.obj_id, [0, 0, 0], [0, 0, 0, 1], physicsClientId=cid)
         pb.resetBaseVelocity(self.obj_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
@@ -496,15 +510,17 @@ class GraspSimulator:
         each gravity test ended at rest (NaN: it ran in full, dropped or was not reached)."""
         return self._gravity_tests(self._settle(T_base, q))
 
-    def seat_and_check(self, T_base: np.ndarray, q: np.ndarray,
-                       give_up_m: float) -> tuple[float, tuple[bool, np.ndarray] | None]:
+    def seat_and_check(self, T_base: np.ndarray, q: np.ndarray, give_up_m: float,
+                       stop_m: float | None = None) -> tuple[float, tuple[bool, np.ndarray] | None]:
         """The seat test (``seat(T_base, q, give_up_m)``) and, for a grasp that seats (moved less
         than ``give_up_m``), the check's gravity tests straight on from its settled world: a seated
         grasp's settle ran in full, so this is the state ``check`` would settle to in its own fresh
         world, and the verdict is ``check``'s without settling twice. Returns (seat distance in
         metres, (sim_success, displacements (6,)) or None for a grasp that did not seat);
-        ``last_gravity_s`` is the wall time of the gravity tests (0 when they did not run)."""
-        settled = self._settle(T_base, q, give_up_m)
+        ``last_gravity_s`` is the wall time of the gravity tests (0 when they did not run). With
+        ``stop_m`` > ``give_up_m`` the settle runs on until the object is ``stop_m`` away, so that
+        :meth:`held_grasp` can read where a grasp that moved but stayed in the hand came to."""
+        settled = self._settle(T_base, q, max(give_up_m, stop_m or 0.0))
         self.last_gravity_s = 0.0
         if self.last_settle_m >= give_up_m:
             return self.last_settle_m, None

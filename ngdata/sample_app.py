@@ -36,6 +36,7 @@ import contextlib
 import json
 import logging
 import time
+from collections import Counter
 from dataclasses import asdict
 from pathlib import Path
 
@@ -142,6 +143,23 @@ def hand_seat_limit(settings, hand_name: str) -> float | None:
     return None if limit is None else float(limit)
 
 
+def hand_repose_limit(settings, hand_name: str, seat_max: float | None) -> float | None:
+    """The hand's ``sampler.repose_max_m`` where it has a seat test (None: no re-posing); a clear
+    error if a limit is not a distance above the hand's seat limit."""
+    for name, limit in settings.repose_max_m.items():
+        if limit is not None and not (np.isfinite(limit) and limit > 0):
+            raise NgDataError(f"sampler.repose_max_m.{name}={limit}: must be a distance > 0 in metres "
+                              "(leave the hand out for no re-posing)")
+    limit = settings.repose_max_m.get(hand_name)
+    if limit is None or seat_max is None:
+        return None
+    if limit <= seat_max:
+        raise NgDataError(f"sampler.repose_max_m.{hand_name}={limit}: must be above the hand's seat limit "
+                          f"sampler.seat_max_m.{hand_name}={seat_max} (a grasp that moves less than that "
+                          "has seated)")
+    return float(limit)
+
+
 def seat_rank_count(n: int, share: float) -> int:
     """How many of ``n`` grasps' epsilons, from the top, decide :func:`seat_candidates`' quantile
     (linear interpolation between two order statistics): all n for ``share`` 1."""
@@ -193,7 +211,15 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     from ngdata.hands import load_hand
     from ngdata.objects import load_object
     from ngdata.physics import GraspSimulator
-    from ngdata.sampler import fill_quality, fill_top_quality, hand_adapt_floor, sample_grasps
+    from ngdata.sampler import (
+        exact_check_hand,
+        fill_quality,
+        fill_top_quality,
+        hand_adapt_floor,
+        object_grid,
+        repose,
+        sample_grasps,
+    )
 
     if n < 1:
         raise NgDataError(f"n={n}: ask for at least one grasp")
@@ -203,6 +229,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     share = hand_quality_share(settings, hand_name)
     seat_max = hand_seat_limit(settings, hand_name)
     seating = seat_max is not None and physics.enabled and settings.select_balanced
+    repose_max = hand_repose_limit(settings, hand_name, seat_max) if seating else None
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -213,7 +240,8 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     bar = tqdm(total=target, desc=f"{obj.name}/{hand.name} accepted", unit="grasp", disable=not show_progress,
                leave=False)
     seen = {"candidates": 0, "balanced": 0, "seconds_balance": 0.0, "seated": 0, "seat_tested": 0,
-            "seconds_seat": 0.0, "seconds_seated_checks": 0.0}
+            "seconds_seat": 0.0, "seconds_seated_checks": 0.0, "reposed_tested": 0, "reposed": 0,
+            "repose_rejected": Counter()}
     want_balanced = int(np.ceil(settings.balanced_factor * n / share)) if settings.select_balanced else 0
     want_seated = int(np.ceil(settings.balanced_factor * n)) if seating else 0
     if seating:  # the stop is the seated count instead
@@ -237,6 +265,13 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     # (seating needs the physics check, so it is on whenever seat_step runs).
     check_seated = want_seated <= n
 
+    def seat_test(T_base, q, stop_m) -> tuple[float, tuple | None]:  # (seat distance, verdict or None)
+        if check_seated:
+            seat_m, verdict = seat_sim.seat_and_check(T_base, q, give_up_m=seat_max, stop_m=stop_m)
+            seen["seconds_seated_checks"] += seat_sim.last_gravity_s
+            return seat_m, verdict
+        return seat_sim.seat(T_base, q, give_up_m=stop_m), None
+
     def seat_step(grasps) -> None:  # seat the best untested grasps until enough are seated
         t = time.time()
         # the epsilons that decide the top share (hulls for those only; bounds rule out the rest)
@@ -246,13 +281,22 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
             if seen["seated"] >= want_seated:
                 break
             g = grasps[i]
-            if check_seated:
-                g.seat_m, verdict = seat_sim.seat_and_check(g.T_base, g.q, give_up_m=seat_max)
-                if verdict is not None:
-                    (g.sim_success, g.sim_displacement_m), g.sim_settle_m = verdict, g.seat_m
-                    seen["seconds_seated_checks"] += seat_sim.last_gravity_s
-            else:
-                g.seat_m = seat_sim.seat(g.T_base, g.q, give_up_m=seat_max)
+            seat_m, verdict = seat_test(g.T_base, g.q, repose_max or seat_max)
+            if repose_max is not None and seat_max <= seat_m < repose_max:  # it moved but stayed in the hand
+                reason, moved = repose(obj, fine, g, *seat_sim.held_grasp(), settings, grid)
+                if moved is None:
+                    seen["repose_rejected"][reason] += 1
+                else:
+                    seen["reposed_tested"] += 1
+                    seat_moved, verdict_moved = seat_test(moved.T_base, moved.q, seat_max)
+                    if seat_moved < seat_max:  # the grasp it moved into seats: it replaces the sampled one
+                        moved.reposed_m = seat_m
+                        g = grasps[i] = moved
+                        seat_m, verdict = seat_moved, verdict_moved
+                        seen["reposed"] += 1
+            g.seat_m = seat_m
+            if verdict is not None:
+                (g.sim_success, g.sim_displacement_m), g.sim_settle_m = verdict, g.seat_m
             seen["seat_tested"] += 1
             seen["seated"] += int(g.seat_m < seat_max)
         seen["seconds_seat"] += time.time() - t
@@ -266,9 +310,11 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         postfix()
         return seen["seated"] >= want_seated and seen["balanced"] >= want_balanced
 
+    grid = object_grid(obj, settings)
+    fine = exact_check_hand(hand_name, settings) if repose_max is not None else None
     with contextlib.ExitStack() as stack:
         seat_sim = stack.enter_context(GraspSimulator(obj, hand, physics)) if want_seated else None
-        result = sample_grasps(obj, hand_name, n, rng, settings, progress=progress,
+        result = sample_grasps(obj, hand_name, n, rng, settings, grid=grid, progress=progress,
                                enough=enough if (want_balanced or want_seated) else None)
         if want_seated and result.accepted:  # the budget may end before the accept target
             seat_step(result.grasps)
@@ -337,6 +383,9 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         "epsilon_hulls": int(sum(g.epsilon_l1 is not None for g in result.grasps)),  # of the accepted
         "seat_max_m": seat_max if seating else None,
         "seat_tested": seen["seat_tested"], "seated": seen["seated"],
+        "repose_max_m": repose_max, "reposed_tested": seen["reposed_tested"], "reposed": seen["reposed"],
+        "repose_rejected": dict(seen["repose_rejected"]),
+        "reposed_selected": int(sum(g.reposed_m is not None for g in selected)),
         "seated_selected": float(np.mean(seated[order])),
         "seconds_balance_test": t_bal, "seconds_seat_test": seen["seconds_seat"] - seen["seconds_seated_checks"],
         "checked_as_seated": len(selected) - len(unchecked),
@@ -379,6 +428,9 @@ def format_summary(s: dict) -> str:
         if s.get("seat_max_m"):
             lines.append(f"  seat test: {s['seated']} of {s['seat_tested']} tested moved < "
                          f"{1000 * s['seat_max_m']:.0f} mm; {100 * s['seated_selected']:.0f} % of the selected")
+            if s.get("repose_max_m"):
+                lines.append(f"  re-posed where the squeeze moved them (< {1000 * s['repose_max_m']:.0f} mm): "
+                             f"{s['reposed']} of {s['reposed_tested']} seated; {s['reposed_selected']} selected")
         elif s.get("quality_share", 1.0) < 1:
             lines.append(f"  top {100 * s['quality_share']:.0f} % of the balanced by epsilon: "
                          f"{100 * s['top_quality_selected']:.0f} % of the selected")

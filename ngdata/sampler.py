@@ -94,6 +94,13 @@ class SamplerSettings:
     # those whose object moves less than this are selected first, and sampling goes on until
     # balanced_factor x n are seated. The human hand's balanced grasps are rare on heavy objects
     # and its squeeze pushes many grasps out of the hand before gravity is applied (docs/grasps.md)
+    repose_max_m: dict[str, float] = field(default_factory=lambda: {"human": 0.03})  # per hand with a seat
+    # test (hands not named: none): a grasp whose seat test moved the object at least seat_max_m but
+    # less than this is re-posed where the object came to in the hand (the hand's pose in the object's
+    # frame and its joint values as settled), checked again as sampled grasps are (penetration,
+    # contacts, force closure) and seat-tested from there; it is kept, as that new grasp, if it seats.
+    # On the cracker box 311 of 677 human grasps that moved 1-5 cm came to rest in the hand, and 272 of
+    # those held; most objects that move stay in the hand, pressed into a new grip (docs/results.md)
     adapt_floor: dict[str, float] = field(default_factory=lambda: {"human": 0.1})  # per hand (hands not
     # named: 1, no adaptation): candidates are drawn more often from the approach classes (ApproachProposal)
     # that have been accepted more often so far; a class's weight is its smoothed acceptance rate, never
@@ -127,6 +134,8 @@ class Grasp:
     seat_m: float | None = None  # how far the gravity-free squeeze moved the object (seat test; None: not
     # run; a failed test stops at the limit, so this is then how far it had got, >= the limit)
     approach_class: int = -1  # its candidate's approach_classes id
+    reposed_m: float | None = None  # re-posed after its seat test (sampler.repose_max_m): how far the object
+    # had moved from the sampled grasp to this one (None: the grasp as sampled)
     sim_success: bool | None = None  # the physics check's verdict (None: not checked)
     sim_displacement_m: np.ndarray | None = None  # (6,) per gravity direction (NaN: not run)
     sim_settle_m: float | None = None  # how far the check's settle moved the object
@@ -538,18 +547,46 @@ def _keep_best(heap: list[float], value: float, k: int) -> None:
         heapq.heapreplace(heap, value)
 
 
+def exact_check_hand(hand_name: str, settings: SamplerSettings):
+    """The hand as :func:`evaluate` samples it (``eval_points`` surface points, its own seed)."""
+    from ngdata.hands import load_hand
+
+    return load_hand(hand_name, surface_points=settings.eval_points, seed=1, hull_vertices=True)
+
+
+def object_grid(obj, settings: SamplerSettings):
+    """The object's signed-distance grid at ``grid_spacing_m`` (cached on disk)."""
+    from ngdata.sdfgrid import SDFGrid
+
+    return SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=settings.grid_spacing_m, cache=True)
+
+
+def repose(obj, hand_fine, grasp: Grasp, T_base: np.ndarray, q: np.ndarray, settings: SamplerSettings,
+           grid=None) -> tuple[str | None, Grasp | None]:
+    """``grasp`` moved to ``(T_base (4, 4) in the object frame, q (dof,))``, where a physics settle
+    left it: (None, the new grasp with its contacts and epsilon) if it passes :func:`evaluate`'s
+    checks, else (the rejection reason, None). It keeps the grasp's candidate and approach class."""
+    [(reason, fields)] = evaluate(obj, hand_fine, np.asarray(T_base, float)[None], np.asarray(q, float)[None],
+                                  settings, grid)
+    if reason is not None:
+        return reason, None
+    moved = Grasp(T_base=np.asarray(T_base, float), T_palm=T_base @ hand_fine.T_base_palm, q=np.asarray(q, float),
+                  candidate=grasp.candidate, approach_class=grasp.approach_class, **fields)
+    fill_quality([moved], obj.max_radius_m, settings)
+    return None, moved
+
+
 def sample_grasps(obj, hand_name: str, n_wanted: int, rng: np.random.Generator, settings: SamplerSettings,
                   grid=None, progress=None, enough=None) -> SampleResult:
     """Sample candidates in batches until ``accept_factor x n_wanted`` are accepted (and, if given,
     ``enough(grasps)`` is true) or the candidate budget is spent. ``progress`` is an optional
     callable(candidates, accepted)."""
     from ngdata.hands import load_hand
-    from ngdata.sdfgrid import SDFGrid
 
     coarse = load_hand(hand_name, surface_points=settings.approach_points, hull_vertices=True)
-    fine = load_hand(hand_name, surface_points=settings.eval_points, seed=1, hull_vertices=True)
+    fine = exact_check_hand(hand_name, settings)
     if grid is None:
-        grid = SDFGrid(obj.mesh.vertices, obj.mesh.faces, spacing=settings.grid_spacing_m, cache=True)
+        grid = object_grid(obj, settings)
     target = int(np.ceil(settings.accept_factor * n_wanted))
     result = SampleResult([], 0)
     proposal = ApproachProposal(obj.mesh.principal_inertia_vectors, hand_adapt_floor(settings, hand_name),

@@ -19,6 +19,7 @@ import torch
 from ngmodel.errors import NgModelError
 from ngmodel.infer import InferConf, infer_latents
 from ngmodel.metrics import chamfer_l1, chamfer_paper, retrieval
+from ngmodel.speed import autocast_bf16
 
 log = logging.getLogger(__name__)
 
@@ -82,18 +83,18 @@ def check_model_matches(module, ds, object_name: str, train_labels: list[str], p
 
 @torch.no_grad()
 def predict_sdf(module, z: torch.Tensor, xyz: np.ndarray | torch.Tensor, chunk: int = 65536,
-                bf16: bool = True) -> np.ndarray:
+                bf16: bool | None = None) -> np.ndarray:
     """(Q, 2) predicted object / hand SDF (normalised units) of code ``z`` (d,) at points (Q, 3)."""
     x = torch.as_tensor(np.asarray(xyz, np.float32))
     out = []
     for s in range(0, len(x), chunk):
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        with autocast_bf16(flag=bf16):
             out.append(module(z[None], x[None, s:s + chunk]).float()[0])
     return torch.cat(out).numpy() if out else np.zeros((0, 2), np.float32)
 
 
 def inside_recalls(module, codes: torch.Tensor, xyz: torch.Tensor, sdf: torch.Tensor, samples: int = 4096,
-                   seed: int = 0, bf16: bool = True) -> dict[str, float]:
+                   seed: int = 0, bf16: bool | None = None) -> dict[str, float]:
     """Share of the scenes' inside samples predicted inside, per output (``object``, ``hand``).
 
     ``codes`` (S, d), ``xyz`` (S, N, 3) and ``sdf`` (S, N, 2) in normalised units; ``samples`` of
@@ -120,7 +121,7 @@ def uniform_ball(n: int, seed: int) -> np.ndarray:
     return uniform_in_ball(n, np.random.default_rng(seed)).astype(np.float32)
 
 
-def zero_level_meshes(module, z: torch.Tensor, grid: int, bf16: bool = True):
+def zero_level_meshes(module, z: torch.Tensor, grid: int, bf16: bool | None = None):
     """Marching-cubes meshes (trimesh, normalised units) of the object and hand zero level sets."""
     import trimesh
     from skimage.measure import marching_cubes
@@ -142,7 +143,7 @@ def zero_level_meshes(module, z: torch.Tensor, grid: int, bf16: bool = True):
 
 def scene_chamfers(module, z, gt_obj: np.ndarray, gt_hand: np.ndarray, queries: np.ndarray,
                    surf_obj: np.ndarray | None, surf_hand: np.ndarray | None, scale_m: float, conf: ChamferConf,
-                   bf16: bool) -> dict:
+                   bf16: bool | None) -> dict:
     """Both protocols for one scene (paper: x1e-3 normalised; surface: millimetres)."""
     f = predict_sdf(module, z, queries, bf16=bf16)
     r = inside_chamfers(queries, f[:, 0], f[:, 1], gt_obj, gt_hand)

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import torch
 
 from ngmodel.module import NeuralGrasps
-from ngmodel.speed import tune_allocator
+from ngmodel.speed import autocast_bf16, tune_allocator
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +40,8 @@ class InferConf:
     # samples best (a multi-start on the decoder alone; Near Z 0.77 vs 0.74 on the cpu run, see
     # bench/infer.py); random: z ~ N(0, sigma^2) (DeepSDF)
     init_samples: int = 256  # per scene, for scoring the training codes (init=train)
-    bf16: bool = True  # autocast the decoder (CPU AMX / GPU)
+    bf16: bool | None = None  # autocast the decoder to bf16 (None: where the device computes it natively,
+    # ngmodel.speed.native_bf16: AMX or AVX512-BF16 CPUs, bf16 GPUs; fp32 elsewhere, where bf16 is emulated)
     seed: int = 0
 
 
@@ -55,7 +56,7 @@ def _masked_clamped_l1(pred, target, delta):
 
 @torch.no_grad()
 def best_training_codes(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, samples: int,
-                        generator: torch.Generator, bf16: bool = True) -> torch.Tensor:
+                        generator: torch.Generator, bf16: bool | None = None) -> torch.Tensor:
     """(T, d): for each scene, the training code whose decoded object and hand SDFs have the lowest
     clamped L1 on ``samples`` of the scene's SDF samples (the same samples for every code)."""
     codes = module.codes.weight.detach().float()
@@ -71,7 +72,7 @@ def best_training_codes(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tens
         scores = []
         for s in range(0, len(codes), 64):
             zc = codes[s:s + 64]
-            with torch.autocast("cpu" if x.device.type == "cpu" else "cuda", dtype=torch.bfloat16, enabled=bf16):
+            with autocast_bf16(device_type=x.device.type, flag=bf16):
                 pred = module(zc, x[None].expand(len(zc), -1, -1)).float()  # (c, n, 2)
             err = (pred.clamp(-lossc.delta, lossc.delta) - torch.nan_to_num(y).clamp(-lossc.delta, lossc.delta)).abs()
             scores.append((err * ok * w).sum((1, 2)))
@@ -116,7 +117,7 @@ def infer_latents(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, co
             pick = torch.randint(N, (T, n), generator=g)
         x = torch.gather(xyz, 1, pick[..., None].expand(-1, -1, 3))
         y = torch.gather(sdf, 1, pick[..., None].expand(-1, -1, 2))
-        with torch.autocast("cpu" if x.device.type == "cpu" else "cuda", dtype=torch.bfloat16, enabled=c.bf16):
+        with autocast_bf16(device_type=x.device.type, flag=c.bf16):
             pred = module(z, x).float()
         lo = _masked_clamped_l1(pred[..., 0], y[..., 0], lossc.delta)
         lh = _masked_clamped_l1(pred[..., 1], y[..., 1], lossc.delta)

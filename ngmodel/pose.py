@@ -33,6 +33,7 @@ import numpy as np
 import torch
 
 from ngmodel.errors import NgModelError
+from ngmodel.speed import autocast_bf16
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +68,7 @@ class PoseConf:
     twin_iterations: int = 50  # refinement of the twins (Adam), kept where it lowers the objective
     twin_lr_factor: float = 0.25  # the twins' learning rate, x lr
     twin_tolerance: float = 1.5  # a twin is kept while its objective <= this x the best
-    bf16: bool = True
+    bf16: bool | None = None
     seed: int = 0
 
 
@@ -84,7 +85,7 @@ class PoseEstimate:
 
 
 def typical_code(module, codes: torch.Tensor, probe_m: np.ndarray, offset_m: np.ndarray, scale_m: float,
-                 bf16: bool = True, chunk: int = 32) -> int:
+                 bf16: bool | None = None, chunk: int = 32) -> int:
     """Index of the code (of ``codes`` (K, D)) whose object SDF is nearest, in mean |difference|, to
     the per-point median over all K codes at ``probe_m`` (P, 3) object-frame points (metres).
 
@@ -154,7 +155,7 @@ def check_cloud(points_w: np.ndarray, object_radius_m: float, min_points: int = 
 class _Objective:
     """Batched objective over H pose hypotheses: mean |f_o| (+ weight * mean |f_h| at contacts)."""
 
-    def __init__(self, module, z: torch.Tensor, offset_m: np.ndarray, scale_m: float, bf16: bool):
+    def __init__(self, module, z: torch.Tensor, offset_m: np.ndarray, scale_m: float, bf16: bool | None):
         self.module, self.z, self.bf16 = module, z.detach().float(), bf16
         self.offset = torch.as_tensor(offset_m, dtype=torch.float32)
         self.scale = float(scale_m)
@@ -167,7 +168,7 @@ class _Objective:
         code or one code per hypothesis (``z`` (H, d))."""
         xn = (x_o - self.offset) / self.scale
         z = self.z[None].expand(len(xn), -1) if z is None else z
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.bf16):
+        with autocast_bf16(flag=self.bf16):
             return self.module(z, xn).float()
 
     def outside(self, x_o: torch.Tensor, radius: float) -> torch.Tensor:

@@ -30,6 +30,38 @@ _M_TRIM_THRESHOLD, _M_TOP_PAD, _M_MMAP_MAX = -1, -2, -4
 _tuned = False
 
 
+def native_bf16(device_type: str = "cpu") -> bool:
+    """Whether this device multiplies bf16 matrices natively: a CUDA GPU that supports bf16, or a CPU
+    with AMX tiles or AVX512-BF16. Elsewhere PyTorch emulates bf16 on the CPU, far slower than fp32:
+    a 2048 x 512 by 512 x 512 matmul took 48x its fp32 time on an AVX2-only machine (one thread),
+    where AMX makes it about 10x faster than fp32."""
+    if device_type == "cuda":
+        return bool(torch.cuda.is_available() and torch.cuda.is_bf16_supported())
+    cpu = torch.cpu
+    probes = [getattr(cpu, name, None) for name in ("_is_amx_tile_supported", "_is_avx512_bf16_supported")]
+    return any(bool(probe()) for probe in probes if probe is not None)
+
+
+def bf16_on(flag: bool | None, device_type: str = "cpu") -> bool:
+    """A ``bf16`` setting resolved: True / False as given, None (the default): :func:`native_bf16`."""
+    return native_bf16(device_type) if flag is None else bool(flag)
+
+
+def autocast_bf16(flag: bool | None, device_type: str = "cpu"):
+    """``torch.autocast`` to bf16 on ``device_type`` ("cpu" or "cuda") where :func:`bf16_on` says so."""
+    return torch.autocast("cpu" if device_type == "cpu" else "cuda", dtype=torch.bfloat16,
+                          enabled=bf16_on(flag, device_type))
+
+
+def resolve_precision(precision: str, accelerator: str = "cpu") -> str:
+    """Lightning's ``precision`` for ``trainer.precision``: "auto" is "bf16-mixed" where the device
+    computes bf16 natively (:func:`native_bf16`) and "32-true" elsewhere; other values as given."""
+    if precision != "auto":
+        return precision
+    device = "cuda" if accelerator in ("gpu", "cuda") else "cpu"
+    return "bf16-mixed" if native_bf16(device) else "32-true"
+
+
 def tune_allocator() -> bool:
     """Keep large freed buffers in the process heap (glibc ``mallopt``); True if applied.
 

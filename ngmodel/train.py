@@ -24,7 +24,7 @@ from ngmodel.data import DataConf, GraspDataModule
 from ngmodel.errors import NgModelError
 from ngmodel.model import DecoderConf
 from ngmodel.module import LatentConf, LossConf, NeuralGrasps, OptimConf, split_inside
-from ngmodel.speed import tune_allocator
+from ngmodel.speed import resolve_precision, tune_allocator
 
 log = logging.getLogger(__name__)
 warnings.filterwarnings("ignore", message=r".*IterableDataset.*has `__len__` defined")
@@ -41,7 +41,8 @@ class TrainerConf:
     devices: Any = 1
     strategy: str = "auto"  # auto | ddp
     num_nodes: int = 1
-    precision: str = "bf16-mixed"  # bf16-mixed | 32-true | 16-mixed (GPU)
+    precision: str = "auto"  # auto (bf16-mixed where the device computes bf16 natively, else 32-true:
+    # ngmodel.speed.resolve_precision) | bf16-mixed | 32-true | 16-mixed (GPU)
     max_epochs: int = 2000
     checkpoint_every: int = 50  # epochs between last.ckpt saves
     log_every_n_steps: int = 10
@@ -112,7 +113,7 @@ def build_trainer(cfg: TrainConf, out: Path, callbacks=None):
                            every_n_epochs=max(1, t.checkpoint_every), save_on_train_epoch_end=True)
     return L.Trainer(
         accelerator=t.accelerator, devices=t.devices, strategy=t.strategy, num_nodes=t.num_nodes,
-        precision=t.precision, max_epochs=t.max_epochs, log_every_n_steps=t.log_every_n_steps,
+        precision=resolve_precision(t.precision, t.accelerator), max_epochs=t.max_epochs, log_every_n_steps=t.log_every_n_steps,
         logger=TensorBoardLogger(str(out), name="tb", version=""), callbacks=[ckpt, *(callbacks or [])],
         enable_progress_bar=t.progress, reload_dataloaders_every_n_epochs=1,
         max_steps=t.max_steps, default_root_dir=str(out),
@@ -159,7 +160,7 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
         "seconds": seconds, "points_per_second": points / max(seconds, 1e-9),
         "final_losses": final_losses,
         "final_inside_recall": final_inside,  # share of the last epoch's inside samples predicted inside
-        "precision": cfg.trainer.precision,
+        "precision": resolve_precision(cfg.trainer.precision, cfg.trainer.accelerator),
         "checkpoint": str(out / "checkpoints" / "final.ckpt"),
     }
     (out / "metrics.json").write_text(json.dumps(metrics, indent=2))

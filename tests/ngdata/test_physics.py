@@ -261,3 +261,24 @@ def test_a_seated_grasp_goes_on_to_the_checks_verdict_from_the_seat_tests_world(
         # a limit the squeeze passes: the seat test fails there and no gravity test runs
         seat, verdict = sim.seat_and_check(T, q, give_up_m=0.002)
         assert verdict is None and seat >= 0.002 and sim.last_gravity_s == 0
+
+
+def test_held_grasp_is_the_hand_in_the_frame_of_the_object_where_it_now_is():
+    from scipy.spatial.transform import Rotation
+
+    hand, obj, T, q = _panda_box_grasp()
+    with GraspSimulator(obj, hand, PhysicsSettings()) as sim:
+        sim.seat(T, q)
+        pb, cid = sim.pb, sim.cid
+        # move the object and the fingers somewhere known, as a settle that moved them would
+        R = Rotation.from_euler("xyz", [0.3, -0.2, 0.5])
+        T_world_object = np.eye(4)
+        T_world_object[:3, :3], T_world_object[:3, 3] = R.as_matrix(), [0.01, -0.02, 0.015]
+        pb.resetBasePositionAndOrientation(sim.obj_id, T_world_object[:3, 3].tolist(), R.as_quat().tolist(),
+                                           physicsClientId=cid)
+        q_new = np.clip(q - 0.004, hand.lower, hand.upper)
+        sim.control.reset(q_new)  # both Panda fingers (one dof, a mimic joint)
+        T_held, q_held = sim.held_grasp()
+    np.testing.assert_allclose(T_held, np.linalg.inv(T_world_object) @ T, atol=1e-6)
+    np.testing.assert_allclose(q_held, q_new, atol=1e-9)
+    assert q_held.shape == (hand.dof,)

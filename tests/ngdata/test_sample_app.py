@@ -9,7 +9,7 @@ from ngdata.hands import load_hand
 from ngdata.objects import load_object
 from ngdata.physics import GraspSimulator, PhysicsSettings
 from ngdata.sample_app import format_summary, read_grasps, run_sample
-from ngdata.sampler import SamplerSettings
+from ngdata.sampler import SamplerSettings, evaluate, exact_check_hand
 
 SMALL = SamplerSettings(max_candidates=512, batch=128, accept_factor=3)
 
@@ -161,6 +161,24 @@ def test_the_seat_test_selects_seated_grasps_first(tmp_path):
                                   strict=True):
             held, d = sim.check(T, q)
             assert held == ok and np.allclose(d.astype(np.float32), disp, rtol=0, atol=0, equal_nan=True)
+    # a grasp whose object moved 1-3 cm but stayed in the hand was re-posed where it came to: stored as
+    # that grasp, which passes the sampler's own checks and seats from where it is stored
+    assert s["repose_max_m"] == 0.03 and s["reposed_tested"] >= s["reposed"] >= s["reposed_selected"] >= 1
+    assert f"{s['reposed']} of {s['reposed_tested']} seated" in format_summary(s)
+    obj, human = load_object("cracker_box"), load_hand("human")
+    checks = evaluate(obj, exact_check_hand("human", settings), stored["T_base"], stored["q"], settings)
+    assert [reason for reason, _ in checks] == [None, None]
+    with GraspSimulator(obj, human, PhysicsSettings(duration_s=0.2)) as sim:
+        assert all(sim.seat(T, q) < 0.01 for T, q in zip(stored["T_base"], stored["q"], strict=True))
+    # without re-posing, the same seed seats only grasps as sampled
+    plain = SamplerSettings(max_candidates=1024, batch=128, accept_factor=3, seat_max_m={"human": 0.01},
+                            repose_max_m={})
+    p = run_sample("cracker_box", "human", 2, 3, tmp_path / "plain", plain, PhysicsSettings(duration_s=0.2),
+                   sheet=False)
+    assert p["repose_max_m"] is None and p["reposed_tested"] == 0 and p["seat_tested"] > s["seat_tested"]
+    with pytest.raises(NgDataError, match=r"repose_max_m.human=0.005: must be above the hand's seat limit"):
+        run_sample("cracker_box", "human", 2, 3, tmp_path / "bad", SamplerSettings(repose_max_m={"human": 0.005}),
+                   PhysicsSettings(), sheet=False)
     # the human hand's approaches adapt by default: the classes' counts add up, and the summary says so
     tried, acc = np.array(s["approach_classes"]["tried"]), np.array(s["approach_classes"]["accepted"])
     assert s["adapt_floor"] == 0.1 and tried.sum() == s["candidates"] and acc.sum() == s["accepted"]

@@ -49,3 +49,19 @@ def test_tune_allocator_keeps_results_identical():
     if platform.libc_ver()[0] == "glibc":
         assert tune_allocator() is True
     assert torch.equal((x @ x.T).sum(), before)
+
+
+def test_precision_auto_is_bf16_only_where_the_cpu_computes_it_natively(monkeypatch):
+    from ngmodel import speed
+
+    for amx, avx512_bf16, expected in ((True, False, "bf16-mixed"), (False, True, "bf16-mixed"),
+                                       (False, False, "32-true")):
+        monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda v=amx: v, raising=False)
+        monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda v=avx512_bf16: v, raising=False)
+        assert speed.resolve_precision("auto", "cpu") == expected
+        assert speed.bf16_on(None) is (expected == "bf16-mixed")
+        assert speed.resolve_precision("32-true", "cpu") == "32-true"  # a named precision stands
+        assert speed.bf16_on(True) and not speed.bf16_on(False)
+        with speed.autocast_bf16(None):
+            y = torch.ones(4, 4) @ torch.ones(4, 4)
+        assert y.dtype == (torch.bfloat16 if expected == "bf16-mixed" else torch.float32)
