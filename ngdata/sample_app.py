@@ -168,14 +168,19 @@ def seat_rank_count(n: int, share: float) -> int:
     return n - int(np.floor((n - 1) * (1.0 - share))) if n else 0
 
 
+def seat_threshold(epsilon, share: float) -> float:
+    """The epsilon at which the top ``share`` of ``epsilon`` (N,) begins (-inf for share 1 or none)."""
+    eps = np.asarray(epsilon, float)
+    return float(np.quantile(eps, 1.0 - share)) if share < 1 and len(eps) else -np.inf
+
+
 def seat_candidates(epsilon, tested, share: float) -> np.ndarray:
     """Which grasps to seat-test next, best first: indices of those not yet ``tested`` (N,) bool
-    whose ``epsilon`` (N,) is within the top ``share`` of all N (at or above the quantile)."""
+    whose ``epsilon`` (N,) is within the top ``share`` of all N (at or above :func:`seat_threshold`)."""
     eps = np.asarray(epsilon, float)
     if len(eps) == 0:
         return np.zeros(0, np.int64)
-    threshold = np.quantile(eps, 1.0 - share) if share < 1 else -np.inf
-    idx = np.flatnonzero(~np.asarray(tested, bool) & (eps >= threshold))
+    idx = np.flatnonzero(~np.asarray(tested, bool) & (eps >= seat_threshold(eps, share)))
     return idx[np.argsort(-eps[idx], kind="stable")]
 
 
@@ -277,6 +282,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         # the epsilons that decide the top share (hulls for those only; bounds rule out the rest)
         eps = fill_top_quality(grasps, seat_rank_count(len(grasps), share), obj.max_radius_m, settings)
         tested = [g.seat_m is not None for g in grasps]
+        top = seat_threshold(eps, share)  # a re-posed grasp must still be of the quality seat-tested
         for i in seat_candidates(eps, tested, share):
             if seen["seated"] >= want_seated:
                 break
@@ -284,6 +290,8 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
             seat_m, verdict = seat_test(g.T_base, g.q, repose_max or seat_max)
             if repose_max is not None and seat_max <= seat_m < repose_max:  # it moved but stayed in the hand
                 reason, moved = repose(obj, fine, g, *seat_sim.held_grasp(), settings, grid)
+                if moved is not None and moved.epsilon_l1 < top:
+                    reason, moved = "below_top_quality", None
                 if moved is None:
                     seen["repose_rejected"][reason] += 1
                 else:

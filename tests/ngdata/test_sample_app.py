@@ -141,6 +141,10 @@ def test_seat_candidates_are_the_untested_best_share_by_epsilon():
     np.testing.assert_array_equal(seat_candidates(eps, tested, 0.5), [7, 1, 6])
     np.testing.assert_array_equal(seat_candidates(eps, tested, 1.0)[:2], [7, 1])  # share 1: every untested one
     assert len(seat_candidates(np.zeros(0), np.zeros(0, bool), 0.25)) == 0
+    # where the top share begins: a re-posed grasp below it is not kept (it would not have been tested)
+    from ngdata.sample_app import seat_threshold
+
+    assert seat_threshold(np.arange(9.0), 0.25) == 6.0 and seat_threshold(np.arange(9.0), 1.0) == -np.inf
 
 
 def test_the_seat_test_selects_seated_grasps_first(tmp_path):
