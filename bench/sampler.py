@@ -47,8 +47,8 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: floa
         settings.adapt_floor = {h: adapt_floor for h in HANDS}
     if adapt_reward is not None:
         settings.adapt_reward = adapt_reward
-    if repose_max_m is not None:  # another re-pose limit for the hands that re-pose (0: none re-poses)
-        settings.repose_max_m = {h: repose_max_m for h in settings.repose_max_m} if repose_max_m > 0 else {}
+    if repose_max_m is not None:  # re-posing for the hands with a seat test, at this limit (0: none)
+        settings.repose_max_m = {h: repose_max_m for h in settings.seat_max_m} if repose_max_m > 0 else {}
     t = time.time()
     try:
         s = run_sample(obj, hand, n, seed, out / obj / hand, settings, PhysicsSettings(), show_progress=False)
@@ -139,11 +139,16 @@ def per_hand(rows: list[dict]) -> str:
 
 
 def merge(out: Path) -> None:
-    parts = sorted(out.glob("sampler_pairs_*of*.json"))
+    # the 35 pairs' parts, or parts of hand subsets run into the same folder (each pair once)
+    parts = sorted(out.glob("sampler_pairs_*of*.json")) + sorted(out.glob("sampler_hands_*of*.json"))
     if not parts:
         raise SystemExit(f"no {out}/sampler_pairs_KofN.json to merge; run --pairs --part K/N first")
     order = {(o, h): i for i, (o, h) in enumerate((o, h) for o in OBJECTS for h in HANDS)}
     rows = sorted((r for p in parts for r in json.loads(p.read_text())), key=lambda r: order[(r["object"], r["hand"])])
+    twice = sorted({(r["object"], r["hand"]) for r in rows if sum(x["object"] == r["object"] and x["hand"] == r["hand"]
+                                                                   for x in rows) > 1})
+    if twice:
+        raise SystemExit(f"{out}: pairs in more than one part file: {twice}")
     (out / "sampler_pairs.json").write_text(json.dumps(rows, indent=2))
     print(table(rows))
     print()
@@ -379,7 +384,7 @@ def main() -> None:
                     help="sampler.adapt_floor for every hand (1: no adaptation; default: the settings')")
     ap.add_argument("--adapt-reward", default=None, help="sampler.adapt_reward: accepted or seated")
     ap.add_argument("--repose-max-m", type=float, default=None,
-                    help="sampler.repose_max_m (metres) of the hands that re-pose (0: none; default: the settings')")
+                    help="sampler.repose_max_m (metres) for the hands with a seat test (0: none; default: the settings')")
     ap.add_argument("--hull", action="store_true", help="the epsilon hull: Qhull's default vs joggled (QJ)")
     ap.add_argument("--seat", action="store_true", help="the seat test with and without its stop at the limit")
     ap.add_argument("--closing", action="store_true", help="auto-grasp: the closing kernels vs their NumPy references")

@@ -282,7 +282,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         # the epsilons that decide the top share (hulls for those only; bounds rule out the rest)
         eps = fill_top_quality(grasps, seat_rank_count(len(grasps), share), obj.max_radius_m, settings)
         tested = [g.seat_m is not None for g in grasps]
-        top = seat_threshold(eps, share)  # a re-posed grasp must still be of the quality seat-tested
+        top = seat_threshold(eps, share)  # repose_keep_top: a re-posed grasp must be of the quality seat-tested
         for i in seat_candidates(eps, tested, share):
             if seen["seated"] >= want_seated:
                 break
@@ -290,7 +290,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
             seat_m, verdict = seat_test(g.T_base, g.q, repose_max or seat_max)
             if repose_max is not None and seat_max <= seat_m < repose_max:  # it moved but stayed in the hand
                 reason, moved = repose(obj, fine, g, *seat_sim.held_grasp(), settings, grid)
-                if moved is not None and moved.epsilon_l1 < top:
+                if moved is not None and settings.repose_keep_top and moved.epsilon_l1 < top:
                     reason, moved = "below_top_quality", None
                 if moved is None:
                     seen["repose_rejected"][reason] += 1

@@ -150,7 +150,8 @@ def test_seat_candidates_are_the_untested_best_share_by_epsilon():
 def test_the_seat_test_selects_seated_grasps_first(tmp_path):
     """With a seat limit the best quarter by epsilon are seated in PyBullet until n pass; they are
     selected first, and the summary says how many were tested."""
-    settings = SamplerSettings(max_candidates=1024, batch=128, accept_factor=3, seat_max_m={"human": 0.01})
+    settings = SamplerSettings(max_candidates=1024, batch=128, accept_factor=3, seat_max_m={"human": 0.01},
+                               repose_max_m={"human": 0.03})
     s = run_sample("cracker_box", "human", 2, 3, tmp_path / "seat", settings, PhysicsSettings(duration_s=0.2),
                    sheet=False)
     assert s["seat_max_m"] == 0.01 and s["seat_tested"] >= s["seated"] > 0
@@ -175,8 +176,7 @@ def test_the_seat_test_selects_seated_grasps_first(tmp_path):
     with GraspSimulator(obj, human, PhysicsSettings(duration_s=0.2)) as sim:
         assert all(sim.seat(T, q) < 0.01 for T, q in zip(stored["T_base"], stored["q"], strict=True))
     # without re-posing, the same seed seats only grasps as sampled
-    plain = SamplerSettings(max_candidates=1024, batch=128, accept_factor=3, seat_max_m={"human": 0.01},
-                            repose_max_m={})
+    plain = SamplerSettings(max_candidates=1024, batch=128, accept_factor=3, seat_max_m={"human": 0.01})
     p = run_sample("cracker_box", "human", 2, 3, tmp_path / "plain", plain, PhysicsSettings(duration_s=0.2),
                    sheet=False)
     assert p["repose_max_m"] is None and p["reposed_tested"] == 0 and p["seat_tested"] > s["seat_tested"]
