@@ -153,11 +153,21 @@ def hand_repose_limit(settings, hand_name: str, seat_max: float | None) -> float
     limit = settings.repose_max_m.get(hand_name)
     if limit is None or seat_max is None:
         return None
+    if not (0 <= settings.repose_below_rate <= 1) or settings.repose_after < 0:
+        raise NgDataError(f"sampler.repose_below_rate={settings.repose_below_rate} / sampler.repose_after="
+                          f"{settings.repose_after}: the rate must be in [0, 1] and the count >= 0")
     if limit <= seat_max:
         raise NgDataError(f"sampler.repose_max_m.{hand_name}={limit}: must be above the hand's seat limit "
                           f"sampler.seat_max_m.{hand_name}={seat_max} (a grasp that moves less than that "
                           "has seated)")
     return float(limit)
+
+
+def reposing(tested: int, seated_as_sampled: int, after: int, below_rate: float) -> bool:
+    """Whether the next seat test re-poses (``sampler.repose_below_rate``, ``repose_after``): once at
+    least ``after`` grasps have been seat-tested, while fewer than ``below_rate`` of them seated as
+    sampled."""
+    return tested >= after and (below_rate >= 1 or seated_as_sampled < below_rate * tested)
 
 
 def seat_rank_count(n: int, share: float) -> int:
@@ -246,7 +256,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
                leave=False)
     seen = {"candidates": 0, "balanced": 0, "seconds_balance": 0.0, "seated": 0, "seat_tested": 0,
             "seconds_seat": 0.0, "seconds_seated_checks": 0.0, "reposed_tested": 0, "reposed": 0,
-            "repose_rejected": Counter()}
+            "repose_rejected": Counter(), "seated_as_sampled": 0, "seat_tested_reposing": 0}
     want_balanced = int(np.ceil(settings.balanced_factor * n / share)) if settings.select_balanced else 0
     want_seated = int(np.ceil(settings.balanced_factor * n)) if seating else 0
     if seating:  # the stop is the seated count instead
@@ -287,8 +297,12 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
             if seen["seated"] >= want_seated:
                 break
             g = grasps[i]
-            seat_m, verdict = seat_test(g.T_base, g.q, repose_max or seat_max)
-            if repose_max is not None and seat_max <= seat_m < repose_max:  # it moved but stayed in the hand
+            on = repose_max is not None and reposing(seen["seat_tested"], seen["seated_as_sampled"],
+                                                     settings.repose_after, settings.repose_below_rate)
+            seat_m, verdict = seat_test(g.T_base, g.q, repose_max if on else seat_max)
+            seen["seated_as_sampled"] += int(seat_m < seat_max)
+            seen["seat_tested_reposing"] += int(on)
+            if on and seat_max <= seat_m < repose_max:  # it moved but stayed in the hand
                 reason, moved = repose(obj, fine, g, *seat_sim.held_grasp(), settings, grid)
                 if moved is not None and settings.repose_keep_top and moved.epsilon_l1 < top:
                     reason, moved = "below_top_quality", None
@@ -392,7 +406,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         "seat_max_m": seat_max if seating else None,
         "seat_tested": seen["seat_tested"], "seated": seen["seated"],
         "repose_max_m": repose_max, "reposed_tested": seen["reposed_tested"], "reposed": seen["reposed"],
-        "repose_rejected": dict(seen["repose_rejected"]),
+        "repose_rejected": dict(seen["repose_rejected"]), "seat_tested_reposing": seen["seat_tested_reposing"],
         "reposed_selected": int(sum(g.reposed_m is not None for g in selected)),
         "seated_selected": float(np.mean(seated[order])),
         "seconds_balance_test": t_bal, "seconds_seat_test": seen["seconds_seat"] - seen["seconds_seated_checks"],
@@ -437,8 +451,9 @@ def format_summary(s: dict) -> str:
             lines.append(f"  seat test: {s['seated']} of {s['seat_tested']} tested moved < "
                          f"{1000 * s['seat_max_m']:.0f} mm; {100 * s['seated_selected']:.0f} % of the selected")
             if s.get("repose_max_m"):
-                lines.append(f"  re-posed where the squeeze moved them (< {1000 * s['repose_max_m']:.0f} mm): "
-                             f"{s['reposed']} of {s['reposed_tested']} seated; {s['reposed_selected']} selected")
+                lines.append(f"  re-posed where the squeeze moved them (< {1000 * s['repose_max_m']:.0f} mm, in "
+                             f"{s['seat_tested_reposing']} of the seat tests): {s['reposed']} of {s['reposed_tested']} "
+                             f"seated; {s['reposed_selected']} selected")
         elif s.get("quality_share", 1.0) < 1:
             lines.append(f"  top {100 * s['quality_share']:.0f} % of the balanced by epsilon: "
                          f"{100 * s['top_quality_selected']:.0f} % of the selected")

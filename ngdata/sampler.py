@@ -94,15 +94,19 @@ class SamplerSettings:
     # those whose object moves less than this are selected first, and sampling goes on until
     # balanced_factor x n are seated. The human hand's balanced grasps are rare on heavy objects
     # and its squeeze pushes many grasps out of the hand before gravity is applied (docs/grasps.md)
-    repose_max_m: dict[str, float] = field(default_factory=dict)  # per hand with a seat test (hands not
-    # named: none; +sampler.repose_max_m.human=0.03 turns it on): a grasp whose seat test moved the object at least seat_max_m but
+    repose_max_m: dict[str, float] = field(default_factory=lambda: {"human": 0.03})  # per hand with a seat
+    # test (hands not named: none): a grasp whose seat test moved the object at least seat_max_m but
     # less than this is re-posed where the object came to in the hand (the hand's pose in the object's
     # frame and its joint values as settled), checked again as sampled grasps are (penetration,
     # contacts, force closure) and seat-tested from there; it is kept, as that new grasp, if it seats.
     # On the cracker box 311 of 677 human grasps that moved 1-5 cm came to rest in the hand, and 272 of
-    # those held; most objects that move stay in the hand, pressed into a new grip. The human pairs then
-    # took 0.43-1.25x the time (the cracker box 0.43-0.58x), with lower epsilons, and the bleach bottle
-    # held 68 % instead of 75 %: measured, not the default (docs/results.md, "Re-posed grasps")
+    # those held; most objects that move stay in the hand, pressed into a new grip (docs/grasps.md)
+    repose_below_rate: float = 0.12  # re-pose only while fewer than this share of the seat tests so far have
+    # seated as sampled (after repose_after tests; 1 with 0: always). Re-posing on every object took the
+    # human pairs 0.43-1.25x the time (the cracker box 0.43-0.58x) with epsilon medians up to 17 % lower
+    # and the bleach bottle's held rate 75 -> 68 %; at 0.12 only the cracker box (7.9 % seated as sampled,
+    # the others 19-49 %) re-poses (docs/results.md, "Re-posed grasps")
+    repose_after: int = 50  # seat tests before re-posing can start (repose_below_rate 1 with 0: always)
     repose_keep_top: bool = False  # keep a re-posed grasp only while its epsilon is within the top
     # quality_share the seat tests are drawn from: the cracker box's human pair then took 169 s instead of
     # 99 s, for an epsilon median of 0.104 instead of 0.101 (measured, not the default; docs/results.md)

@@ -147,11 +147,24 @@ def test_seat_candidates_are_the_untested_best_share_by_epsilon():
     assert seat_threshold(np.arange(9.0), 0.25) == 6.0 and seat_threshold(np.arange(9.0), 1.0) == -np.inf
 
 
+def test_reposing_starts_only_where_grasps_rarely_seat_as_sampled(tmp_path):
+    from ngdata.sample_app import reposing
+
+    assert not reposing(49, 0, 50, 0.12)  # not before repose_after seat tests
+    assert reposing(50, 5, 50, 0.12) and not reposing(50, 6, 50, 0.12)  # 10 % seated: on; 12 %: off
+    assert reposing(200, 20, 50, 0.12) and not reposing(200, 40, 50, 0.12)  # decided again at every test
+    assert reposing(0, 0, 0, 1.0) and reposing(5, 5, 0, 1.0)  # rate 1 from 0: always
+    assert not reposing(100, 0, 0, 0.0)  # rate 0: never
+    with pytest.raises(NgDataError, match="repose_below_rate=1.5"):
+        run_sample("cracker_box", "human", 2, 3, tmp_path, SamplerSettings(repose_below_rate=1.5), PhysicsSettings(),
+                   sheet=False)
+
+
 def test_the_seat_test_selects_seated_grasps_first(tmp_path):
     """With a seat limit the best quarter by epsilon are seated in PyBullet until n pass; they are
     selected first, and the summary says how many were tested."""
     settings = SamplerSettings(max_candidates=1024, batch=128, accept_factor=3, seat_max_m={"human": 0.01},
-                               repose_max_m={"human": 0.03})
+                               repose_max_m={"human": 0.03}, repose_below_rate=1.0, repose_after=0)  # always
     s = run_sample("cracker_box", "human", 2, 3, tmp_path / "seat", settings, PhysicsSettings(duration_s=0.2),
                    sheet=False)
     assert s["seat_max_m"] == 0.01 and s["seat_tested"] >= s["seated"] > 0
@@ -176,7 +189,8 @@ def test_the_seat_test_selects_seated_grasps_first(tmp_path):
     with GraspSimulator(obj, human, PhysicsSettings(duration_s=0.2)) as sim:
         assert all(sim.seat(T, q) < 0.01 for T, q in zip(stored["T_base"], stored["q"], strict=True))
     # without re-posing, the same seed seats only grasps as sampled
-    plain = SamplerSettings(max_candidates=1024, batch=128, accept_factor=3, seat_max_m={"human": 0.01})
+    plain = SamplerSettings(max_candidates=1024, batch=128, accept_factor=3, seat_max_m={"human": 0.01},
+                            repose_max_m={})
     p = run_sample("cracker_box", "human", 2, 3, tmp_path / "plain", plain, PhysicsSettings(duration_s=0.2),
                    sheet=False)
     assert p["repose_max_m"] is None and p["reposed_tested"] == 0 and p["seat_tested"] > s["seat_tested"]
