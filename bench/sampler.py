@@ -24,6 +24,7 @@ import argparse
 import json
 import os
 import time
+from collections import Counter
 from pathlib import Path
 
 os.environ.setdefault("NGDATA_THREADS", "1")
@@ -145,8 +146,7 @@ def merge(out: Path) -> None:
         raise SystemExit(f"no {out}/sampler_pairs_KofN.json to merge; run --pairs --part K/N first")
     order = {(o, h): i for i, (o, h) in enumerate((o, h) for o in OBJECTS for h in HANDS)}
     rows = sorted((r for p in parts for r in json.loads(p.read_text())), key=lambda r: order[(r["object"], r["hand"])])
-    twice = sorted({(r["object"], r["hand"]) for r in rows if sum(x["object"] == r["object"] and x["hand"] == r["hand"]
-                                                                   for x in rows) > 1})
+    twice = sorted(pair for pair, k in Counter((r["object"], r["hand"]) for r in rows).items() if k > 1)
     if twice:
         raise SystemExit(f"{out}: pairs in more than one part file: {twice}")
     (out / "sampler_pairs.json").write_text(json.dumps(rows, indent=2))

@@ -255,7 +255,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     bar = tqdm(total=target, desc=f"{obj.name}/{hand.name} accepted", unit="grasp", disable=not show_progress,
                leave=False)
     seen = {"candidates": 0, "balanced": 0, "seconds_balance": 0.0, "seated": 0, "seat_tested": 0,
-            "seconds_seat": 0.0, "seconds_seated_checks": 0.0, "reposed_tested": 0, "reposed": 0,
+            "seconds_seat": 0.0, "seconds_seated_checks": 0.0, "reposed_tested": 0,
             "repose_rejected": Counter(), "seated_as_sampled": 0, "seat_tested_reposing": 0}
     want_balanced = int(np.ceil(settings.balanced_factor * n / share)) if settings.select_balanced else 0
     want_seated = int(np.ceil(settings.balanced_factor * n)) if seating else 0
@@ -287,6 +287,22 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
             return seat_m, verdict
         return seat_sim.seat(T_base, q, give_up_m=stop_m), None
 
+    def repose_step(g, seat_m: float, verdict, top: float):  # (grasp, seat distance, verdict) to keep
+        """``g`` re-posed where its seat test left it and seat-tested from there; ``g`` as it was
+        unless that grasp passes the sampler's checks and seats."""
+        reason, moved = repose(obj, fine, g, *seat_sim.held_grasp(), settings, grid)
+        if moved is not None and settings.repose_keep_top and moved.epsilon_l1 < top:
+            reason, moved = "below_top_quality", None
+        if moved is None:
+            seen["repose_rejected"][reason] += 1
+            return g, seat_m, verdict
+        seen["reposed_tested"] += 1
+        seat_moved, verdict_moved = seat_test(moved.T_base, moved.q, seat_max)
+        if seat_moved >= seat_max:
+            return g, seat_m, verdict
+        moved.reposed_m = seat_m  # the grasp it moved into seats: it replaces the sampled one
+        return moved, seat_moved, verdict_moved
+
     def seat_step(grasps) -> None:  # seat the best untested grasps until enough are seated
         t = time.time()
         # the epsilons that decide the top share (hulls for those only; bounds rule out the rest)
@@ -303,19 +319,8 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
             seen["seated_as_sampled"] += int(seat_m < seat_max)
             seen["seat_tested_reposing"] += int(on)
             if on and seat_max <= seat_m < repose_max:  # it moved but stayed in the hand
-                reason, moved = repose(obj, fine, g, *seat_sim.held_grasp(), settings, grid)
-                if moved is not None and settings.repose_keep_top and moved.epsilon_l1 < top:
-                    reason, moved = "below_top_quality", None
-                if moved is None:
-                    seen["repose_rejected"][reason] += 1
-                else:
-                    seen["reposed_tested"] += 1
-                    seat_moved, verdict_moved = seat_test(moved.T_base, moved.q, seat_max)
-                    if seat_moved < seat_max:  # the grasp it moved into seats: it replaces the sampled one
-                        moved.reposed_m = seat_m
-                        g = grasps[i] = moved
-                        seat_m, verdict = seat_moved, verdict_moved
-                        seen["reposed"] += 1
+                g, seat_m, verdict = repose_step(g, seat_m, verdict, top)
+                grasps[i] = g
             g.seat_m = seat_m
             if verdict is not None:
                 (g.sim_success, g.sim_displacement_m), g.sim_settle_m = verdict, g.seat_m
@@ -405,7 +410,8 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         "epsilon_hulls": int(sum(g.epsilon_l1 is not None for g in result.grasps)),  # of the accepted
         "seat_max_m": seat_max if seating else None,
         "seat_tested": seen["seat_tested"], "seated": seen["seated"],
-        "repose_max_m": repose_max, "reposed_tested": seen["reposed_tested"], "reposed": seen["reposed"],
+        "repose_max_m": repose_max, "reposed_tested": seen["reposed_tested"],
+        "reposed": int(sum(g.reposed_m is not None for g in result.grasps)),  # seated where they came to
         "repose_rejected": dict(seen["repose_rejected"]), "seat_tested_reposing": seen["seat_tested_reposing"],
         "reposed_selected": int(sum(g.reposed_m is not None for g in selected)),
         "seated_selected": float(np.mean(seated[order])),
