@@ -14,7 +14,8 @@ with other Bullet contact breaking thresholds (``physics.contact_breaking_m``); 
 with every hand base moved that many millimetres in a random direction (seeded per pair), for how
 often a verdict flips under a pose change far below anything the sampler resolves; ``--fits 0,0.001``
 with the object colliding as the 3 x 3 x 3 grid's pieces (0) and as pieces fitted to 1 mm
-(``physics.object_fit_m``).
+(``physics.object_fit_m``); ``--anchors off,on`` without and with Bullet's friction anchors
+(``physics.friction_anchor``).
 Every row also counts the verdicts that differ from the pair's first setting in the same run.
 ``--grasps`` reads another benchmark's grasps and ``--range a:b`` checks only grasps a to b-1 of
 each pair.
@@ -29,6 +30,8 @@ each pair.
     python bench/physics.py --hands human --grasps bench/results/adapt/new/grasps --jitter 0,0.1,0.5 \
         --out bench/results/jitter/human.json
     python bench/physics.py --grasps bench/results/fitted/new/grasps --fits 0,0.001 --range 0:15
+    python bench/physics.py --grasps bench/results/repose/on/grasps --hands fetch,panda,barrett,allegro \
+        --range 0:15 --anchors off,on --part 0/2 --out bench/results/anchor/physics_0of2.json
 """
 
 from __future__ import annotations
@@ -49,7 +52,7 @@ GRASPS = Path("bench/results/grasps")
 def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str, rest: bool = True,
                grasps: Path = GRASPS, span: slice = slice(None), iterations: int | None = None,
                residual: float | None = None, rate_hz: float | None = None, breaking: float | None = None,
-               jitter_m: float = 0.0, fit_m: float | None = None) -> dict:
+               jitter_m: float = 0.0, fit_m: float | None = None, anchor: bool | None = None) -> dict:
     import numpy as np
     import zarr
 
@@ -66,7 +69,8 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str,
     try:
         t = time.time()
         solver = {k: v for k, v in (("solver_iterations", iterations), ("solver_residual", residual),
-                                    ("contact_breaking_m", breaking), ("object_fit_m", fit_m)) if v is not None}
+                                    ("contact_breaking_m", breaking), ("object_fit_m", fit_m),
+                                    ("friction_anchor", anchor)) if v is not None}
         if rate_hz is not None:  # another step rate; the links' inertia keeps sqrt(K / I) dt (stability)
             base = physics.PhysicsSettings()
             solver["timestep_s"] = 1.0 / rate_hz
@@ -97,7 +101,7 @@ def check_pair(obj_name: str, hand_name: str, tolerance: float, controller: str,
             "stop_at_rest": rest, "solver_iterations": settings.solver_iterations,
             "solver_residual": settings.solver_residual, "rate_hz": 1.0 / settings.timestep_s,
             "contact_breaking_m": settings.contact_breaking_m, "jitter_m": jitter_m, "object_fit_m": settings.object_fit_m,
-            "link_inertia_kgm2": settings.link_inertia_kgm2, "grasps": int(len(held)), "first_grasp": span.start or 0,
+            "friction_anchor": settings.friction_anchor, "link_inertia_kgm2": settings.link_inertia_kgm2, "grasps": int(len(held)), "first_grasp": span.start or 0,
             "settle_median_mm": float(np.median(settle) * 1e3),
             "sim_success_rate": float(held.mean()), "stored_sim_success_rate": float(stored.mean()),
             "changed": int((held != stored).sum()),
@@ -125,6 +129,8 @@ def main() -> None:
                     "random direction (seeded) before its check")
     ap.add_argument("--fits", default=None, help="comma-separated object fits, metres (physics.object_fit_m; 0: the "
                     "grid of physics.object_cells; default: the settings')")
+    ap.add_argument("--anchors", default=None, help="comma-separated friction anchor settings: off, on "
+                    "(physics.friction_anchor; default: the settings')")
     ap.add_argument("--grasps", default=str(GRASPS), help="folder of <object>/<hand>/grasps.zarr")
     ap.add_argument("--range", default=":", help="a:b, the grasps of each pair to check (default: all)")
     ap.add_argument("--part", default="0/1", help="i/k: every k-th pair from the i-th, to run k processes side by side")
@@ -147,6 +153,8 @@ def main() -> None:
                  else [physics.PhysicsSettings().contact_breaking_m])
     jitters = [float(x) / 1000 for x in a.jitter.split(",")]
     fits = [float(x) for x in a.fits.split(",")] if a.fits else [physics.PhysicsSettings().object_fit_m]
+    anchors = ([{"on": True, "off": False}[x] for x in a.anchors.split(",")] if a.anchors
+               else [physics.PhysicsSettings().friction_anchor])
     lo, hi = a.range.split(":")
     span = slice(int(lo) if lo else None, int(hi) if hi else None)
     objects = a.objects.split(",") if a.objects else sorted(p.name for p in grasps.iterdir() if p.is_dir())
@@ -155,9 +163,9 @@ def main() -> None:
              if (grasps / obj / hand / "grasps.zarr").exists()][part::parts]
     rows = []
     for obj, hand in pairs:
-        for tol, controller, rest, it, res, hz, br, jit, fit in itertools.product(
-                tolerances, controllers, rests, iterations, residuals, rates, breakings, jitters, fits):
-            r = check_pair(obj, hand, tol, controller, rest, grasps, span, it, res, hz, br, jit, fit)
+        for tol, controller, rest, it, res, hz, br, jit, fit, anc in itertools.product(
+                tolerances, controllers, rests, iterations, residuals, rates, breakings, jitters, fits, anchors):
+            r = check_pair(obj, hand, tol, controller, rest, grasps, span, it, res, hz, br, jit, fit, anc)
             first = next((x for x in rows if (x["object"], x["hand"]) == (obj, hand)), r)
             r["changed_vs_first_setting"] = int(np.sum(np.array(r["held"]) != np.array(first["held"])))
             r["speedup_vs_first_setting"] = first["seconds"] / r["seconds"]
@@ -169,7 +177,7 @@ def main() -> None:
                   f"{'on ' if rest else 'off'} iterations {it} residual {res:g} {hz:g} Hz: held {r['sim_success_rate']:.2f} (stored "
                   f"{r['stored_sim_success_rate']:.2f}, {r['changed']} changed) settle "
                   f"{r['settle_median_mm']:.1f} mm, breaking {br * 1e3:g} mm, jitter {jit * 1e3:g} mm, fit {fit * 1e3:g} mm, "
-                  f"{r['tests_ended_at_rest']:.0%} of tests ended at rest, "
+                  f"anchors {'on' if anc else 'off'}, {r['tests_ended_at_rest']:.0%} of tests ended at rest, "
                   f"{r['seconds']:.1f} s ({r['speedup_vs_first_setting']:.2f}x and {r['changed_vs_first_setting']} "
                   "verdicts changed against the first setting)", flush=True)
     if len(tolerances) > 1:
@@ -189,7 +197,8 @@ def main() -> None:
                   f"{min(r['speedup_vs_first_rest'] for r in sub):.2f}-{max(r['speedup_vs_first_rest'] for r in sub):.2f}x, "
                   f"{sum(r['changed'] for r in sub)} verdicts changed")
     for name, values in (("solver_iterations", iterations), ("solver_residual", residuals), ("rate_hz", rates),
-                         ("contact_breaking_m", breakings), ("jitter_m", jitters), ("object_fit_m", fits)):
+                         ("contact_breaking_m", breakings), ("jitter_m", jitters), ("object_fit_m", fits),
+                         ("friction_anchor", anchors)):
         for v in values[1:]:
             sub = [r for r in rows if r[name] == v]
             base = [r for r in rows if r[name] == values[0]]
@@ -200,20 +209,21 @@ def main() -> None:
                     print(f"{name} {v:g} against {values[0]:g}, {hand:8s}: {sum(r['seconds'] for r in b):.0f} s -> "
                           f"{sum(r['seconds'] for r in h):.0f} s, {sum(r['changed_vs_first_setting'] for r in h)} "
                           f"of {sum(r['grasps'] for r in h)} verdicts changed")
-    for controller, rest, jit, fit in itertools.product(controllers, rests, jitters, fits):
+    for controller, rest, jit, fit, anc in itertools.product(controllers, rests, jitters, fits, anchors):
         for hand in a.hands.split(","):
             held_rates = [r["sim_success_rate"] for r in rows if r["hand"] == hand and r["controller"] == controller
-                          and r["stop_at_rest"] == rest and r["jitter_m"] == jit and r["object_fit_m"] == fit]
+                          and r["stop_at_rest"] == rest and r["jitter_m"] == jit and r["object_fit_m"] == fit
+                          and r["friction_anchor"] == anc]
             if held_rates:
                 print(f"{hand:8s} {controller:9s} rest {'on ' if rest else 'off'} jitter {jit * 1e3:g} mm "
-                      f"fit {fit * 1e3:g} mm held mean "
+                      f"fit {fit * 1e3:g} mm anchors {'on' if anc else 'off'} held mean "
                       f"{np.mean(held_rates):.2f} [min {min(held_rates):.2f}, max {max(held_rates):.2f}] over "
                       f"{len(held_rates)} objects")
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps({"tolerances": tolerances, "controllers": controllers, "rest": rests,
                                        "solver_iterations": iterations, "solver_residuals": residuals,
                                        "rates_hz": rates, "contact_breaking_m": breakings, "jitter_m": jitters,
-                                       "object_fit_m": fits,
+                                       "object_fit_m": fits, "friction_anchor": anchors,
                                        "grasps": str(grasps), "range": a.range, "pairs": rows},
                                       indent=2))
     print(f"wrote {a.out}")

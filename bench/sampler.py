@@ -36,7 +36,8 @@ HANDS = ["fetch", "panda", "barrett", "allegro", "human"]
 
 def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: float | None = None,
              adapt_floor: float | None = None, adapt_reward: str | None = None,
-             repose_max_m: float | None = None) -> dict:
+             repose_max_m: float | None = None, physics: dict | None = None,
+             repose_rounds: int | None = None) -> dict:
     from ngdata.physics import PhysicsSettings
     from ngdata.sample_app import run_sample
     from ngdata.sampler import SamplerSettings
@@ -50,9 +51,12 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: floa
         settings.adapt_reward = adapt_reward
     if repose_max_m is not None:  # re-posing for the hands with a seat test, at this limit (0: none)
         settings.repose_max_m = {h: repose_max_m for h in settings.seat_max_m} if repose_max_m > 0 else {}
+    if repose_rounds is not None:
+        settings.repose_rounds = repose_rounds
     t = time.time()
     try:
-        s = run_sample(obj, hand, n, seed, out / obj / hand, settings, PhysicsSettings(), show_progress=False)
+        s = run_sample(obj, hand, n, seed, out / obj / hand, settings, PhysicsSettings(**(physics or {})),
+                       show_progress=False)
     except Exception as exc:  # a pair that fails is reported, the others still run
         return {"object": obj, "hand": hand, "error": str(exc), "seconds": time.time() - t}
     keys = ("candidates", "accepted", "acceptance_rate", "selected", "epsilon_l1", "epsilon_median",
@@ -75,6 +79,24 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: floa
         r["held_seated"] = float(held[seated].mean()) if seated.any() else None
         r["held_unseated"] = float(held[~seated].mean()) if (~seated).any() else None
     return r
+
+
+def physics_overrides(items: list[str]) -> dict:
+    """``--physics KEY=VALUE`` items as PhysicsSettings keyword arguments (values parsed as YAML)."""
+    import dataclasses
+
+    import yaml
+
+    from ngdata.physics import PhysicsSettings
+
+    known = {f.name for f in dataclasses.fields(PhysicsSettings)}
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or key not in known:
+            raise SystemExit(f"--physics {item!r}: expected KEY=VALUE with KEY one of {sorted(known)}")
+        out[key] = yaml.safe_load(value)
+    return out
 
 
 def spread(folder: Path, obj_name: str) -> dict:
@@ -385,6 +407,9 @@ def main() -> None:
     ap.add_argument("--adapt-reward", default=None, help="sampler.adapt_reward: accepted or seated")
     ap.add_argument("--repose-max-m", type=float, default=None,
                     help="sampler.repose_max_m (metres) for the hands with a seat test (0: none; default: the settings')")
+    ap.add_argument("--repose-rounds", type=int, default=None, help="sampler.repose_rounds (re-posings per grasp)")
+    ap.add_argument("--physics", action="append", default=[], metavar="KEY=VALUE",
+                    help="a physics.* setting for every pair (a YAML value; repeatable), e.g. friction_anchor=true")
     ap.add_argument("--hull", action="store_true", help="the epsilon hull: Qhull's default vs joggled (QJ)")
     ap.add_argument("--seat", action="store_true", help="the seat test with and without its stop at the limit")
     ap.add_argument("--closing", action="store_true", help="auto-grasp: the closing kernels vs their NumPy references")
@@ -419,9 +444,10 @@ def main() -> None:
     k, n = (int(x) for x in args.part.split("/"))
     pairs = pairs[k::n]
     rows = []
+    physics = physics_overrides(args.physics)
     for obj, hand in pairs:
         r = run_pair(obj, hand, args.n, args.seed, out / "grasps", args.seat_max_m, args.adapt_floor,
-                     args.adapt_reward, args.repose_max_m)
+                     args.adapt_reward, args.repose_max_m, physics, args.repose_rounds)
         rows.append(r)
         print(table([r]).splitlines()[-1], flush=True)
     subset = ("" if hands == HANDS else "_" + "-".join(hands)) + (

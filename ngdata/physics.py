@@ -142,6 +142,9 @@ class PhysicsSettings:
     rest_spin_rad_s: float = 0.02  # ... and its angular speed below this
     collision_margin_m: float = 0.0002  # Bullet's default convex margin (mm) would make the
     # grasp's sub-millimetre clearances read as penetrations and eject the object
+    friction_anchor: bool = True  # Bullet's friction anchors on hand and object: a contact under static
+    # friction stays where it started instead of drifting, so a held object stops creeping and its tests
+    # come to rest sooner (false: Bullet's default, data versions <= 13; docs/results.md)
     contact_breaking_m: float = 0.02  # Bullet's contact breaking threshold (its default): it pads the
     # broadphase's bounding boxes and sets when contact points merge and break. 2-5 mm made the checks
     # 1.2-1.35x faster, but resting contacts then pop (a stop at rest no longer keeps every verdict);
@@ -312,21 +315,24 @@ def object_body(pb, cid: int, mesh, mass_kg: float, pieces_file: Path, settings,
     body = pb.createMultiBody(baseMass=float(mass_kg), baseCollisionShapeIndex=col, basePosition=[0, 0, 0],
                               physicsClientId=cid)
     pb.changeDynamics(body, -1, lateralFriction=mu, spinningFriction=spin,
-                      collisionMargin=settings.collision_margin_m, physicsClientId=cid)
+                      collisionMargin=settings.collision_margin_m, frictionAnchor=int(settings.friction_anchor),
+                      physicsClientId=cid)
     return body
 
 
 def hand_body(pb, cid: int, urdf: Path, settings, fixed_base: bool) -> tuple[int, dict[str, tuple[int, int]]]:
     """Load a hand URDF with the settings' friction and margin; returns (body, joint name -> (index, type))."""
     mu, spin = _contact_dynamics(settings)
+    anchor = int(settings.friction_anchor)
     body = pb.loadURDF(str(urdf), useFixedBase=fixed_base, physicsClientId=cid)
     joints = {}
     for i in range(pb.getNumJoints(body, physicsClientId=cid)):
         info = pb.getJointInfo(body, i, physicsClientId=cid)
         joints[info[1].decode()] = (i, info[2])
         pb.changeDynamics(body, i, lateralFriction=mu, spinningFriction=spin,
-                          collisionMargin=settings.collision_margin_m, physicsClientId=cid)
-    pb.changeDynamics(body, -1, lateralFriction=mu, collisionMargin=settings.collision_margin_m, physicsClientId=cid)
+                          collisionMargin=settings.collision_margin_m, frictionAnchor=anchor, physicsClientId=cid)
+    pb.changeDynamics(body, -1, lateralFriction=mu, collisionMargin=settings.collision_margin_m, frictionAnchor=anchor,
+                      physicsClientId=cid)
     return body, joints
 
 

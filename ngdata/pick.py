@@ -76,6 +76,8 @@ class PickSettings:
     object_max_pieces: int = 8
     object_cells: list[int] = field(default_factory=lambda: [3, 3, 3])
     collision_margin_m: float = 0.0002
+    friction_anchor: bool = False  # as in ngdata.physics.PhysicsSettings; off here (Bullet's default): the
+    # downstream figures were measured without anchors and have not been re-measured with them
     contact_breaking_m: float = 0.02  # Bullet's contact breaking threshold (its default)
 
     def __post_init__(self):

@@ -156,6 +156,9 @@ def hand_repose_limit(settings, hand_name: str, seat_max: float | None) -> float
     if not (0 <= settings.repose_below_rate <= 1) or settings.repose_after < 0:
         raise NgDataError(f"sampler.repose_below_rate={settings.repose_below_rate} / sampler.repose_after="
                           f"{settings.repose_after}: the rate must be in [0, 1] and the count >= 0")
+    if not (isinstance(settings.repose_rounds, int) and settings.repose_rounds >= 1):
+        raise NgDataError(f"sampler.repose_rounds={settings.repose_rounds!r}: must be a whole number >= 1 "
+                          "(leave the hand out of sampler.repose_max_m for no re-posing)")
     if limit <= seat_max:
         raise NgDataError(f"sampler.repose_max_m.{hand_name}={limit}: must be above the hand's seat limit "
                           f"sampler.seat_max_m.{hand_name}={seat_max} (a grasp that moves less than that "
@@ -288,20 +291,27 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         return seat_sim.seat(T_base, q, give_up_m=stop_m), None
 
     def repose_step(g, seat_m: float, verdict, top: float):  # (grasp, seat distance, verdict) to keep
-        """``g`` re-posed where its seat test left it and seat-tested from there; ``g`` as it was
-        unless that grasp passes the sampler's checks and seats."""
-        reason, moved = repose(obj, fine, g, *seat_sim.held_grasp(), settings, grid)
-        if moved is not None and settings.repose_keep_top and moved.epsilon_l1 < top:
-            reason, moved = "below_top_quality", None
-        if moved is None:
-            seen["repose_rejected"][reason] += 1
-            return g, seat_m, verdict
-        seen["reposed_tested"] += 1
-        seat_moved, verdict_moved = seat_test(moved.T_base, moved.q, seat_max)
-        if seat_moved >= seat_max:
-            return g, seat_m, verdict
-        moved.reposed_m = seat_m  # the grasp it moved into seats: it replaces the sampled one
-        return moved, seat_moved, verdict_moved
+        """``g`` re-posed where its seat test left it and seat-tested from there (again, for up to
+        ``repose_rounds`` re-posings, while that test moves it without pushing it out); ``g`` as it
+        was unless one of those grasps passes the sampler's checks and seats."""
+        current = g
+        for round_ in range(1, settings.repose_rounds + 1):
+            reason, moved = repose(obj, fine, current, *seat_sim.held_grasp(), settings, grid)
+            if moved is not None and settings.repose_keep_top and moved.epsilon_l1 < top:
+                reason, moved = "below_top_quality", None
+            if moved is None:
+                seen["repose_rejected"][reason] += 1
+                break
+            seen["reposed_tested"] += 1
+            again = round_ < settings.repose_rounds
+            seat_moved, verdict_moved = seat_test(moved.T_base, moved.q, repose_max if again else seat_max)
+            if seat_moved < seat_max:
+                moved.reposed_m = seat_m  # the grasp it moved into seats: it replaces the sampled one
+                return moved, seat_moved, verdict_moved
+            if not (again and seat_moved < repose_max):
+                break
+            current = moved
+        return g, seat_m, verdict
 
     def seat_step(grasps) -> None:  # seat the best untested grasps until enough are seated
         t = time.time()

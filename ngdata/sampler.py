@@ -107,6 +107,10 @@ class SamplerSettings:
     # and the bleach bottle's held rate 75 -> 68 %; at 0.12 only the cracker box (7.9 % seated as sampled,
     # the others 19-49 %) re-poses (docs/results.md, "Re-posed grasps")
     repose_after: int = 50  # seat tests before re-posing can start (repose_below_rate 1 with 0: always)
+    repose_rounds: int = 3  # re-posings of one sampled grasp at most: a re-posed grasp whose own seat test
+    # moves it again (by seat_max_m to repose_max_m) is re-posed again while rounds are left. On the cracker
+    # box 3 rounds needed 173 seat tests for 60 seated human grasps where 1 needed 248 (0.83x the time, the
+    # epsilon median 0.094 instead of 0.101; docs/results.md, "Friction anchors")
     repose_keep_top: bool = False  # keep a re-posed grasp only while its epsilon is within the top
     # quality_share the seat tests are drawn from: the cracker box's human pair then took 169 s instead of
     # 99 s, for an epsilon median of 0.104 instead of 0.101 (measured, not the default; docs/results.md)

@@ -171,6 +171,22 @@ def test_impedance_fingers_hold_a_barrett_grasp_and_settle_at_their_reference():
     assert np.abs(now - ref).max() < 0.01  # the spring's rest point, not a motor pushing past it
 
 
+def test_friction_anchors_stop_a_held_object_creeping():
+    hand = load_hand("barrett")
+    obj = _box([0.05, 0.03, 0.06])
+    T, q = _centred_grasp(hand, obj)
+    results = {}
+    for anchor in (False, True):
+        with GraspSimulator(obj, hand, PhysicsSettings(friction_anchor=anchor)) as sim:
+            held, disp = sim.check(T, q)
+            results[anchor] = (held, disp, sim.last_rest_s.copy())
+    (held_off, disp_off, rest_off), (held_on, disp_on, rest_on) = results[False], results[True]
+    assert held_off and held_on
+    # without anchors the contacts drift under the load: the box creeps a millimetre or more per test and
+    # no test comes to rest; anchored, it stays within a fraction of a millimetre and every test rests early
+    assert disp_off.min() > 1e-3 and np.isnan(rest_off).all()
+    assert disp_on.max() < 3e-4 and np.isfinite(rest_on).all() and rest_on.max() < 0.5
+
 def test_unknown_controller_is_a_clear_error():
     import pytest
 

@@ -197,6 +197,9 @@ def test_the_seat_test_selects_seated_grasps_first(tmp_path):
     with pytest.raises(NgDataError, match=r"repose_max_m.human=0.005: must be above the hand's seat limit"):
         run_sample("cracker_box", "human", 2, 3, tmp_path / "bad", SamplerSettings(repose_max_m={"human": 0.005}),
                    PhysicsSettings(), sheet=False)
+    with pytest.raises(NgDataError, match=r"repose_rounds=0: must be a whole number >= 1"):
+        run_sample("cracker_box", "human", 2, 3, tmp_path / "bad", SamplerSettings(repose_rounds=0),
+                   PhysicsSettings(), sheet=False)
     # the human hand's approaches adapt by default: the classes' counts add up, and the summary says so
     tried, acc = np.array(s["approach_classes"]["tried"]), np.array(s["approach_classes"]["accepted"])
     assert s["adapt_floor"] == 0.1 and tried.sum() == s["candidates"] and acc.sum() == s["accepted"]
