@@ -18,7 +18,9 @@ points ``(x_o - offset) / scale``; objectives are in normalised SDF units.
   order, that leaves a reachable grasp (``ngmodel.downstream.first_reachable``).
 - :func:`refine_with_contact`: from the baseline pose, add mean |f_h(x_g, z*)| over the observed
   points ``x_g`` matched to the chosen grasp's contact points (object points with a high contact
-  map value, moved by the baseline pose, nearest observed point within a radius).
+  map value, moved by the baseline pose, nearest observed point within a radius); by default
+  (``contact_planar``) only along the table: yaw about the world's vertical and x, y
+  (:func:`planar_pose`).
 - :func:`pose_errors`: rotation error (degrees), translation error of the object's centre (mm),
   ADD-S (mm) over the object's points.
 """
@@ -58,6 +60,10 @@ class PoseConf:
     contact_match_m: float = 0.03  # a contact point without an observed point this close is dropped
     contact_weight: float = 1.0
     contact_iterations: int = 100
+    contact_planar: bool = True  # the contact refinement turns the object only about the world's vertical
+    # and moves it only along the table (yaw, x, y): the object rests on the table in the baseline's
+    # resting pose, and the hand term cannot tilt it off a good object fit (demo model, 20 trials: pick
+    # success with contact 0.65 against 0.40 unconstrained, baseline 0.60; docs/results.md)
     contact_guard: float = 1.25  # the contact refinement is kept only while the object term (mean |f_o|)
     # stays within this x its value at the start pose; otherwise the start pose stands (0: always keep)
     domain_radius: float = 0.9  # observed points beyond this (normalised) radius are penalised by their
@@ -178,30 +184,56 @@ class _Objective:
         return torch.relu(xn.norm(dim=-1) - radius).mean(-1)
 
 
+def planar_pose(R0: torch.Tensor, u0: torch.Tensor, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The poses (R (H, 3, 3), u (H, 3)) of H hypotheses ``(R0, u0)`` moved along the table: turned by
+    ``p[:, 0]`` radians about the world's vertical through the cloud's centroid and shifted by
+    ``p[:, 1:3]`` metres along the world's x and y (``p`` (H, 3)). With ``x_o = R (x_w - c) + u``, a
+    world motion ``x_w -> Rz (x_w - c) + c + d`` of the object gives ``R = R0 Rz^T``, ``u = u0 - R d``."""
+    cos, sin = torch.cos(p[:, 0]), torch.sin(p[:, 0])
+    zero, one = torch.zeros_like(cos), torch.ones_like(cos)
+    rz_t = torch.stack([torch.stack([cos, sin, zero], -1), torch.stack([-sin, cos, zero], -1),
+                        torch.stack([zero, zero, one], -1)], -2)  # Rz(theta) transposed, (H, 3, 3)
+    R = R0 @ rz_t
+    d = torch.cat([p[:, 1:3], zero[:, None]], -1)
+    return R, u0 - torch.einsum("hij,hj->hi", R, d)
+
+
 def _optimise(obj: _Objective, R0: torch.Tensor, u0: torch.Tensor, xc: torch.Tensor, iterations: int, lr: float,
-              xg: torch.Tensor | None = None, w_contact: float = 0.0, domain: float = 0.9):
-    """Adam on (rotation vector, u) for H hypotheses; returns R (H,3,3), u (H,3), objective (H,)."""
+              xg: torch.Tensor | None = None, w_contact: float = 0.0, domain: float = 0.9, planar: bool = False):
+    """Adam on (rotation vector, u) for H hypotheses, or with ``planar`` on (yaw, x, y) along the table
+    only (:func:`planar_pose`); returns R (H,3,3), u (H,3), objective (H,)."""
     H = len(R0)
-    w = torch.zeros(H, 3, requires_grad=True)
-    u = u0.clone().requires_grad_(True)
-    opt = torch.optim.Adam([w, u], lr=lr)
+    if planar:
+        p = torch.zeros(H, 3, requires_grad=True)
+        params = [p]
+
+        def pose():
+            return planar_pose(R0, u0, p)
+    else:
+        w = torch.zeros(H, 3, requires_grad=True)
+        u = u0.clone().requires_grad_(True)
+        params = [w, u]
+
+        def pose():
+            return rotvec_to_matrix(w) @ R0, u
+    opt = torch.optim.Adam(params, lr=lr)
     # Adam moves each parameter by about lr per step: decay lr x0.1 at 50 % and 80 % so the last steps
     # are sub-millimetre (translation in metres, rotation in radians)
     sched = torch.optim.lr_scheduler.MultiStepLR(opt, milestones=[max(1, iterations // 2), max(2, iterations * 4 // 5)],
                                                  gamma=0.1)
 
     def value():
-        R = rotvec_to_matrix(w) @ R0
-        return _value(obj, R, u, xc, domain, xg, w_contact), R
+        R, u = pose()
+        return _value(obj, R, u, xc, domain, xg, w_contact), R, u
 
     for _ in range(iterations):
-        f, _ = value()
+        f, _, _ = value()
         opt.zero_grad(set_to_none=True)
         f.sum().backward()
         opt.step()
         sched.step()
     with torch.no_grad():
-        f, R = value()
+        f, R, u = value()
     return R.detach(), u.detach(), f.detach()
 
 
@@ -335,7 +367,8 @@ def refine_with_contact(module, z_grasp: torch.Tensor, points_w: np.ndarray, mat
     obj = _Objective(module, z_grasp, offset_m, scale_m, c.bf16)
     xg = torch.as_tensor(np.asarray(matched_w, float).reshape(-1, 3) - cen, dtype=torch.float32)
     R0t, u0t = torch.as_tensor(R0[None], dtype=torch.float32), torch.as_tensor(u0[None], dtype=torch.float32)
-    R, u, f = _optimise(obj, R0t, u0t, xc, c.contact_iterations, c.lr * 0.25, xg, c.contact_weight, c.domain_radius)
+    R, u, f = _optimise(obj, R0t, u0t, xc, c.contact_iterations, c.lr * 0.25, xg, c.contact_weight, c.domain_radius,
+                        planar=c.contact_planar)
     T = _to_T(R[0].numpy().astype(float), u[0].numpy().astype(float), cen)
     if c.contact_guard > 0:  # the object term alone, before and after, with the same code
         with torch.no_grad():

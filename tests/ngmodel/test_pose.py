@@ -218,3 +218,36 @@ def test_an_estimate_is_set_down_on_the_table_keeping_its_rotation_and_xy():
     assert np.allclose(out[:3, :3], T[:3, :3]) and np.allclose(out[:2, 3], T[:2, 3])
     up = rest_on_table(out, box, table_z_m=0.75)  # a floating estimate comes down, a table elsewhere
     assert abs((box @ up[:3, :3].T + up[:3, 3])[:, 2].min() - 0.75) < 1e-12
+
+
+def test_a_planar_contact_refinement_moves_the_object_only_along_the_table():
+    from scipy.spatial.transform import Rotation
+
+    from ngdata.views import render_partial
+    from ngmodel.pose import PoseEstimate, planar_pose, refine_with_contact
+
+    # the pose map itself: a yaw of theta and a shift d move every object point as a world motion would
+    R0 = torch.as_tensor(Rotation.from_euler("xyz", [0.2, -0.1, 0.7]).as_matrix(), dtype=torch.float32)[None]
+    u0 = torch.tensor([[0.01, -0.02, 0.03]])
+    R, u = planar_pose(R0, u0, torch.tensor([[0.3, 0.02, -0.01]]))
+    x_w = torch.randn(5, 3) * 0.05  # centred world points
+    rz = torch.as_tensor(Rotation.from_euler("z", 0.3).as_matrix(), dtype=torch.float32)
+    moved = x_w @ rz.T + torch.tensor([0.02, -0.01, 0.0])
+    assert torch.allclose(moved @ R[0].T + u[0], x_w @ R0[0].T + u0[0], atol=1e-6)
+    # refined on the table: the start's tilt and height stay, the error along the table shrinks
+    box = trimesh.creation.box(extents=(2 * HALF).numpy())
+    T_true = np.eye(4)
+    T_true[:3, 3] = [0.0, 0.0, 0.08]
+    cloud = render_partial(box, T_true, depth_noise_m=0.0, size=96)
+    T0 = T_true.copy()
+    T0[:3, :3] = Rotation.from_euler("x", 0.05).as_matrix()  # tilted 3 degrees
+    T0[:3, 3] += [0.01, -0.008, 0.0]
+    start = PoseEstimate(T0, 1.0, 1, False)
+    out = refine_with_contact(BoxSDF(0.2), torch.zeros(4), cloud.points, np.zeros((0, 3)), start, np.zeros(3), 0.2,
+                              0.1, PoseConf(contact_iterations=100, bf16=False, contact_planar=True, contact_guard=0))
+    T = out.T_world_object
+    up_o = lambda M: M[:3, :3].T @ np.array([0.0, 0.0, 1.0])  # noqa: E731  the world's vertical, object frame
+    assert np.allclose(up_o(T), up_o(T0), atol=1e-6)
+    centre = lambda M: M[:3, 3]  # noqa: E731  the box's centre is its frame's origin
+    assert abs(centre(T)[2] - centre(T0)[2]) < 1e-6
+    assert np.linalg.norm(centre(T)[:2] - T_true[:2, 3]) < 0.5 * np.linalg.norm(centre(T0)[:2] - T_true[:2, 3])
