@@ -248,6 +248,9 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     seat_max = hand_seat_limit(settings, hand_name)
     seating = seat_max is not None and physics.enabled and settings.select_balanced
     repose_max = hand_repose_limit(settings, hand_name, seat_max) if seating else None
+    seat_order = settings.seat_order.get(hand_name, "epsilon")
+    if seat_order not in ("epsilon", "diverse"):
+        raise NgDataError(f"sampler.seat_order.{hand_name}={seat_order!r}: expected 'epsilon' or 'diverse'")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -319,7 +322,17 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
         eps = fill_top_quality(grasps, seat_rank_count(len(grasps), share), obj.max_radius_m, settings)
         tested = [g.seat_m is not None for g in grasps]
         top = seat_threshold(eps, share)  # repose_keep_top: a re-posed grasp must be of the quality seat-tested
-        for i in seat_candidates(eps, tested, share):
+        order = seat_candidates(eps, tested, share)
+        if seat_order == "diverse":  # farthest-point order from the seated grasps on, among the same candidates
+            tier = np.full(len(grasps), 2)
+            tier[order] = 1
+            tier[[k for k, g in enumerate(grasps) if g.seat_m is not None and g.seat_m < seat_max]] = 0
+            T_all = np.array([g.T_base for g in grasps])
+            Q_all = np.array([g.q for g in grasps])
+            fps = farthest_point_selection(T_all, Q_all, len(grasps), metric=select_metric, lower=hand.lower,
+                                           upper=hand.upper, preferred=tier)
+            order = np.array([k for k in fps if tier[k] == 1], np.int64)
+        for i in order:
             if seen["seated"] >= want_seated:
                 break
             g = grasps[i]

@@ -87,8 +87,8 @@ class SamplerSettings:
     # named: 1), and sampling goes on until balanced_factor x n / share grasps are balanced. The
     # human hand's held rate follows its epsilon (docs/grasps.md); GraspIt's planner, which
     # optimises quality, likewise keeps the best grasps it finds
-    seat_max_m: dict[str, float] = field(default_factory=lambda: {"human": 0.01})  # per hand (hands not
-    # named: no seat test; add one with a leading +: +sampler.seat_max_m.allegro=0.01): with
+    seat_max_m: dict[str, float] = field(default_factory=lambda: {"human": 0.01, "allegro": 0.01})  # per hand
+    # (hands not named: no seat test; add one with a leading +: +sampler.seat_max_m.barrett=0.01): with
     # select_balanced and physics on, the top quality_share by epsilon of the accepted grasps are
     # seated in PyBullet (the physics check's gravity-free squeeze alone),
     # those whose object moves less than this are selected first, and sampling goes on until
@@ -107,6 +107,13 @@ class SamplerSettings:
     # and the bleach bottle's held rate 75 -> 68 %; at 0.12 only the cracker box (7.9 % seated as sampled,
     # the others 19-49 %) re-poses (docs/results.md, "Re-posed grasps")
     repose_after: int = 50  # seat tests before re-posing can start (repose_below_rate 1 with 0: always)
+    seat_order: dict[str, str] = field(default_factory=lambda: {"allegro": "diverse"})  # per hand with a
+    # seat test (hands not named:
+    # "epsilon"): the order the seat test works through the accepted grasps: "epsilon", best first
+    # (within the top quality_share), or "diverse", farthest-point order continuing from the grasps
+    # seated so far, so that the seated grasps the selection takes first are spread out. The Allegro's
+    # seven pairs held 80-100 % this way (77-88 % without a seat test, whose spread they keep; in epsilon
+    # order 95-100 %, but the palms' spread fell by a third; docs/results.md, "The Allegro's seat test")
     repose_rounds: int = 3  # re-posings of one sampled grasp at most: a re-posed grasp whose own seat test
     # moves it again (by seat_max_m to repose_max_m) is re-posed again while rounds are left. On the cracker
     # box 3 rounds needed 173 seat tests for 60 seated human grasps where 1 needed 248 (0.83x the time, the

@@ -197,6 +197,9 @@ def test_the_seat_test_selects_seated_grasps_first(tmp_path):
     with pytest.raises(NgDataError, match=r"repose_max_m.human=0.005: must be above the hand's seat limit"):
         run_sample("cracker_box", "human", 2, 3, tmp_path / "bad", SamplerSettings(repose_max_m={"human": 0.005}),
                    PhysicsSettings(), sheet=False)
+    with pytest.raises(NgDataError, match=r"seat_order.human='best': expected 'epsilon' or 'diverse'"):
+        run_sample("cracker_box", "human", 2, 3, tmp_path / "bad", SamplerSettings(seat_order={"human": "best"}),
+                   PhysicsSettings(), sheet=False)
     with pytest.raises(NgDataError, match=r"repose_rounds=0: must be a whole number >= 1"):
         run_sample("cracker_box", "human", 2, 3, tmp_path / "bad", SamplerSettings(repose_rounds=0),
                    PhysicsSettings(), sheet=False)
@@ -211,3 +214,18 @@ def test_the_seat_test_selects_seated_grasps_first(tmp_path):
     with pytest.raises(NgDataError, match="seat_max_m.human"):
         run_sample("cracker_box", "human", 2, 3, tmp_path / "bad", SamplerSettings(seat_max_m={"human": -1.0}),
                    PhysicsSettings(enabled=False), sheet=False)
+
+
+def test_the_allegro_seat_tests_its_grasps_by_default_in_farthest_point_order(tmp_path):
+    settings = SamplerSettings(max_candidates=512, batch=128, accept_factor=3)  # the defaults: seat test, diverse
+    assert settings.seat_max_m["allegro"] == 0.01 and settings.seat_order["allegro"] == "diverse"
+    s = run_sample("cracker_box", "allegro", 3, 0, tmp_path / "a", settings, PhysicsSettings(duration_s=0.2),
+                   sheet=False)
+    assert s["seat_max_m"] == 0.01 and s["seat_tested"] >= s["seated"] > 0
+    stored = read_grasps(tmp_path / "a" / "grasps.zarr")
+    seated = stored["sim_settle_m"] < 0.01
+    assert seated[: min(s["seated"], 3)].all()  # the seated grasps are selected first
+    # the seated grasps' verdicts are those of a check of their own
+    with GraspSimulator(load_object("cracker_box"), load_hand("allegro"), PhysicsSettings(duration_s=0.2)) as sim:
+        for T, q, ok in zip(stored["T_base"][seated], stored["q"][seated], stored["sim_success"][seated], strict=True):
+            assert sim.check(T, q)[0] == ok
