@@ -197,6 +197,29 @@ def seat_candidates(epsilon, tested, share: float) -> np.ndarray:
     return idx[np.argsort(-eps[idx], kind="stable")]
 
 
+def hand_seat_order(settings, hand_name: str) -> str:
+    """The hand's ``sampler.seat_order`` ("epsilon" where not named); a clear error for another value."""
+    order = settings.seat_order.get(hand_name, "epsilon")
+    if order not in ("epsilon", "diverse"):
+        raise NgDataError(f"sampler.seat_order.{hand_name}={order!r}: expected 'epsilon' or 'diverse'")
+    return order
+
+
+def diverse_seat_order(T_base: np.ndarray, q: np.ndarray, candidates: np.ndarray, seated: np.ndarray,
+                       metric: str, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """The ``candidates`` (indices into the N grasps ``T_base`` (N, 4, 4), ``q`` (N, dof)) in
+    farthest-point order, continuing from the ``seated`` (N,) bool grasps: each next candidate is
+    the farthest from the seated ones and the candidates before it (:func:`farthest_point_selection`)."""
+    from ngdata.fps import farthest_point_selection
+
+    tier = np.full(len(T_base), 2)  # the grasps that are neither (tested, not seated) come last, unused
+    tier[candidates] = 1
+    tier[np.asarray(seated, bool)] = 0
+    order = farthest_point_selection(T_base, q, len(T_base), metric=metric, lower=lower, upper=upper,
+                                     preferred=tier)
+    return np.array([k for k in order if tier[k] == 1], np.int64)
+
+
 def mark_balanced(grasps, obj, hand, settings, gravity: float) -> np.ndarray:
     """Run :func:`ngdata.quality.squeeze_balanced` on every grasp not yet tested (sets ``g.squeeze_balanced``):
     each non-palm link pushes with ``settings.squeeze_force_n``, the palm reacts, the weight is the
@@ -248,9 +271,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     seat_max = hand_seat_limit(settings, hand_name)
     seating = seat_max is not None and physics.enabled and settings.select_balanced
     repose_max = hand_repose_limit(settings, hand_name, seat_max) if seating else None
-    seat_order = settings.seat_order.get(hand_name, "epsilon")
-    if seat_order not in ("epsilon", "diverse"):
-        raise NgDataError(f"sampler.seat_order.{hand_name}={seat_order!r}: expected 'epsilon' or 'diverse'")
+    seat_order = hand_seat_order(settings, hand_name)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.time()
@@ -318,20 +339,18 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
 
     def seat_step(grasps) -> None:  # seat the best untested grasps until enough are seated
         t = time.time()
-        # the epsilons that decide the top share (hulls for those only; bounds rule out the rest)
-        eps = fill_top_quality(grasps, seat_rank_count(len(grasps), share), obj.max_radius_m, settings)
-        tested = [g.seat_m is not None for g in grasps]
-        top = seat_threshold(eps, share)  # repose_keep_top: a re-posed grasp must be of the quality seat-tested
-        order = seat_candidates(eps, tested, share)
-        if seat_order == "diverse":  # farthest-point order from the seated grasps on, among the same candidates
-            tier = np.full(len(grasps), 2)
-            tier[order] = 1
-            tier[[k for k, g in enumerate(grasps) if g.seat_m is not None and g.seat_m < seat_max]] = 0
-            T_all = np.array([g.T_base for g in grasps])
-            Q_all = np.array([g.q for g in grasps])
-            fps = farthest_point_selection(T_all, Q_all, len(grasps), metric=select_metric, lower=hand.lower,
-                                           upper=hand.upper, preferred=tier)
-            order = np.array([k for k in fps if tier[k] == 1], np.int64)
+        tested = np.array([g.seat_m is not None for g in grasps], bool)
+        if seat_order == "epsilon" or share < 1:
+            # the epsilons that decide the top share (hulls for those only; bounds rule out the rest)
+            eps = fill_top_quality(grasps, seat_rank_count(len(grasps), share), obj.max_radius_m, settings)
+            top = seat_threshold(eps, share)  # repose_keep_top: a re-posed grasp must be of the quality seat-tested
+            order = seat_candidates(eps, tested, share)
+        else:  # every untested grasp is a candidate: no epsilon decides anything
+            top, order = -np.inf, np.flatnonzero(~tested)
+        if seat_order == "diverse":
+            seated = np.array([g.seat_m is not None and g.seat_m < seat_max for g in grasps], bool)
+            order = diverse_seat_order(np.array([g.T_base for g in grasps]), np.array([g.q for g in grasps]), order,
+                                       seated, select_metric, hand.lower, hand.upper)
         for i in order:
             if seen["seated"] >= want_seated:
                 break

@@ -229,3 +229,15 @@ def test_the_allegro_seat_tests_its_grasps_by_default_in_farthest_point_order(tm
     with GraspSimulator(load_object("cracker_box"), load_hand("allegro"), PhysicsSettings(duration_s=0.2)) as sim:
         for T, q, ok in zip(stored["T_base"][seated], stored["q"][seated], stored["sim_success"][seated], strict=True):
             assert sim.check(T, q)[0] == ok
+
+
+def test_a_diverse_seat_order_goes_farthest_first_from_the_seated_grasps():
+    from ngdata.sample_app import diverse_seat_order
+
+    T = np.tile(np.eye(4), (5, 1, 1))
+    T[:, 0, 3] = [0.0, 0.01, 0.02, 0.10, 0.05]  # palms along x (metres)
+    q = np.zeros((5, 1))
+    seated = np.array([True, False, False, False, False])
+    # grasp 4 was tested and did not seat: not a candidate
+    order = diverse_seat_order(T, q, np.array([1, 2, 3]), seated, "position", np.zeros(1), np.ones(1))
+    assert order.tolist() == [3, 2, 1]  # 10 cm from the seated one, then 2 cm, then 1 cm from the nearest
