@@ -76,8 +76,9 @@ class PickSettings:
     object_max_pieces: int = 8
     object_cells: list[int] = field(default_factory=lambda: [3, 3, 3])
     collision_margin_m: float = 0.0002
-    friction_anchor: bool = False  # as in ngdata.physics.PhysicsSettings; off here (Bullet's default): the
-    # downstream figures were measured without anchors and have not been re-measured with them
+    friction_anchor: bool = True  # as in ngdata.physics.PhysicsSettings (whose checks label the grasps this
+    # test executes): without them a held object creeps out of the Fetch's fingers during the hold. At the true
+    # pose, seven objects x 20 scenes: 0.77 picked without, 0.98 with (bench/pick_ceiling.py; docs/results.md)
     contact_breaking_m: float = 0.02  # Bullet's contact breaking threshold (its default)
 
     def __post_init__(self):
