@@ -37,7 +37,7 @@ HANDS = ["fetch", "panda", "barrett", "allegro", "human"]
 def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: float | None = None,
              adapt_floor: float | None = None, adapt_reward: str | None = None,
              repose_max_m: float | None = None, physics: dict | None = None,
-             repose_rounds: int | None = None) -> dict:
+             repose_rounds: int | None = None, seat_order: dict | None = None) -> dict:
     from ngdata.physics import PhysicsSettings
     from ngdata.sample_app import run_sample
     from ngdata.sampler import SamplerSettings
@@ -53,6 +53,8 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: floa
         settings.repose_max_m = {h: repose_max_m for h in settings.seat_max_m} if repose_max_m > 0 else {}
     if repose_rounds is not None:
         settings.repose_rounds = repose_rounds
+    if seat_order:  # the seat test's order for these hands (epsilon | diverse)
+        settings.seat_order = {**settings.seat_order, **seat_order}
     t = time.time()
     try:
         s = run_sample(obj, hand, n, seed, out / obj / hand, settings, PhysicsSettings(**(physics or {})),
@@ -408,6 +410,8 @@ def main() -> None:
     ap.add_argument("--repose-max-m", type=float, default=None,
                     help="sampler.repose_max_m (metres) for the hands with a seat test (0: none; default: the settings')")
     ap.add_argument("--repose-rounds", type=int, default=None, help="sampler.repose_rounds (re-posings per grasp)")
+    ap.add_argument("--seat-order", action="append", default=[], metavar="HAND=ORDER",
+                    help="sampler.seat_order for a hand: epsilon or diverse (repeatable), e.g. human=diverse")
     ap.add_argument("--physics", action="append", default=[], metavar="KEY=VALUE",
                     help="a physics.* setting for every pair (a YAML value; repeatable), e.g. friction_anchor=true")
     ap.add_argument("--hull", action="store_true", help="the epsilon hull: Qhull's default vs joggled (QJ)")
@@ -445,9 +449,10 @@ def main() -> None:
     pairs = pairs[k::n]
     rows = []
     physics = physics_overrides(args.physics)
+    seat_order = dict(item.partition("=")[::2] for item in args.seat_order)
     for obj, hand in pairs:
         r = run_pair(obj, hand, args.n, args.seed, out / "grasps", args.seat_max_m, args.adapt_floor,
-                     args.adapt_reward, args.repose_max_m, physics, args.repose_rounds)
+                     args.adapt_reward, args.repose_max_m, physics, args.repose_rounds, seat_order)
         rows.append(r)
         print(table([r]).splitlines()[-1], flush=True)
     subset = ("" if hands == HANDS else "_" + "-".join(hands)) + (
