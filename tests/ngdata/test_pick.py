@@ -66,3 +66,27 @@ def test_a_pick_does_not_depend_on_the_picks_before_it(fetch):
         sim.pick(T_obj, side_grasp(fetch, 0.03, 0.06), np.array([0.025]))
         after = sim.pick(T_obj, grasp, np.array([0.025]))
     assert fresh.success and fresh == after  # to the last bit of the lift
+
+
+def test_friction_anchors_keep_a_tilted_grip_of_a_flat_box_whatever_its_yaw(fetch):
+    """The one held Fetch grasp that clears the table under the lying gelatin box (tilted 42 degrees
+    down across its top, from the sampler benchmark): without friction anchors the box creeps out of
+    the fingers during the hold at half of the table yaws, with them (the default, as in the physics
+    check that labelled the grasp) it stays in the hand."""
+    from ngdata.objects import load_object
+    from ngdata.physics import object_mass
+    from ngdata.pick import PickSettings, place_on_table, stable_poses
+
+    T_base = np.array([[0.3009, 0.9344, 0.1906, -0.0224], [-0.6817, 0.3505, -0.6422, 0.0601],
+                       [-0.6669, 0.0633, 0.7425, 0.0320], [0.0, 0.0, 0.0, 1.0]])  # object frame, metres
+    T_base[:3, :3] = np.linalg.svd(T_base[:3, :3])[0] @ np.linalg.svd(T_base[:3, :3])[2]  # re-orthonormalised
+    q = np.array([0.0338])
+    obj = load_object("gelatin_box")
+    flat = stable_poses(obj.mesh, n=1, seed=0)[0]
+    held = {}
+    for anchor in (False, True):
+        with PickSimulator(obj.mesh, object_mass(obj), fetch, PickSettings(friction_anchor=anchor)) as sim:
+            scenes = [place_on_table(obj.mesh, flat, yaw) for yaw in np.linspace(0, 2 * np.pi, 8, endpoint=False)]
+            held[anchor] = sum(sim.pick(T, T @ T_base, q).success for T in scenes)
+    assert PickSettings().friction_anchor
+    assert held[True] >= 7 and held[False] <= 5, held
