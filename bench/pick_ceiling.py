@@ -11,6 +11,11 @@ table) and the pick settings of ``ngmodel pose``'s defaults.
     python bench/pick_ceiling.py --grasps bench/results/dv15/grasps            # all seven objects
     python bench/pick_ceiling.py --grasps ... --objects cracker_box --poses 40 --part 0/2
     python bench/pick_ceiling.py --grasps ... --pick friction_anchor=true      # a pick.* setting
+    python bench/pick_ceiling.py --grasps ... --offsets-mm 10,20,40            # the pose off by that much
+
+With ``--offsets-mm`` each scene is also picked through a pose estimate that is off by exactly that
+distance along the table, in a seeded random direction (the grasp chosen, and executed, under the
+wrong pose while the object stays at the true one): how far off an estimate may be and still pick.
 
 Prints a table (success, and the failures by reason, per object) and writes JSON.
 """
@@ -45,8 +50,10 @@ def parse_settings(pairs: list[str]) -> dict:
     return out
 
 
-def ceiling(object_name: str, grasps_root: Path, poses: int, seed: int, pick_overrides: dict) -> dict:
-    """Pick trials at the true pose for one object: {"trials": [...], "success": rate, ...}."""
+def ceiling(object_name: str, grasps_root: Path, poses: int, seed: int, pick_overrides: dict,
+            offsets_mm: tuple[float, ...] = ()) -> dict:
+    """Pick trials at the true pose for one object, and through poses off by ``offsets_mm`` along the
+    table: {"trials": [...], "success": rate, "success_offset": {mm: rate}, ...}."""
     import numpy as np
 
     from ngdata.hands import load_hand
@@ -77,12 +84,21 @@ def ceiling(object_name: str, grasps_root: Path, poses: int, seed: int, pick_ove
                 trials.append({"trial": k, "grasp": None, "success": False, "reason": "no reachable grasp"})
                 continue
             r = sim.pick(T_true, T_true @ T_base[gi], q[gi])
-            trials.append({"trial": k, "grasp": int(gi), "success": bool(r.success), "reason": r.reason,
-                           "lift_m": r.lift_m})
+            row = {"trial": k, "grasp": int(gi), "success": bool(r.success), "reason": r.reason, "lift_m": r.lift_m}
+            angle = np.random.default_rng([seed, k, 3]).uniform(0, 2 * np.pi)  # one direction per scene
+            for mm in offsets_mm:
+                T_est = T_true.copy()
+                T_est[:2, 3] += 1e-3 * mm * np.array([np.cos(angle), np.sin(angle)])
+                ge = choose(T_est)
+                ok_est = ge is not None and sim.pick(T_true, T_est @ T_base[ge], q[ge]).success
+                row[f"success_offset_{mm:g}mm"] = bool(ok_est)
+            trials.append(row)
     reasons = Counter(t["reason"] for t in trials if not t["success"])
     return {"object": object_name, "poses": poses, "seed": seed, "pick": pick_overrides,
             "success": float(np.mean([t["success"] for t in trials])), "failures": dict(reasons),
             "grasps_used": len({t["grasp"] for t in trials if t["grasp"] is not None}),
+            "success_offset": {f"{mm:g}": float(np.mean([t.get(f"success_offset_{mm:g}mm", False) for t in trials]))
+                               for mm in offsets_mm},
             "seconds": time.time() - t0, "trials": trials}
 
 
@@ -93,30 +109,37 @@ def main() -> None:
     ap.add_argument("--poses", type=int, default=20)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--pick", action="append", default=[], metavar="KEY=VALUE", help="a pick.* setting (repeatable)")
+    ap.add_argument("--offsets-mm", default="", help="comma-separated pose offsets along the table, mm")
     ap.add_argument("--part", default="0/1", help="K/N: every N-th object starting at K")
     ap.add_argument("--out", default="bench/results/pick_ceiling")
     args = ap.parse_args()
     k, n = (int(x) for x in args.part.split("/"))
     objects = [o for i, o in enumerate(args.objects.split(",")) if i % n == k]
     overrides = parse_settings(args.pick)
+    offsets = tuple(float(x) for x in args.offsets_mm.split(",") if x)
     rows = []
     for name in objects:
-        row = ceiling(name, Path(args.grasps), args.poses, args.seed, overrides)
+        row = ceiling(name, Path(args.grasps), args.poses, args.seed, overrides, offsets)
         rows.append(row)
-        fails = ", ".join(f"{r} {c}" for r, c in sorted(row["failures"].items())) or "-"
-        print(f"| {name} | {row['poses']} | {row['success']:.2f} | {fails} | {row['grasps_used']} | "
-              f"{row['seconds']:.0f} |", flush=True)
+        print(line(row), flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     path = out / f"pick_ceiling_{k}of{n}.json"
     path.write_text(json.dumps(rows, indent=2))
-    print("| object | trials | success at the true pose | failures | grasps used | seconds |")
-    print("|---|---|---|---|---|---|")
+    extra = "".join(f" {mm:g} mm off |" for mm in offsets)
+    print(f"| object | trials | success at the true pose | failures | grasps used | seconds |{extra}")
+    print("|---" * (6 + len(offsets)) + "|")
     for row in rows:
-        fails = ", ".join(f"{r} {c}" for r, c in sorted(row["failures"].items())) or "-"
-        print(f"| {row['object']} | {row['poses']} | {row['success']:.2f} | {fails} | {row['grasps_used']} | "
-              f"{row['seconds']:.0f} |")
+        print(line(row))
     print(f"wrote {path}")
+
+
+def line(row: dict) -> str:
+    """One table row: success at the true pose, failures by reason, and success per pose offset."""
+    fails = ", ".join(f"{r} {c}" for r, c in sorted(row["failures"].items())) or "-"
+    extra = "".join(f" {v:.2f} |" for v in row["success_offset"].values())
+    return (f"| {row['object']} | {row['poses']} | {row['success']:.2f} | {fails} | {row['grasps_used']} | "
+            f"{row['seconds']:.0f} |{extra}")
 
 
 if __name__ == "__main__":
