@@ -36,6 +36,7 @@ from ngmodel.infer import InferConf, infer_latents, sdf_samples_from_cloud
 from ngmodel.metrics import l1_distances
 from ngmodel.pose import (
     PoseConf,
+    PoseEstimate,
     check_cloud,
     contact_points_world,
     estimate_baseline,
@@ -43,6 +44,7 @@ from ngmodel.pose import (
     pose_errors,
     refine_with_contact,
     rest_on_table,
+    snap_to_rest,
     typical_code,
 )
 
@@ -99,6 +101,10 @@ class PoseRunConf:
     clearance_m: float = 0.005  # a grasp whose hand comes closer to the table (under the estimate) is skipped
     rest_on_table: bool = True  # both estimates are moved along z until the object touches the table
     # (ngmodel.pose.rest_on_table); false: the fits as they come
+    snap_to_rest: bool = False  # both estimates are first turned to the nearest of the object's resting
+    # orientations (rest_poses stable poses, any yaw; ngmodel.pose.snap_to_rest)
+    rest_poses: int = 8
+    snap_refit: bool = True
     figures: int = 3
     cloud: str | None = None  # one query instead of the trials: .npz with `points` (N, 3), an observed cloud of
     # the object in the table's frame (metres, z up, the table at z = 0), and optionally `eye` (3,), the camera
@@ -453,6 +459,7 @@ class _PoseContext:
     home: np.ndarray
     clearance_m: float
     z_any: torch.Tensor  # the code whose object SDF the baseline fits
+    rest_rotations: np.ndarray  # (K, 3, 3) the object's resting orientations (object to world)
 
     def choose(self, T_world_object: np.ndarray) -> int | None:
         """The grasp (row) :func:`choose_grasp` picks under this object pose, or None."""
@@ -483,7 +490,8 @@ def _pose_context(conf: PoseRunConf, module, obj, train, hands, rng: np.random.G
                         points_m=points_m, centre=0.5 * (mesh.bounds[0] + mesh.bounds[1]),
                         radius=float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]) / 2),
                         axes=np.asarray(mesh.principal_inertia_vectors, float),
-                        home=np.asarray(conf.home_m, float), clearance_m=conf.clearance_m, z_any=z_any)
+                        home=np.asarray(conf.home_m, float), clearance_m=conf.clearance_m, z_any=z_any,
+                        rest_rotations=stable_poses(mesh, n=conf.rest_poses, seed=conf.seed)[:, :3, :3])
 
 
 def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, view_dir, conf: PoseRunConf, key: list[int]):
@@ -494,8 +502,19 @@ def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, view_dir, co
     base = estimate_baseline(module, ctx.z_any, points_w, obj.offset_m, obj.scale_m, ctx.centre, ctx.radius,
                              conf.pose, np.random.default_rng([*key, 1]), view_dir=view_dir, axes_o=ctx.axes)
     hyps = [T for T, _ in base.alternatives] or [base.T_world_object]
+    if conf.snap_to_rest:
+        hyps = [snap_to_rest(T, ctx.rest_rotations, ctx.centre) for T in hyps]
     if conf.rest_on_table:
         hyps = [rest_on_table(T, ctx.points_m) for T in hyps]
+    if conf.snap_to_rest and conf.snap_refit:  # the object term again, along the table only
+        from dataclasses import replace as _replace
+
+        along = _replace(conf.pose, contact_planar=True)
+        hyps = [refine_with_contact(module, ctx.z_any, points_w, np.zeros((0, 3)),
+                                    PoseEstimate(T, 0.0, 1, True), obj.offset_m, obj.scale_m, ctx.radius, along,
+                                    np.random.default_rng([*key, 3])).T_world_object for T in hyps]
+        if conf.rest_on_table:
+            hyps = [rest_on_table(T, ctx.points_m) for T in hyps]
     h, g = first_reachable(hyps, ctx.choose)
     base.T_world_object = hyps[h]
     seconds = {"baseline": time.time() - t0, "contact": 0.0}
@@ -506,6 +525,8 @@ def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, view_dir, co
     matched = match_contacts(contacts, points_w, conf.pose.contact_match_m)
     refined = refine_with_contact(module, ctx.codes[ctx.rows[g]], points_w, matched, base, obj.offset_m,
                                   obj.scale_m, ctx.radius, conf.pose, np.random.default_rng([*key, 2]))
+    if conf.snap_to_rest:
+        refined.T_world_object = snap_to_rest(refined.T_world_object, ctx.rest_rotations, ctx.centre)
     if conf.rest_on_table:
         refined.T_world_object = rest_on_table(refined.T_world_object, ctx.points_m)
     seconds["contact"] = time.time() - t1

@@ -379,6 +379,33 @@ def refine_with_contact(module, z_grasp: torch.Tensor, points_w: np.ndarray, mat
     return PoseEstimate(T, float(f[0]), 1, float(f[0]) < c.threshold)
 
 
+def snap_to_rest(T_world_object: np.ndarray, rest_rotations: np.ndarray, centre_m: np.ndarray) -> np.ndarray:
+    """``T_world_object`` turned to the nearest resting orientation: one of ``rest_rotations``
+    ((K, 3, 3), object to world, the object's stable poses on a table), turned about the world's
+    vertical by the yaw that brings it closest. The object's centre (``centre_m``, object frame)
+    keeps its world position; :func:`rest_on_table` then sets the height.
+
+    An object standing on a table rests on one of its faces: the orientations it can have are its
+    stable poses, turned about the vertical. A fit to a single view leaves it tilted by 10-20 degrees
+    (on the demo model, the median), which lifts its centre by centimetres and turns the grasp.
+    """
+    T = np.array(T_world_object, float)
+    R = T[:3, :3]
+    best, best_angle = None, np.inf
+    for Rk in np.asarray(rest_rotations, float):
+        M = R @ Rk.T  # = Rz(yaw) for a perfect match
+        yaw = np.arctan2(M[1, 0] - M[0, 1], M[0, 0] + M[1, 1])
+        c, s = np.cos(yaw), np.sin(yaw)
+        Rs = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]) @ Rk
+        angle = np.arccos(np.clip((np.trace(Rs.T @ R) - 1) / 2, -1.0, 1.0))
+        if angle < best_angle:
+            best, best_angle = Rs, angle
+    centre_w = R @ np.asarray(centre_m, float) + T[:3, 3]
+    T[:3, :3] = best
+    T[:3, 3] = centre_w - best @ np.asarray(centre_m, float)
+    return T
+
+
 def rest_on_table(T_world_object: np.ndarray, object_points_m: np.ndarray, table_z_m: float = 0.0) -> np.ndarray:
     """``T_world_object`` moved along the world z axis so that the object's lowest point (of
     ``object_points_m``, (N, 3) in the object frame, metres) lies on the table plane z = ``table_z_m``.

@@ -251,3 +251,32 @@ def test_a_planar_contact_refinement_moves_the_object_only_along_the_table():
     centre = lambda M: M[:3, 3]  # noqa: E731  the box's centre is its frame's origin
     assert abs(centre(T)[2] - centre(T0)[2]) < 1e-6
     assert np.linalg.norm(centre(T)[:2] - T_true[:2, 3]) < 0.5 * np.linalg.norm(centre(T0)[:2] - T_true[:2, 3])
+
+
+def test_a_tilted_estimate_snaps_to_the_nearest_resting_orientation_about_its_centre():
+    from scipy.spatial.transform import Rotation
+
+    from ngdata.pick import stable_poses
+    from ngmodel.pose import snap_to_rest
+
+    mesh = trimesh.creation.box((0.21, 0.16, 0.07))  # a cracker box: it rests on a face
+    rests = stable_poses(mesh, n=6)[:, :3, :3]
+    centre = np.array([0.01, -0.02, 0.005])  # any point of the object frame
+    yaw = Rotation.from_euler("z", 0.7).as_matrix()
+    truth = yaw @ rests[1]  # the second resting face, turned about the vertical
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("xy", [0.25, -0.15]).as_matrix() @ truth  # tilted by ~17 degrees
+    T[:3, 3] = [0.40, -0.10, 0.05]
+    out = snap_to_rest(T, rests, centre)
+
+    def angle(A, B):
+        return np.arccos(np.clip((np.trace(A.T @ B) - 1) / 2, -1, 1))
+
+    about_z = out[:3, :3] @ rests[1].T  # on the same face, turned only about the vertical
+    assert np.allclose(about_z[2], [0, 0, 1], atol=1e-9) and np.allclose(about_z[:, 2], [0, 0, 1], atol=1e-9)
+    assert angle(out[:3, :3], truth) < 0.03  # its yaw within 2 degrees of the truth's
+    assert angle(out[:3, :3], T[:3, :3]) <= angle(truth, T[:3, :3]) + 1e-9  # and the nearest such pose
+    assert np.allclose(out[:3, :3] @ centre + out[:3, 3], T[:3, :3] @ centre + T[:3, 3])  # centre kept
+    level = np.eye(4)
+    level[:3, :3] = truth
+    assert np.allclose(snap_to_rest(level, rests, centre), level)  # a resting pose stays as it is
