@@ -38,18 +38,6 @@ OBJECTS = ["cracker_box", "soup_can", "mustard_bottle", "pudding_box", "gelatin_
            "bleach_cleanser"]
 
 
-def parse_settings(pairs: list[str]) -> dict:
-    import yaml
-
-    out = {}
-    for kv in pairs:
-        key, sep, value = kv.partition("=")
-        if not sep:
-            raise SystemExit(f"--pick {kv!r}: expected KEY=VALUE")
-        out[key] = yaml.safe_load(value)
-    return out
-
-
 def ceiling(object_name: str, grasps_root: Path, poses: int, seed: int, pick_overrides: dict,
             offsets_mm: tuple[float, ...] = ()) -> dict:
     """Pick trials at the true pose for one object, and through poses off by ``offsets_mm`` along the
@@ -115,7 +103,11 @@ def main() -> None:
     args = ap.parse_args()
     k, n = (int(x) for x in args.part.split("/"))
     objects = [o for i, o in enumerate(args.objects.split(",")) if i % n == k]
-    overrides = parse_settings(args.pick)
+    from sampler import setting_overrides  # bench/sampler.py, beside this script
+
+    from ngdata.pick import PickSettings
+
+    overrides = setting_overrides(args.pick, PickSettings, "--pick")
     offsets = tuple(float(x) for x in args.offsets_mm.split(",") if x)
     rows = []
     for name in objects:

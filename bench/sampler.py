@@ -83,22 +83,28 @@ def run_pair(obj: str, hand: str, n: int, seed: int, out: Path, seat_max_m: floa
     return r
 
 
-def physics_overrides(items: list[str]) -> dict:
-    """``--physics KEY=VALUE`` items as PhysicsSettings keyword arguments (values parsed as YAML)."""
+def setting_overrides(items: list[str], settings_cls, flag: str) -> dict:
+    """``flag KEY=VALUE`` items as keyword arguments of the dataclass ``settings_cls`` (values parsed
+    as YAML); an unknown key or a missing ``=`` is a clear error naming the known keys."""
     import dataclasses
 
     import yaml
 
-    from ngdata.physics import PhysicsSettings
-
-    known = {f.name for f in dataclasses.fields(PhysicsSettings)}
+    known = {f.name for f in dataclasses.fields(settings_cls)}
     out = {}
     for item in items:
         key, sep, value = item.partition("=")
         if not sep or key not in known:
-            raise SystemExit(f"--physics {item!r}: expected KEY=VALUE with KEY one of {sorted(known)}")
+            raise SystemExit(f"{flag} {item!r}: expected KEY=VALUE with KEY one of {sorted(known)}")
         out[key] = yaml.safe_load(value)
     return out
+
+
+def physics_overrides(items: list[str]) -> dict:
+    """``--physics KEY=VALUE`` items as PhysicsSettings keyword arguments."""
+    from ngdata.physics import PhysicsSettings
+
+    return setting_overrides(items, PhysicsSettings, "--physics")
 
 
 def spread(folder: Path, obj_name: str) -> dict:

@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import logging
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -459,7 +459,8 @@ class _PoseContext:
     home: np.ndarray
     clearance_m: float
     z_any: torch.Tensor  # the code whose object SDF the baseline fits
-    rest_rotations: np.ndarray  # (K, 3, 3) the object's resting orientations (object to world)
+    rest_rotations: np.ndarray | None  # (K, 3, 3) the object's resting orientations (object to world);
+    # only with snap_to_rest
 
     def choose(self, T_world_object: np.ndarray) -> int | None:
         """The grasp (row) :func:`choose_grasp` picks under this object pose, or None."""
@@ -491,7 +492,8 @@ def _pose_context(conf: PoseRunConf, module, obj, train, hands, rng: np.random.G
                         radius=float(np.linalg.norm(mesh.bounds[1] - mesh.bounds[0]) / 2),
                         axes=np.asarray(mesh.principal_inertia_vectors, float),
                         home=np.asarray(conf.home_m, float), clearance_m=conf.clearance_m, z_any=z_any,
-                        rest_rotations=stable_poses(mesh, n=conf.rest_poses, seed=conf.seed)[:, :3, :3])
+                        rest_rotations=(stable_poses(mesh, n=conf.rest_poses, seed=conf.seed)[:, :3, :3]
+                                        if conf.snap_to_rest else None))
 
 
 def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, view_dir, conf: PoseRunConf, key: list[int]):
@@ -506,10 +508,8 @@ def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, view_dir, co
         hyps = [snap_to_rest(T, ctx.rest_rotations, ctx.centre) for T in hyps]
     if conf.rest_on_table:
         hyps = [rest_on_table(T, ctx.points_m) for T in hyps]
-    if conf.snap_to_rest and conf.snap_refit:  # the object term again, along the table only
-        from dataclasses import replace as _replace
-
-        along = _replace(conf.pose, contact_planar=True)
+    if conf.snap_to_rest and conf.snap_refit:  # the object term again (no contacts), along the table only
+        along = replace(conf.pose, contact_planar=True)
         hyps = [refine_with_contact(module, ctx.z_any, points_w, np.zeros((0, 3)),
                                     PoseEstimate(T, 0.0, 1, True), obj.offset_m, obj.scale_m, ctx.radius, along,
                                     np.random.default_rng([*key, 3])).T_world_object for T in hyps]
