@@ -8,6 +8,10 @@ Variants: torch's dropout vs ``ngmodel.speed.FastDropout``, glibc's default allo
 ``ngmodel.speed.tune_allocator``. A profile of the best variant (top operators by self CPU time) goes into the JSON.
 
     python bench/train.py --out bench/results/train.json
+    python bench/train.py --set fp32-sizes --out bench/results/train_fp32_sizes.json   # no native bf16
+
+``--set fp32-sizes`` is for CPUs without AMX or AVX512-BF16, where bf16 is emulated: fp32 points per
+second of the paper decoder against narrower and shallower ones, measured against the fp32 peak.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import resource
 import time
 
 VARIANTS = {
-    # name: (precision, compile, dropout impl, tuned allocator, points per step)
+    # name: (precision, compile, dropout impl, tuned allocator, points per step[, layers, width])
     "fp32 naive (16 x 2048 points/step)": ("fp32", False, "torch", False, 32768),
     "bf16 autocast (16 x 2048)": ("bf16", False, "torch", False, 32768),
     "bf16 autocast, compiled (16 x 2048)": ("bf16", True, "torch", False, 32768),
@@ -27,6 +31,17 @@ VARIANTS = {
     "bf16, fast dropout, allocator (16 x 2048)": ("bf16", False, "fast", True, 32768),
     "bf16, fast dropout, allocator (16 x 4096)": ("bf16", False, "fast", True, 65536),
 }
+
+# For CPUs without native bf16 (AVX2 only), where bf16 is emulated and 48x slower than fp32: the paper
+# decoder against narrower and shallower ones, all fp32 with the fast dropout and the tuned allocator.
+FP32_SIZES = {
+    "fp32, paper decoder 12 x 512 (16 x 2048)": ("fp32", False, "fast", True, 32768, 12, 512),
+    "fp32, 12 x 512 (16 x 1024)": ("fp32", False, "fast", True, 16384, 12, 512),
+    "fp32, 12 x 384 (16 x 2048)": ("fp32", False, "fast", True, 32768, 12, 384),
+    "fp32, 12 x 256 (16 x 2048)": ("fp32", False, "fast", True, 32768, 12, 256),
+    "fp32, 8 x 256 (16 x 2048)": ("fp32", False, "fast", True, 32768, 8, 256),
+}
+SETS = {"bf16": VARIANTS, "fp32-sizes": FP32_SIZES}
 
 
 def matmul_peak(dtype_name: str, n: int = 4096, reps: int = 6) -> float:
@@ -42,7 +57,7 @@ def matmul_peak(dtype_name: str, n: int = 4096, reps: int = 6) -> float:
 
 
 def _variant(name: str, precision: str, compile_: bool, dropout: str, alloc: bool, points: int, steps: int,
-             q) -> None:
+             q, layers: int = 12, width: int = 512) -> None:
     import torch
 
     from ngmodel.model import Decoder, decoder_conf
@@ -53,7 +68,7 @@ def _variant(name: str, precision: str, compile_: bool, dropout: str, alloc: boo
     torch.manual_seed(0)
     scenes = 16
     per = points // scenes
-    dec = Decoder(decoder_conf("paper", dropout_impl=dropout))
+    dec = Decoder(decoder_conf("paper", dropout_impl=dropout, layers=layers, width=width))
     codes = torch.nn.Embedding(250, 128)
     opt = torch.optim.Adam([{"params": dec.parameters(), "lr": 5e-4}, {"params": codes.parameters(), "lr": 1e-3}])
     fwd = torch.compile(dec) if compile_ else dec
@@ -90,7 +105,7 @@ def _variant(name: str, precision: str, compile_: bool, dropout: str, alloc: boo
         rows = sorted(p.key_averages(), key=lambda e: -e.self_cpu_time_total)[:12]
         total = sum(e.self_cpu_time_total for e in p.key_averages())
         profile = [{"op": e.key, "self_share": e.self_cpu_time_total / total} for e in rows]
-    q.put({"variant": name, "points_per_step": points, "steps": steps, "seconds": dt, "points_per_second": pps,
+    q.put({"variant": name, "layers": layers, "width": width, "points_per_step": points, "steps": steps, "seconds": dt, "points_per_second": pps,
            "flops_per_second": flops, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
            "profile": profile})
 
@@ -99,29 +114,37 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", default="bench/results/train.json")
     ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--set", choices=sorted(SETS), default="bf16",
+                    help="bf16: precision, dropout and allocator variants of the paper decoder (CPUs with AMX); "
+                         "fp32-sizes: fp32 decoder sizes (CPUs without native bf16)")
     args = ap.parse_args()
     import torch
 
     threads = torch.get_num_threads()
-    peak_bf16, peak_fp32 = matmul_peak("bf16"), matmul_peak("fp32")
-    print(f"matmul peak ({threads} threads): bf16 {peak_bf16 / 1e9:.0f} GFLOP/s, fp32 {peak_fp32 / 1e9:.0f} GFLOP/s")
+    # Without native bf16 a bf16 4096^3 matmul takes minutes; the fp32 set is measured against the fp32 peak.
+    peak_fp32 = matmul_peak("fp32")
+    peak_bf16 = matmul_peak("bf16") if args.set == "bf16" else None
+    peak_ref, ref_name = (peak_bf16, "bf16") if peak_bf16 else (peak_fp32, "fp32")
+    print(f"matmul peak ({threads} threads): fp32 {peak_fp32 / 1e9:.0f} GFLOP/s"
+          + (f", bf16 {peak_bf16 / 1e9:.0f} GFLOP/s" if peak_bf16 else ""))
     ctx = mp.get_context("spawn")
     rows = []
-    for name, (precision, comp, dropout, alloc, points) in VARIANTS.items():
+    for name, spec in SETS[args.set].items():
+        precision, comp, dropout, alloc, points = spec[:5]
         q = ctx.Queue()
-        p = ctx.Process(target=_variant, args=(name, precision, comp, dropout, alloc, points, args.steps, q))
+        p = ctx.Process(target=_variant, args=(name, precision, comp, dropout, alloc, points, args.steps, q, *spec[5:]))
         p.start()
         r = q.get()
         p.join()
-        r["fraction_of_bf16_peak"] = r["flops_per_second"] / peak_bf16
+        r[f"fraction_of_{ref_name}_peak"] = r["flops_per_second"] / peak_ref
         rows.append(r)
         print(f"{name:<44} {r['points_per_second']:>9.0f} points/s  {r['flops_per_second'] / 1e9:>6.0f} GFLOP/s  "
-              f"{100 * r['fraction_of_bf16_peak']:>5.1f} % of bf16 peak  peak RSS {r['peak_rss_mib']:.0f} MiB")
+              f"{100 * r[f'fraction_of_{ref_name}_peak']:>5.1f} % of {ref_name} peak  peak RSS {r['peak_rss_mib']:.0f} MiB")
     best = max(rows, key=lambda r: r["points_per_second"])
     if best.get("profile"):
         print("profile of", best["variant"], ":", ", ".join(f"{p['op']} {100 * p['self_share']:.0f}%"
                                                            for p in best["profile"][:6]))
-    out = {"threads": threads, "matmul_peak_bf16_flops": peak_bf16, "matmul_peak_fp32_flops": peak_fp32,
+    out = {"set": args.set, "threads": threads, "matmul_peak_bf16_flops": peak_bf16, "matmul_peak_fp32_flops": peak_fp32,
            "decoder": "paper (12 x 512, BatchNorm, dropout 0.2), latent 128",
            "flops_per_point_forward": None, "variants": rows}
     from ngmodel.model import Decoder, decoder_conf

@@ -1,5 +1,5 @@
 # `ngmodel train dataset=PATH object=NAME`: the auto-decoder on one object of a dataset store.
-# Groups: model=paper|authors  trainer=cpu|gpu|ddp  experiment=none|smoke|demo|cpu|paper
+# Groups: model=paper|authors  trainer=cpu|gpu|ddp  experiment=none|smoke|demo|cpu|cpu_fp32|paper
 # Every setting: ngmodel/train.py TrainConf (data.*, latent.*, loss.*, optim.*, trainer.*).
 # Multirun over objects, side by side: ngmodel train -m object=cracker_box,soup_can hydra/launcher=joblib
 defaults:

@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print("usage: ngmodel COMMAND [key=value ...]   (Hydra overrides; --help after COMMAND for its config)")
         print("commands: " + ", ".join(COMMANDS))
-        print("  train  dataset=PATH object=NAME [experiment=smoke|demo|cpu|paper] [model=paper|authors] "
+        print("  train  dataset=PATH object=NAME [experiment=smoke|demo|cpu|cpu_fp32|paper] [model=paper|authors] "
               "[trainer=cpu|gpu|ddp]")
         print("  eval   checkpoint=RUN_FOLDER_OR_CKPT [dataset=PATH] [out=DIR]")
         print("  transfer | pose   checkpoint=RUN_FOLDER [see conf/transfer.yaml, conf/pose.yaml]")

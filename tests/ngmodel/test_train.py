@@ -100,7 +100,7 @@ def test_resume_takes_the_same_next_step(tiny_store, tmp_path):
         assert torch.equal(sa[k], sb[k]), k
 
 
-@pytest.mark.parametrize("experiment", ["none", "smoke", "demo", "cpu", "paper"])
+@pytest.mark.parametrize("experiment", ["none", "smoke", "demo", "cpu", "cpu_fp32", "paper"])
 @pytest.mark.parametrize("model", ["paper", "authors"])
 def test_every_experiment_composes_and_runs_one_step(tiny_store, tmp_path, experiment, model):
     cfg = _cfg([f"experiment={experiment}", f"model={model}", f"dataset={tiny_store}", f"out={tmp_path}",
@@ -108,6 +108,13 @@ def test_every_experiment_composes_and_runs_one_step(tiny_store, tmp_path, exper
     assert cfg.experiment == experiment and cfg.model.preset == model
     m = run_train(cfg)
     assert m["steps"] == 1
+
+
+def test_cpu_fp32_is_the_cpu_schedule_with_a_smaller_decoder():
+    cpu, fp32 = _cfg(["experiment=cpu"]), _cfg(["experiment=cpu_fp32"])
+    assert (fp32.model.layers, fp32.model.width) == (8, 256) and (cpu.model.layers, cpu.model.width) == (12, 512)
+    for key in ("data", "optim", "trainer", "latent", "loss"):
+        assert getattr(fp32, key) == getattr(cpu, key), key
 
 
 def test_trainer_group_composes():
