@@ -1,5 +1,6 @@
 """Latent inference benchmark: all test grasps of one object at once (InferConf defaults: 800
-iterations, 512 samples per grasp per iteration), bf16 autocast (``--precisions fp32,bf16`` for both).
+iterations, 512 samples per grasp per iteration), bf16 autocast where the CPU computes bf16 natively and
+fp32 elsewhere (``--precisions auto``, the default; ``fp32,bf16`` for both).
 Each setting also reports what the codes are worth: retrieval of the test grasps against the trained
 codes (Near Z / Near GT at K = 1, Spearman of latent vs contact-map distances) and the codes' mean
 L2 norm beside the trained codes'. ``--lrs 0.005,0.05`` compares inference learning rates,
@@ -23,7 +24,8 @@ def main() -> None:
     ap.add_argument("--dataset", default=None)
     ap.add_argument("--iterations", type=int, default=800)
     ap.add_argument("--samples", type=int, default=None, help="per grasp per iteration (default: InferConf's)")
-    ap.add_argument("--precisions", default="bf16")
+    ap.add_argument("--precisions", default="auto",
+                    help="comma-separated: fp32, bf16, auto (bf16 only with AMX or AVX512-BF16: emulated bf16 is ~48x slower)")
     ap.add_argument("--lrs", default=None, help="comma-separated inference learning rates (default: InferConf's)")
     ap.add_argument("--inits", default=None, help="comma-separated: random, train (default: InferConf's)")
     ap.add_argument("--budgets", default=None, help="comma-separated ITERATIONSxSAMPLES, e.g. 800x512,200x2048 "
@@ -52,7 +54,12 @@ def main() -> None:
     else:
         budgets = [(args.iterations, args.samples or InferConf().samples)]
     rows = []
-    for bf16, lr, init, (iterations, samples) in [(p == "bf16", lr, i, b) for p in args.precisions.split(",")
+    from ngmodel.speed import native_bf16
+
+    names = [("bf16" if native_bf16() else "fp32") if p == "auto" else p for p in args.precisions.split(",")]
+    if bad := sorted(set(names) - {"fp32", "bf16"}):
+        ap.error(f"--precisions: unknown {', '.join(bad)}; use fp32, bf16 or auto")
+    for bf16, lr, init, (iterations, samples) in [(p == "bf16", lr, i, b) for p in names
                                                   for lr in lrs for i in inits for b in budgets]:
         conf = InferConf(iterations=iterations, samples=samples, bf16=bf16, lr=lr, init=init)
         if args.decay_at is not None:
