@@ -34,7 +34,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/geometry.py --out bench/results/geometry.json
 	$(BIN)/python bench/sampler.py --out bench/results
 	$(BIN)/python bench/build.py --out bench/results/build.json
-	$(BIN)/python bench/train.py --out bench/results/train.json
+	$(BIN)/python bench/train.py   # bf16 variants with AMX, fp32 decoder sizes without
 
 lint: $(STAMP)
 	$(BIN)/ruff check ngdata ngmodel tests bench

@@ -7,8 +7,8 @@ fraction of the bf16 peak, and each variant's peak memory (a child process per v
 Variants: torch's dropout vs ``ngmodel.speed.FastDropout``, glibc's default allocator vs
 ``ngmodel.speed.tune_allocator``. A profile of the best variant (top operators by self CPU time) goes into the JSON.
 
-    python bench/train.py --out bench/results/train.json
-    python bench/train.py --set fp32-sizes --out bench/results/train_fp32_sizes.json   # no native bf16
+    python bench/train.py            # the bf16 set where the CPU computes bf16 natively, else fp32-sizes
+    python bench/train.py --set fp32-sizes --out bench/results/train_fp32_sizes.json
 
 ``--set fp32-sizes`` is for CPUs without AMX or AVX512-BF16, where bf16 is emulated: fp32 points per
 second of the paper decoder against narrower and shallower ones, measured against the fp32 peak.
@@ -112,13 +112,22 @@ def _variant(name: str, precision: str, compile_: bool, dropout: str, alloc: boo
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default="bench/results/train.json")
+    ap.add_argument("--out", default=None,
+                    help="default: bench/results/train.json (bf16 set), bench/results/train_fp32_sizes.json (fp32-sizes)")
     ap.add_argument("--steps", type=int, default=8)
-    ap.add_argument("--set", choices=sorted(SETS), default="bf16",
+    ap.add_argument("--set", choices=["auto", *sorted(SETS)], default="auto",
                     help="bf16: precision, dropout and allocator variants of the paper decoder (CPUs with AMX); "
-                         "fp32-sizes: fp32 decoder sizes (CPUs without native bf16)")
+                         "fp32-sizes: fp32 decoder sizes (CPUs without native bf16, where bf16 is emulated); "
+                         "auto (default): bf16 where the CPU computes it natively, else fp32-sizes")
     args = ap.parse_args()
     import torch
+
+    from ngmodel.speed import native_bf16
+
+    if args.set == "auto":
+        args.set = "bf16" if native_bf16() else "fp32-sizes"
+    if args.out is None:
+        args.out = {"bf16": "bench/results/train.json", "fp32-sizes": "bench/results/train_fp32_sizes.json"}[args.set]
 
     threads = torch.get_num_threads()
     # Without native bf16 a bf16 4096^3 matmul takes minutes; the fp32 set is measured against the fp32 peak.

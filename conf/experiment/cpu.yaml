@@ -1,7 +1,7 @@
 # @package _global_
 # One object at the paper's dataset size (5 hands x 50 training grasps) with the paper's decoder,
-# in about 55 minutes on this 2-core machine when idle (bf16, fast dropout, ~22k training points/s): fewer
-# samples per scene per epoch than the paper's 20,000, more epochs.
+# in about 55-70 minutes on a 2-core CPU with AMX (bf16, fast dropout, ~22k training points/s; without
+# native bf16 see cpu_fp32): fewer samples per scene per epoch than the paper's 20,000, more epochs.
 experiment: cpu
 dataset: outputs/datasets/paper/dataset.zarr
 data:
