@@ -54,12 +54,13 @@ def main() -> None:
     else:
         budgets = [(args.iterations, args.samples or InferConf().samples)]
     rows = []
-    from ngmodel.speed import native_bf16
+    from ngmodel.speed import bf16_on
 
-    names = [("bf16" if native_bf16() else "fp32") if p == "auto" else p for p in args.precisions.split(",")]
-    if bad := sorted(set(names) - {"fp32", "bf16"}):
+    flags = {"fp32": False, "bf16": True, "auto": None}  # auto: InferConf's rule (bf16 only where native)
+    names = args.precisions.split(",")
+    if bad := sorted(set(names) - set(flags)):
         ap.error(f"--precisions: unknown {', '.join(bad)}; use fp32, bf16 or auto")
-    for bf16, lr, init, (iterations, samples) in [(p == "bf16", lr, i, b) for p in names
+    for bf16, lr, init, (iterations, samples) in [(bf16_on(flags[p]), lr, i, b) for p in names
                                                   for lr in lrs for i in inits for b in budgets]:
         conf = InferConf(iterations=iterations, samples=samples, bf16=bf16, lr=lr, init=init)
         if args.decay_at is not None:

@@ -455,7 +455,15 @@ def main() -> None:
     pairs = pairs[k::n]
     rows = []
     physics = physics_overrides(args.physics)
-    seat_order = dict(item.partition("=")[::2] for item in args.seat_order)
+    if bad := [item for item in args.seat_order if "=" not in item]:
+        ap.error(f"--seat-order {bad[0]!r}: expected HAND=ORDER, e.g. human=diverse")
+    seat_order = dict(item.split("=", 1) for item in args.seat_order)
+    if seat_order:  # a bad order stops here, not as an error row per pair
+        from ngdata.sample_app import hand_seat_order
+        from ngdata.sampler import SamplerSettings
+
+        for hand in seat_order:
+            hand_seat_order(SamplerSettings(seat_order=seat_order), hand)
     for obj, hand in pairs:
         r = run_pair(obj, hand, args.n, args.seed, out / "grasps", args.seat_max_m, args.adapt_floor,
                      args.adapt_reward, args.repose_max_m, physics, args.repose_rounds, seat_order)

@@ -23,13 +23,13 @@ import resource
 import time
 
 VARIANTS = {
-    # name: (precision, compile, dropout impl, tuned allocator, points per step[, layers, width])
-    "fp32 naive (16 x 2048 points/step)": ("fp32", False, "torch", False, 32768),
-    "bf16 autocast (16 x 2048)": ("bf16", False, "torch", False, 32768),
-    "bf16 autocast, compiled (16 x 2048)": ("bf16", True, "torch", False, 32768),
-    "bf16, fast dropout (16 x 2048)": ("bf16", False, "fast", False, 32768),
-    "bf16, fast dropout, allocator (16 x 2048)": ("bf16", False, "fast", True, 32768),
-    "bf16, fast dropout, allocator (16 x 4096)": ("bf16", False, "fast", True, 65536),
+    # name: (precision, compile, dropout impl, tuned allocator, points per step, layers, width)
+    "fp32 naive (16 x 2048 points/step)": ("fp32", False, "torch", False, 32768, 12, 512),
+    "bf16 autocast (16 x 2048)": ("bf16", False, "torch", False, 32768, 12, 512),
+    "bf16 autocast, compiled (16 x 2048)": ("bf16", True, "torch", False, 32768, 12, 512),
+    "bf16, fast dropout (16 x 2048)": ("bf16", False, "fast", False, 32768, 12, 512),
+    "bf16, fast dropout, allocator (16 x 2048)": ("bf16", False, "fast", True, 32768, 12, 512),
+    "bf16, fast dropout, allocator (16 x 4096)": ("bf16", False, "fast", True, 65536, 12, 512),
 }
 
 # For CPUs without native bf16 (AVX2 only), where bf16 is emulated and 48x slower than fp32: the paper
@@ -56,8 +56,8 @@ def matmul_peak(dtype_name: str, n: int = 4096, reps: int = 6) -> float:
     return 2 * n**3 * reps / (time.perf_counter() - t)
 
 
-def _variant(name: str, precision: str, compile_: bool, dropout: str, alloc: bool, points: int, steps: int,
-             q, layers: int = 12, width: int = 512) -> None:
+def _variant(name: str, steps: int, q, precision: str, compile_: bool, dropout: str, alloc: bool, points: int,
+             layers: int, width: int) -> None:
     import torch
 
     from ngmodel.model import Decoder, decoder_conf
@@ -105,7 +105,8 @@ def _variant(name: str, precision: str, compile_: bool, dropout: str, alloc: boo
         rows = sorted(p.key_averages(), key=lambda e: -e.self_cpu_time_total)[:12]
         total = sum(e.self_cpu_time_total for e in p.key_averages())
         profile = [{"op": e.key, "self_share": e.self_cpu_time_total / total} for e in rows]
-    q.put({"variant": name, "layers": layers, "width": width, "points_per_step": points, "steps": steps, "seconds": dt, "points_per_second": pps,
+    q.put({"variant": name, "layers": layers, "width": width, "flops_per_point_forward": dec.flops_per_point(),
+           "points_per_step": points, "steps": steps, "seconds": dt, "points_per_second": pps,
            "flops_per_second": flops, "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
            "profile": profile})
 
@@ -139,9 +140,8 @@ def main() -> None:
     ctx = mp.get_context("spawn")
     rows = []
     for name, spec in SETS[args.set].items():
-        precision, comp, dropout, alloc, points = spec[:5]
         q = ctx.Queue()
-        p = ctx.Process(target=_variant, args=(name, precision, comp, dropout, alloc, points, args.steps, q, *spec[5:]))
+        p = ctx.Process(target=_variant, args=(name, args.steps, q, *spec))
         p.start()
         r = q.get()
         p.join()
@@ -154,11 +154,8 @@ def main() -> None:
         print("profile of", best["variant"], ":", ", ".join(f"{p['op']} {100 * p['self_share']:.0f}%"
                                                            for p in best["profile"][:6]))
     out = {"set": args.set, "threads": threads, "matmul_peak_bf16_flops": peak_bf16, "matmul_peak_fp32_flops": peak_fp32,
-           "decoder": "paper (12 x 512, BatchNorm, dropout 0.2), latent 128",
-           "flops_per_point_forward": None, "variants": rows}
-    from ngmodel.model import Decoder, decoder_conf
-
-    out["flops_per_point_forward"] = Decoder(decoder_conf("paper")).flops_per_point()
+           "decoder": "paper preset (BatchNorm, dropout 0.2), latent 128; layers x width per variant",
+           "variants": rows}
     with open(args.out, "w") as f:
         json.dump(out, f, indent=2)
     print(f"wrote {args.out}")
