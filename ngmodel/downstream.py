@@ -10,7 +10,7 @@ free-floating hand: standoff, 10 approach waypoints, close, lift 10 cm, hold 2 s
   contact-map similarity of that top-1 grasp to the demonstration (1 - L1 distance normalised as in
   the retrieval table), the oracle's (the best target training grasp by contact map, Near GT@1
   restricted to the same candidates) and the pick success of executing the transferred grasp. The object
-  rests in whichever of its most stable poses leaves the grasp the most clearance from the table.
+  rests in the most probable of its resting poses that the grasp's hand clears.
   :func:`transfer_query` answers one query (a store grasp or a posed cloud from a file).
 - :func:`run_pose`: seeded table-top poses of the object (by default only resting poses from
   which some held Fetch training grasp can be executed), one noisy single-view cloud each;

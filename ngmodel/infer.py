@@ -2,10 +2,11 @@
 
 :func:`infer_latents` optimises the codes of T scenes at once (batched), with the training loss's
 clamp and prior: each iteration draws ``samples`` SDF samples per scene (half inside, half outside
-when the input is ordered that way), Adam at ``lr``, x0.1 after half the iterations (the authors'
-schedule: lr 5e-3, 800 iterations, 8,000 samples; our default lr is 5e-2, because at 5e-3 the
-inferred codes stay near the origin, far inside the cloud of trained codes: docs/results.md). Targets may be NaN (unknown, e.g. the hand SDF
-of a sample made from an object point) and are then ignored.
+when the input is ordered that way), Adam at ``lr``, x0.1 every ``decay_at`` of the iterations
+(an eighth by default). The authors used lr 5e-3, 800 iterations, 8,000 samples and a decay at half;
+our default lr is 5e-2, because at 5e-3 the inferred codes stay near the origin, far inside the
+cloud of trained codes (docs/results.md). Targets may be NaN (unknown, e.g. the hand SDF of a sample
+made from an object point) and are then ignored.
 
 :func:`sdf_samples_from_cloud`: SDF samples from a labelled point cloud with normals, DeepSDF's way
 (points stepped along the normal by +-eps have SDF +-eps to their own surface).

@@ -1,5 +1,5 @@
-# One GPU, bf16 autocast.
+# One GPU; bf16 autocast where the GPU computes bf16 natively (Ampere and later), else fp32.
 accelerator: gpu
 devices: 1
 strategy: auto
-precision: bf16-mixed
+precision: auto  # force with trainer.precision=bf16-mixed or 32-true

@@ -254,7 +254,7 @@ def geometry_libraries() -> dict[str, str]:
 
 def libraries_tag(versions: dict[str, str] | None = None) -> str:
     """The cache-key part naming the geometry libraries' ``versions`` (default: the installed ones,
-    :func:`geometry_libraries`), e.g. ``manifold3d3.5.5-trimesh4.8.1``."""
+    :func:`geometry_libraries`), e.g. ``manifold3d3.5.5-trimesh5.2.5``."""
     versions = geometry_libraries() if versions is None else versions
     return "-".join(f"{dist}{version}".replace(" ", "_") for dist, version in versions.items())
 

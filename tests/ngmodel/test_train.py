@@ -121,6 +121,8 @@ def test_trainer_group_composes():
     for t in ("cpu", "gpu", "ddp"):
         cfg = _cfg([f"trainer={t}"])
         assert cfg.trainer.accelerator == ("cpu" if t == "cpu" else "gpu")
+        # every preset leaves bf16 to the device rule: forced bf16 is emulated, and slow, where not native
+        assert cfg.trainer.precision == "auto", t
     assert _cfg(["trainer=ddp"]).trainer.strategy == "ddp"
 
 
