@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow bench lint clean
+.PHONY: demo test test-slow bench lint clean paper-tables
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
@@ -35,6 +35,43 @@ bench: $(STAMP)
 	$(BIN)/python bench/sampler.py --out bench/results
 	$(BIN)/python bench/build.py --out bench/results/build.json
 	$(BIN)/python bench/train.py   # bf16 variants with AMX, fp32 decoder sizes without
+
+# The paper's Table 1 and the Table 2 analog over the seven objects, one object after another:
+# build its store, train, evaluate, then the pose + pick test and grasp transfer; then one joined
+# table in $(TABLES). Resumable: a step whose output exists is skipped, and an interrupted training
+# resumes from its last.ckpt. `make paper-tables OBJECTS="soup_can" EXP=cpu_fp32 WORKERS=2`.
+# EXP defaults to `cpu` where the CPU computes bf16 natively (AMX or AVX512-BF16), else `cpu_fp32`.
+OBJECTS ?= cracker_box soup_can mustard_bottle pudding_box gelatin_box potted_meat_can bleach_cleanser
+EXP ?= $(shell grep -qsE 'amx_tile|avx512_bf16' /proc/cpuinfo && echo cpu || echo cpu_fp32)
+WORKERS ?= 2
+POSES ?= 20
+ROOT ?= outputs
+DATA := $(ROOT)/datasets
+RUNS := $(ROOT)/train/$(EXP)
+TABLES := $(ROOT)/table/$(EXP)
+
+paper-tables: $(foreach o,$(OBJECTS),$(RUNS)/$(o)/eval/pose.json $(RUNS)/$(o)/eval/transfer.json)
+	$(BIN)/ngmodel table $(foreach o,$(OBJECTS),$(RUNS)/$(o)/eval) out=$(TABLES)
+	@echo "tables: $(TABLES)/table.md"
+
+# Every file below is a finished step's output: never delete one as an intermediate.
+.SECONDARY:
+
+$(DATA)/%/build_summary.json: | $(STAMP)
+	$(BIN)/ngdata build preset=paper 'objects=[$*]' out=$(DATA)/$* build.workers=$(WORKERS)
+
+$(RUNS)/%/checkpoints/final.ckpt: $(DATA)/%/build_summary.json | $(STAMP)
+	$(BIN)/ngmodel train experiment=$(EXP) object=$* dataset=$(DATA)/$*/dataset.zarr out=$(RUNS)/$* \
+		trainer.checkpoint_every=5 $(if $(wildcard $(RUNS)/$*/checkpoints/last.ckpt),resume=last)
+
+$(RUNS)/%/eval/results.json: $(RUNS)/%/checkpoints/final.ckpt | $(STAMP)
+	$(BIN)/ngmodel eval checkpoint=$(RUNS)/$*
+
+$(RUNS)/%/eval/pose.json: $(RUNS)/%/eval/results.json | $(STAMP)
+	$(BIN)/ngmodel pose checkpoint=$(RUNS)/$* poses=$(POSES)
+
+$(RUNS)/%/eval/transfer.json: $(RUNS)/%/eval/results.json | $(STAMP)
+	$(BIN)/ngmodel transfer checkpoint=$(RUNS)/$*
 
 lint: $(STAMP)
 	$(BIN)/ruff check ngdata ngmodel tests bench
