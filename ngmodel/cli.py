@@ -119,7 +119,7 @@ def _table_app(argv: list[str]) -> int:
     outs = [a.split("=", 1)[1] for a in argv if a.startswith("out=")]
     paths = [a for a in argv if not a.startswith("out=")]
     if not paths:
-        print("usage: ngmodel table EVAL_FOLDER_OR_MULTIRUN_FOLDER... [out=DIR]", file=sys.stderr)
+        print("usage: ngmodel table EVAL_OR_EXPERIMENT_FOLDER... [out=DIR]", file=sys.stderr)
         return 2
     md = join_tables(paths, outs[-1] if outs else "outputs/table")
     print(md.read_text(), end="")

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import csv
 import html
+import logging
 from pathlib import Path
+
+log = logging.getLogger(__name__)
 
 COLUMNS = ["cd_object", "cd_fetch", "cd_barrett", "cd_human", "cd_allegro", "cd_panda", "near_z", "near_gt",
            "far_z", "far_gt"]
@@ -18,14 +21,33 @@ def _fmt(v) -> str:
     return "-" if v != v else f"{v:.2f}"
 
 
-def table_rows(results: dict) -> list[tuple[str, dict]]:
-    rows = [(f"{results['object']} (ours, test)", results["test"])]
+def table_rows(results: dict, label: str | None = None) -> list[tuple[str, dict]]:
+    """Table 1 rows of one evaluation, named by ``label`` (default: the object's name)."""
+    name = label or results["object"]
+    rows = [(f"{name} (ours, test)", results["test"])]
     if results.get("oracle"):
-        rows.append((f"{results['object']} (exact SDF, test)", results["oracle"]))
+        rows.append((f"{name} (exact SDF, test)", results["oracle"]))
     if results.get("paper"):
-        rows.append((f"{results['object']} (paper)", results["paper"]))
-    rows.append((f"{results['object']} (ours, train)", results["train"]))
+        rows.append((f"{name} (paper)", results["paper"]))
+    rows.append((f"{name} (ours, train)", results["train"]))
     return rows
+
+
+def evaluation_labels(folders: list[Path], objects: list[str]) -> list[str]:
+    """Row labels of joined evaluations: the object's name; where one object has several evaluations
+    (another inference budget, another experiment), also the shortest tail of each folder's path that
+    tells them apart, e.g. ``cracker_box [eval_100x4096]`` or ``cracker_box [cpu/cracker_box/eval]``."""
+    labels = list(objects)
+    for obj in set(objects):
+        idx = [i for i, o in enumerate(objects) if o == obj]
+        if len(idx) < 2:
+            continue
+        parts = [Path(folders[i]).resolve().parts for i in idx]
+        for j, (i, mine) in enumerate(zip(idx, parts, strict=True)):
+            others = [p for jj, p in enumerate(parts) if jj != j]
+            k = next((k for k in range(1, len(mine) + 1) if all(p[-k:] != mine[-k:] for p in others)), len(mine))
+            labels[i] = f"{obj} [{'/'.join(mine[-k:])}]"
+    return labels
 
 
 def write_tables(out: Path, rows: list[tuple[str, dict]]) -> None:
@@ -136,18 +158,22 @@ def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     ``table2.tex``)."""
     import json
 
-    rows = []
     found = find_results(paths)
-    for f in found:
-        r = json.loads(Path(f).read_text())
+    results = [json.loads(Path(f).read_text()) for f in found]
+    labels = evaluation_labels([Path(f).parent for f in found], [r.get("object", "?") for r in results])
+    rows = []
+    for r, label in zip(results, labels, strict=True):
         if "test" not in r or "object" not in r:  # a downstream results file, not an evaluation
             continue
-        rows += table_rows(r)
+        rows += table_rows(r, label)
+    if len(set(labels)) > len(set(r.get("object") for r in results)):
+        log.warning("some objects have several evaluations here; each is a row, and the pooled "
+                    "downstream rows count every one of them")
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_tables(out, rows)
     md = "\n".join(_table_markdown(rows)) + "\n"
-    pose, transfer = downstream_rows(found)
+    pose, transfer = downstream_rows(found, labels)
     if pose or transfer:  # the evaluations also ran `ngmodel pose` / `ngmodel transfer`
         md += "\n" + downstream_markdown(pose, transfer)
         with open(out / "downstream.json", "w") as f:
@@ -300,19 +326,19 @@ def _pooled(rows: list[dict], key: str, weight: str) -> float:
     return sum(v * n for v, n in pairs) / w if w else float("nan")
 
 
-def downstream_rows(results_files: list[Path]) -> tuple[list[dict], list[dict]]:
+def downstream_rows(results_files: list[Path], labels: list[str] | None = None) -> tuple[list[dict], list[dict]]:
     """Per-object rows of the Table 2 analog (from the ``pose.json`` beside each evaluation's
     ``results.json``) and of the human -> Fetch transfer headline (from ``transfer.json``); folders
-    without them are skipped."""
+    without them are skipped. ``labels`` (one per file) name the rows instead of the object."""
     import json
 
     pose, transfer = [], []
-    for f in results_files:
+    for i, f in enumerate(results_files):
         folder = Path(f).parent
         if (folder / "pose.json").exists():
             p = json.loads((folder / "pose.json").read_text())
             s = p["summary"]
-            row = {"object": p["object"], "trials": s["trials"], **{k: s[k] for k in SUCCESS_KEYS}}
+            row = {"object": labels[i] if labels else p["object"], "trials": s["trials"], **{k: s[k] for k in SUCCESS_KEYS}}
             for m in ("rotation_deg_median", "translation_mm_median", "adds_mm_median"):
                 row[m] = (s.get("baseline", {}).get(m), s.get("contact", {}).get(m))
             pose.append(row)
@@ -322,7 +348,7 @@ def downstream_rows(results_files: list[Path]) -> tuple[list[dict], list[dict]]:
             if h:
                 cells = [c for c in t["matrix"].values() if "execution_success" in c]
                 n_all = sum(c["n"] for c in cells)
-                transfer.append({"object": t["object"], "n": h["n"], "similarity": h["similarity"],
+                transfer.append({"object": labels[i] if labels else t["object"], "n": h["n"], "similarity": h["similarity"],
                                  "oracle_similarity": h["oracle_similarity"], "ratio_to_oracle": h["ratio_to_oracle"],
                                  "execution_success": h.get("execution_success"),
                                  "execution_all_pairs": (sum(c["execution_success"] * c["n"] for c in cells) / n_all
@@ -334,8 +360,12 @@ def _pair(v) -> str:
     return f"{_fmt(v[0])} / {_fmt(v[1])}" if isinstance(v, (tuple, list)) else _fmt(v)
 
 
-def _all_objects(n: int) -> str:
-    """The pooled row's label: "all 3 objects", "1 object"."""
+def _all_objects(rows: list[dict]) -> str:
+    """The pooled row's label: "all 3 objects", "1 object"; "all 3 evaluations (2 objects)" where
+    an object has several (labelled ``name [folder]`` by :func:`evaluation_labels`)."""
+    n, objects = len(rows), len({r["object"].split(" [")[0] for r in rows})
+    if n != objects:
+        return f"all {n} evaluations ({objects} object{'s' if objects > 1 else ''})"
     return "1 object" if n == 1 else f"all {n} objects"
 
 
@@ -350,7 +380,7 @@ def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
         for r in pose:
             md.append(f"| {r['object']} | {r['trials']} | " + " | ".join(_pair(r[k]) for k, _ in POSE_COLUMNS[1:]) + " |")
         pooled = [_pooled(pose, k, "trials") for k in SUCCESS_KEYS]
-        md.append(f"| {_all_objects(len(pose))} | {sum(r['trials'] for r in pose)} | "
+        md.append(f"| {_all_objects(pose)} | {sum(r['trials'] for r in pose)} | "
                   + " | ".join(_fmt(v) for v in pooled) + " | | | |")
     if transfer:
         md += ["", "## Human -> Fetch transfer per object", "",
@@ -361,7 +391,7 @@ def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
         for r in transfer:
             md.append(f"| {r['object']} | {r['n']} | {_fmt(r['similarity'])} | {_fmt(r['oracle_similarity'])} | "
                       f"{_fmt(r['ratio_to_oracle'])} | {_fmt(r['execution_success'])} | {_fmt(r['execution_all_pairs'])} |")
-        md.append(f"| {_all_objects(len(transfer))} | {sum(r['n'] for r in transfer)} | "
+        md.append(f"| {_all_objects(transfer)} | {sum(r['n'] for r in transfer)} | "
                   + " | ".join(_fmt(_pooled(transfer, k, "n")) for k in
                                ("similarity", "oracle_similarity", "ratio_to_oracle", "execution_success"))
                   + f" | {_fmt(_pooled(transfer, 'execution_all_pairs', 'n_all_pairs'))} |")

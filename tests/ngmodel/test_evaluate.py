@@ -1,6 +1,7 @@
 """A report from smoke outputs; a checkpoint that does not match the store is a clear error."""
 
 import json
+from pathlib import Path
 
 import pytest
 import torch
@@ -135,6 +136,21 @@ def test_joined_table_pools_the_downstream_results_by_trials(tmp_path):
     saved = json.loads((tmp_path / "joined" / "downstream.json").read_text())
     assert [r["object"] for r in saved["pose"]] == ["box", "can"]
     assert "all & 40 & 0.80 & 0.85 & 1.00" in (tmp_path / "joined" / "table2.tex").read_text()
+
+
+def test_two_evaluations_of_one_object_are_told_apart():
+    from ngmodel.report import evaluation_labels
+
+    folders = [Path("runs/cpu/box/eval"), Path("runs/cpu/box/eval_big"), Path("runs/cpu_fp32/box/eval"),
+               Path("runs/cpu/can/eval")]
+    assert evaluation_labels(folders, ["box", "box", "box", "can"]) == [
+        "box [cpu/box/eval]", "box [eval_big]", "box [cpu_fp32/box/eval]", "can"]
+    # two evaluations pooled: the pooled row says so
+    from ngmodel.report import _all_objects
+
+    assert _all_objects([{"object": "box [a]"}, {"object": "box [b]"}, {"object": "can"}]) == \
+        "all 3 evaluations (2 objects)"
+    assert _all_objects([{"object": "box"}, {"object": "can"}]) == "all 2 objects"
 
 
 def test_inside_recalls_find_a_hand_output_that_never_turns_negative():
