@@ -3,7 +3,8 @@ iterations, 512 samples per grasp per iteration), bf16 autocast where the CPU co
 fp32 elsewhere (``--precisions auto``, the default; ``fp32,bf16`` for both).
 Each setting also reports what the codes are worth: retrieval of the test grasps against the trained
 codes (Near Z / Near GT at K = 1, Spearman of latent vs contact-map distances) and the codes' mean
-L2 norm beside the trained codes'. ``--lrs 0.005,0.05`` compares inference learning rates,
+L2 norm beside the trained codes', and the share of the inside samples predicted inside per output
+(0 iterations: the initial codes as they are). ``--lrs 0.005,0.05`` compares inference learning rates,
 ``--budgets 800x512,200x2048`` iterations x samples per iteration at the same cost, and
 ``--split unused`` runs on the held-out grasps no evaluation uses (for choosing settings without
 looking at the test split).
@@ -30,13 +31,15 @@ def main() -> None:
     ap.add_argument("--inits", default=None, help="comma-separated: random, train (default: InferConf's)")
     ap.add_argument("--budgets", default=None, help="comma-separated ITERATIONSxSAMPLES, e.g. 800x512,200x2048 "
                     "(overrides --iterations and --samples)")
+    ap.add_argument("--init-samples", default=None,
+                    help="comma-separated samples per scene for scoring the training codes (init=train; default: InferConf's)")
     ap.add_argument("--decay-at", type=float, default=None, help="lr x0.1 every this fraction of the iterations (default: InferConf's)")
     ap.add_argument("--split", default="test", choices=["test", "unused"], help="grasps to infer")
     ap.add_argument("--out", default="bench/results/infer.json")
     args = ap.parse_args()
     from ngdata.store import open_dataset
     from ngmodel.data import load_scenes
-    from ngmodel.evaluate import load_model, resolve_checkpoint
+    from ngmodel.evaluate import inside_recalls, load_model, resolve_checkpoint
     from ngmodel.infer import InferConf, infer_latents
     from ngmodel.metrics import retrieval
 
@@ -60,26 +63,30 @@ def main() -> None:
     names = args.precisions.split(",")
     if bad := sorted(set(names) - set(flags)):
         ap.error(f"--precisions: unknown {', '.join(bad)}; use fp32, bf16 or auto")
-    for bf16, lr, init, (iterations, samples) in [(bf16_on(flags[p]), lr, i, b) for p in names
-                                                  for lr in lrs for i in inits for b in budgets]:
-        conf = InferConf(iterations=iterations, samples=samples, bf16=bf16, lr=lr, init=init)
+    init_samples = [int(v) for v in args.init_samples.split(",")] if args.init_samples else [InferConf().init_samples]
+    for bf16, lr, init, n_init, (iterations, samples) in [(bf16_on(flags[p]), lr, i, n, b) for p in names
+                                                          for lr in lrs for i in inits for n in init_samples
+                                                          for b in budgets]:
+        conf = InferConf(iterations=iterations, samples=samples, bf16=bf16, lr=lr, init=init, init_samples=n_init)
         if args.decay_at is not None:
             conf.decay_at = args.decay_at
         t = time.perf_counter()
         z, rec = infer_latents(module, test.xyz, test.sdf, conf)
         dt = time.perf_counter() - t
         ret = retrieval(z.numpy(), z_train.numpy(), test.contact.numpy(), train.contact.numpy(), [1])
-        row = {"bf16": bf16, "lr": lr, "init": init, "split": args.split, "decay_at": conf.decay_at,
+        row = {"bf16": bf16, "lr": lr, "init": init, "init_samples": n_init, "split": args.split, "decay_at": conf.decay_at,
                "scenes": len(test), "iterations": iterations, "samples": conf.samples, "seconds": dt,
                "points_per_second": len(test) * conf.samples * iterations / dt, "final": rec["final"],
                "near_z": ret[1]["near_z"], "near_gt": ret[1]["near_gt"], "spearman": ret["spearman"],
-               "code_norm": float(z.norm(dim=1).mean()), "train_code_norm": float(z_train.norm(dim=1).mean())}
+               "code_norm": float(z.norm(dim=1).mean()), "train_code_norm": float(z_train.norm(dim=1).mean()),
+               "inside_recall": inside_recalls(module, z, test.xyz, test.sdf, bf16=bf16)}
         rows.append(row)
-        print(f"{'bf16' if bf16 else 'fp32'} lr {lr:g} init {init}: {len(test)} {args.split} grasps, {iterations} iterations x "
-              f"{conf.samples} samples in {dt:.1f} s (final clamped L1 object {rec['final']['sdf_object']:.4f}, "
-              f"hand {rec['final']['sdf_hand']:.4f}); Near Z {row['near_z']:.3f} (Near GT {row['near_gt']:.3f}), "
+        fin, ins, nan = rec["final"], row["inside_recall"], float("nan")  # 0 iterations: the initial codes, no loss
+        print(f"{'bf16' if bf16 else 'fp32'} lr {lr:g} init {init} ({n_init} samples): {len(test)} {args.split} grasps, {iterations} iterations x "
+              f"{conf.samples} samples in {dt:.1f} s (final clamped L1 object {fin.get('sdf_object', nan):.4f}, "
+              f"hand {fin.get('sdf_hand', nan):.4f}); Near Z {row['near_z']:.3f} (Near GT {row['near_gt']:.3f}), "
               f"Spearman {row['spearman']:.3f}, code norm {row['code_norm']:.3f} (trained "
-              f"{row['train_code_norm']:.3f})")
+              f"{row['train_code_norm']:.3f}), inside recall object {ins['object']:.2f}, hand {ins['hand']:.2f}")
     with open(args.out, "w") as f:
         json.dump({"checkpoint": str(ckpt), "rows": rows}, f, indent=2)
     print(f"wrote {args.out}")
