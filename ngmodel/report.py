@@ -121,9 +121,7 @@ def markdown(results: dict) -> str:
     md += ["", f"Rank correlation (Spearman) of latent vs contact-map distances, test vs train: "
                f"{results['retrieval']['all']['spearman']:.3f}.", "",
            *_inside_lines(results),
-           f"Latent inference: {results['inference']['scenes']} scenes at once, "
-           f"{results['inference']['iterations']} iterations, {results['inference']['seconds']:.1f} s; final "
-           f"clamped L1 object {results['inference']['sdf_object']:.4f}, hand {results['inference']['sdf_hand']:.4f}."]
+           _inference_line(results["inference"])]
     figs = results.get("figures", {})
     captions = {"tsne": "Latent codes (t-SNE)", "contact_maps": "Contact maps: ground truth vs predicted",
                 "reconstructions": "Ground truth (left of each pair) vs reconstruction from the inferred code",
@@ -133,6 +131,14 @@ def markdown(results: dict) -> str:
         for k, p in figs.items():
             md += [f"### {captions.get(k, k)}", "", f"![{k}]({p})", ""]
     return "\n".join(md) + "\n"
+
+
+def _inference_line(inf: dict) -> str:
+    """The report's inference sentence; with 0 iterations the codes are the starting codes, with no loss."""
+    line = f"Latent inference: {inf['scenes']} scenes at once, {inf['iterations']} iterations, {inf['seconds']:.1f} s"
+    if "sdf_object" not in inf:
+        return line + " (the starting codes as they are: no optimisation, no final loss)."
+    return line + f"; final clamped L1 object {inf['sdf_object']:.4f}, hand {inf['sdf_hand']:.4f}."
 
 
 def find_results(paths: list[str | Path]) -> list[Path]:

@@ -165,3 +165,12 @@ def test_inside_recalls_find_a_hand_output_that_never_turns_negative():
     sdf = torch.stack([xyz.norm(dim=-1) - 0.5, torch.rand(3, 500, generator=g) * 0.02 - 0.01], dim=-1)
     r = inside_recalls(SphereNoHand(), torch.zeros(3, 4), xyz, sdf, samples=200, bf16=False)
     assert r == {"object": 1.0, "hand": 0.0}
+
+
+def test_report_of_zero_inference_iterations_has_no_final_loss():
+    # `infer.iterations=0` evaluates the starting codes; the report once failed on the missing loss
+    from ngmodel.report import _inference_line
+
+    assert "no final loss" in _inference_line({"scenes": 25, "iterations": 0, "seconds": 1.0})
+    line = _inference_line({"scenes": 25, "iterations": 800, "seconds": 1.0, "sdf_object": 0.004, "sdf_hand": 0.0062})
+    assert line.endswith("final clamped L1 object 0.0040, hand 0.0062.")
