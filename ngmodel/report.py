@@ -42,7 +42,7 @@ def evaluation_labels(folders: list[Path], objects: list[str]) -> list[str]:
         idx = [i for i, o in enumerate(objects) if o == obj]
         if len(idx) < 2:
             continue
-        parts = [Path(folders[i]).resolve().parts for i in idx]
+        parts = [folders[i].resolve().parts for i in idx]
         for j, (i, mine) in enumerate(zip(idx, parts, strict=True)):
             others = [p for jj, p in enumerate(parts) if jj != j]
             k = next((k for k in range(1, len(mine) + 1) if all(p[-k:] != mine[-k:] for p in others)), len(mine))
@@ -335,7 +335,8 @@ def _pooled(rows: list[dict], key: str, weight: str) -> float:
 def downstream_rows(results_files: list[Path], labels: list[str] | None = None) -> tuple[list[dict], list[dict]]:
     """Per-object rows of the Table 2 analog (from the ``pose.json`` beside each evaluation's
     ``results.json``) and of the human -> Fetch transfer headline (from ``transfer.json``); folders
-    without them are skipped. ``labels`` (one per file) name the rows instead of the object."""
+    without them are skipped. Each row names its ``object`` and its ``label``: ``labels[i]`` (one per
+    file, :func:`evaluation_labels`) or else the object."""
     import json
 
     pose, transfer = [], []
@@ -344,7 +345,8 @@ def downstream_rows(results_files: list[Path], labels: list[str] | None = None) 
         if (folder / "pose.json").exists():
             p = json.loads((folder / "pose.json").read_text())
             s = p["summary"]
-            row = {"object": labels[i] if labels else p["object"], "trials": s["trials"], **{k: s[k] for k in SUCCESS_KEYS}}
+            row = {"object": p["object"], "label": labels[i] if labels else p["object"], "trials": s["trials"],
+                   **{k: s[k] for k in SUCCESS_KEYS}}
             for m in ("rotation_deg_median", "translation_mm_median", "adds_mm_median"):
                 row[m] = (s.get("baseline", {}).get(m), s.get("contact", {}).get(m))
             pose.append(row)
@@ -354,7 +356,8 @@ def downstream_rows(results_files: list[Path], labels: list[str] | None = None) 
             if h:
                 cells = [c for c in t["matrix"].values() if "execution_success" in c]
                 n_all = sum(c["n"] for c in cells)
-                transfer.append({"object": labels[i] if labels else t["object"], "n": h["n"], "similarity": h["similarity"],
+                transfer.append({"object": t["object"], "label": labels[i] if labels else t["object"],
+                                 "n": h["n"], "similarity": h["similarity"],
                                  "oracle_similarity": h["oracle_similarity"], "ratio_to_oracle": h["ratio_to_oracle"],
                                  "execution_success": h.get("execution_success"),
                                  "execution_all_pairs": (sum(c["execution_success"] * c["n"] for c in cells) / n_all
@@ -368,8 +371,8 @@ def _pair(v) -> str:
 
 def _all_objects(rows: list[dict]) -> str:
     """The pooled row's label: "all 3 objects", "1 object"; "all 3 evaluations (2 objects)" where
-    an object has several (labelled ``name [folder]`` by :func:`evaluation_labels`)."""
-    n, objects = len(rows), len({r["object"].split(" [")[0] for r in rows})
+    an object has several."""
+    n, objects = len(rows), len({r["object"] for r in rows})
     if n != objects:
         return f"all {n} evaluations ({objects} object{'s' if objects > 1 else ''})"
     return "1 object" if n == 1 else f"all {n} objects"
@@ -384,7 +387,7 @@ def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
                "x 5 trials): baseline 0.628, with contact 0.857.", "",
                "| object | " + " | ".join(h for _, h in POSE_COLUMNS) + " |", "|---" * (len(POSE_COLUMNS) + 1) + "|"]
         for r in pose:
-            md.append(f"| {r['object']} | {r['trials']} | " + " | ".join(_pair(r[k]) for k, _ in POSE_COLUMNS[1:]) + " |")
+            md.append(f"| {r['label']} | {r['trials']} | " + " | ".join(_pair(r[k]) for k, _ in POSE_COLUMNS[1:]) + " |")
         pooled = [_pooled(pose, k, "trials") for k in SUCCESS_KEYS]
         md.append(f"| {_all_objects(pose)} | {sum(r['trials'] for r in pose)} | "
                   + " | ".join(_fmt(v) for v in pooled) + " | | | |")
@@ -395,7 +398,7 @@ def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
                "| object | grasps | similarity | oracle | ratio | execution | execution, all pairs |",
                "|---|---|---|---|---|---|---|"]
         for r in transfer:
-            md.append(f"| {r['object']} | {r['n']} | {_fmt(r['similarity'])} | {_fmt(r['oracle_similarity'])} | "
+            md.append(f"| {r['label']} | {r['n']} | {_fmt(r['similarity'])} | {_fmt(r['oracle_similarity'])} | "
                       f"{_fmt(r['ratio_to_oracle'])} | {_fmt(r['execution_success'])} | {_fmt(r['execution_all_pairs'])} |")
         md.append(f"| {_all_objects(transfer)} | {sum(r['n'] for r in transfer)} | "
                   + " | ".join(_fmt(_pooled(transfer, k, "n")) for k in
@@ -408,7 +411,7 @@ def downstream_latex(pose: list[dict]) -> str:
     lines = [r"\begin{tabular}{lrrrr}", r"\toprule", r"object & trials & baseline & with contact & true pose \\",
              r"\midrule"]
     for r in pose:
-        lines.append(r["object"].replace("_", r"\_") + f" & {r['trials']} & " + " & ".join(
+        lines.append(r["label"].replace("_", r"\_") + f" & {r['trials']} & " + " & ".join(
             _fmt(r[k]) for k in SUCCESS_KEYS) + r" \\")
     lines.append(r"\midrule")
     lines.append("all & " + str(sum(r["trials"] for r in pose)) + " & " + " & ".join(

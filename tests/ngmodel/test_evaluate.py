@@ -148,8 +148,8 @@ def test_two_evaluations_of_one_object_are_told_apart():
     # two evaluations pooled: the pooled row says so
     from ngmodel.report import _all_objects
 
-    assert _all_objects([{"object": "box [a]"}, {"object": "box [b]"}, {"object": "can"}]) == \
-        "all 3 evaluations (2 objects)"
+    assert _all_objects([{"object": "box", "label": "box [a]"}, {"object": "box", "label": "box [b]"},
+                         {"object": "can", "label": "can"}]) == "all 3 evaluations (2 objects)"
     assert _all_objects([{"object": "box"}, {"object": "can"}]) == "all 2 objects"
 
 
