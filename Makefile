@@ -37,7 +37,8 @@ bench: $(STAMP)
 	$(BIN)/python bench/train.py   # bf16 variants with AMX, fp32 decoder sizes without
 
 # The paper's Table 1 and the Table 2 analog over the seven objects, one object after another:
-# build its store, train, evaluate, then the pose + pick test and grasp transfer; then one joined
+# build its store, train, evaluate, then the pose + pick test (with each estimator, conf/estimator/)
+# and grasp transfer; then one joined
 # table in $(TABLES). Resumable: a step whose output exists is skipped, and an interrupted training
 # resumes from its last.ckpt. `make paper-tables OBJECTS="soup_can" EXP=cpu_fp32 WORKERS=2`.
 # EXP defaults to `cpu` where the CPU computes bf16 natively (AMX or AVX512-BF16), else `cpu_fp32`.
@@ -50,7 +51,8 @@ DATA := $(ROOT)/datasets
 RUNS := $(ROOT)/train/$(EXP)
 TABLES := $(ROOT)/table/$(EXP)
 
-paper-tables: $(foreach o,$(OBJECTS),$(RUNS)/$(o)/eval/pose.json $(RUNS)/$(o)/eval/transfer.json)
+paper-tables: $(foreach o,$(OBJECTS),$(RUNS)/$(o)/eval/pose.json $(RUNS)/$(o)/eval/pose_grid/pose.json \
+		$(RUNS)/$(o)/eval/transfer.json)
 	$(BIN)/ngmodel table $(foreach o,$(OBJECTS),$(RUNS)/$(o)/eval) out=$(TABLES)
 	@echo "tables: $(TABLES)/table.md"
 
@@ -69,6 +71,10 @@ $(RUNS)/%/eval/results.json: $(RUNS)/%/checkpoints/final.ckpt | $(STAMP)
 
 $(RUNS)/%/eval/pose.json: $(RUNS)/%/eval/results.json | $(STAMP)
 	$(BIN)/ngmodel pose checkpoint=$(RUNS)/$* poses=$(POSES)
+
+# the same trials with the paper's grid search on the object term alone (ngmodel table shows both)
+$(RUNS)/%/eval/pose_grid/pose.json: $(RUNS)/%/eval/results.json | $(STAMP)
+	$(BIN)/ngmodel pose checkpoint=$(RUNS)/$* poses=$(POSES) estimator=grid out=$(RUNS)/$*/eval/pose_grid
 
 $(RUNS)/%/eval/transfer.json: $(RUNS)/%/eval/results.json | $(STAMP)
 	$(BIN)/ngmodel transfer checkpoint=$(RUNS)/$*

@@ -2,6 +2,7 @@
 # Every setting: ngmodel/downstream.py PoseRunConf (pick.* in ngdata/pick.py PickSettings, pose.* in ngmodel/pose.py PoseConf).
 defaults:
   - pose_schema
+  - estimator: tabletop  # or grid (the paper's search): conf/estimator/
   - _self_
 
 checkpoint: outputs/train/demo/cracker_box

@@ -37,6 +37,7 @@ from ngmodel.metrics import l1_distances
 from ngmodel.pose import (
     PoseConf,
     PoseEstimate,
+    Scene,
     check_cloud,
     contact_points_world,
     estimate_baseline,
@@ -101,9 +102,12 @@ class PoseRunConf:
     clearance_m: float = 0.005  # a grasp whose hand comes closer to the table (under the estimate) is skipped
     rest_on_table: bool = True  # both estimates are moved along z until the object touches the table
     # (ngmodel.pose.rest_on_table); false: the fits as they come
-    snap_to_rest: bool = False  # both estimates are first turned to the nearest of the object's resting
+    estimator: str = "tabletop"  # the name of the estimator preset (conf/estimator/), for the reports:
+    # "tabletop" (the object rests on the known table in view of a known camera) or "grid" (the paper's
+    # grid search on the object term alone)
+    snap_to_rest: bool = True  # both estimates are first turned to the nearest of the object's resting
     # orientations (rest_poses stable poses, any yaw; ngmodel.pose.snap_to_rest)
-    rest_poses: int = 8
+    rest_poses: int = 8  # the resting orientations for snap_to_rest and pose.init=rest
     snap_refit: bool = True
     figures: int = 3
     cloud: str | None = None  # one query instead of the trials: .npz with `points` (N, 3), an observed cloud of
@@ -460,7 +464,7 @@ class _PoseContext:
     clearance_m: float
     z_any: torch.Tensor  # the code whose object SDF the baseline fits
     rest_rotations: np.ndarray | None  # (K, 3, 3) the object's resting orientations (object to world);
-    # only with snap_to_rest
+    # only with snap_to_rest or pose.init=rest
 
     def choose(self, T_world_object: np.ndarray) -> int | None:
         """The grasp (row) :func:`choose_grasp` picks under this object pose, or None."""
@@ -493,16 +497,20 @@ def _pose_context(conf: PoseRunConf, module, obj, train, hands, rng: np.random.G
                         axes=np.asarray(mesh.principal_inertia_vectors, float),
                         home=np.asarray(conf.home_m, float), clearance_m=conf.clearance_m, z_any=z_any,
                         rest_rotations=(stable_poses(mesh, n=conf.rest_poses, seed=conf.seed)[:, :3, :3]
-                                        if conf.snap_to_rest else None))
+                                        if conf.snap_to_rest or conf.pose.init in ("rest", "auto") else None))
 
 
-def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, view_dir, conf: PoseRunConf, key: list[int]):
+def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, eye_m, conf: PoseRunConf, key: list[int]):
     """Baseline pose, the grasp it leaves reachable, and the pose refined with that grasp's contact:
     (baseline, hypotheses, index of the hypothesis used, grasp (row of ``ctx``) or None, refined or
-    None, matched contact points, seconds {"baseline", "contact"}). ``key`` seeds the two random steps."""
+    None, matched contact points, seconds {"baseline", "contact"}). ``eye_m``: the camera's position
+    (world, metres) or None; ``key`` seeds the two random steps."""
     t0 = time.time()
+    view_dir = None if eye_m is None else points_w.mean(0) - eye_m
+    scene = Scene(ctx.points_m, table_z_m=0.0, eye_m=eye_m)
     base = estimate_baseline(module, ctx.z_any, points_w, obj.offset_m, obj.scale_m, ctx.centre, ctx.radius,
-                             conf.pose, np.random.default_rng([*key, 1]), view_dir=view_dir, axes_o=ctx.axes)
+                             conf.pose, np.random.default_rng([*key, 1]), view_dir=view_dir, axes_o=ctx.axes,
+                             scene=scene, rest_rotations=ctx.rest_rotations)
     hyps = [T for T, _ in base.alternatives] or [base.T_world_object]
     if conf.snap_to_rest:
         hyps = [snap_to_rest(T, ctx.rest_rotations, ctx.centre) for T in hyps]
@@ -512,7 +520,7 @@ def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, view_dir, co
         along = replace(conf.pose, contact_planar=True)
         hyps = [refine_with_contact(module, ctx.z_any, points_w, np.zeros((0, 3)),
                                     PoseEstimate(T, 0.0, 1, True), obj.offset_m, obj.scale_m, ctx.radius, along,
-                                    np.random.default_rng([*key, 3])).T_world_object for T in hyps]
+                                    np.random.default_rng([*key, 3]), scene=scene).T_world_object for T in hyps]
         if conf.rest_on_table:
             hyps = [rest_on_table(T, ctx.points_m) for T in hyps]
     h, g = first_reachable(hyps, ctx.choose)
@@ -524,7 +532,7 @@ def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, view_dir, co
     contacts = contact_points_world(ctx.phi[g], ctx.points_m, base.T_world_object, conf.pose)
     matched = match_contacts(contacts, points_w, conf.pose.contact_match_m)
     refined = refine_with_contact(module, ctx.codes[ctx.rows[g]], points_w, matched, base, obj.offset_m,
-                                  obj.scale_m, ctx.radius, conf.pose, np.random.default_rng([*key, 2]))
+                                  obj.scale_m, ctx.radius, conf.pose, np.random.default_rng([*key, 2]), scene=scene)
     if conf.snap_to_rest:
         refined.T_world_object = snap_to_rest(refined.T_world_object, ctx.rest_rotations, ctx.centre)
     if conf.rest_on_table:
@@ -545,13 +553,12 @@ def pose_query(conf: PoseRunConf) -> dict:
         raise NgModelError(f"cloud={conf.cloud}: missing array 'points' (N, 3), metres in the table's frame")
     ctx = _pose_context(conf, module, obj, train, hands, np.random.default_rng(conf.seed))
     points_w = check_cloud(np.asarray(data["points"], float), ctx.radius)
-    view_dir = None
+    eye = None
     if "eye" in data:
         eye = np.asarray(data["eye"], float).reshape(-1)
         if eye.shape != (3,) or not np.isfinite(eye).all():
             raise NgModelError(f"cloud={conf.cloud}: 'eye' must be the camera position, 3 numbers in metres")
-        view_dir = points_w.mean(0) - eye
-    base, hyps, h, g, refined, matched, seconds = _estimate(ctx, module, obj, points_w, view_dir, conf,
+    base, hyps, h, g, refined, matched, seconds = _estimate(ctx, module, obj, points_w, eye, conf,
                                                             [conf.seed, 0])
     out = {"query": str(file), "object": obj.name, "checkpoint": str(ckpt), "points": len(points_w),
            "T_baseline": base.T_world_object.tolist(), "baseline_objective": base.objective,
@@ -596,8 +603,8 @@ def run_pose(conf: PoseRunConf) -> dict:
                                    conf.image_size, depth_noise_m=conf.depth_noise_m,
                                    rng=np.random.default_rng([conf.seed, k]))
             eye = -cloud.extrinsics[:3, :3].T @ cloud.extrinsics[:3, 3]  # camera position (world)
-            base, hyps, h, g, refined, matched, seconds = _estimate(ctx, module, obj, cloud.points,
-                                                                    cloud.points.mean(0) - eye, conf, [conf.seed, k])
+            base, hyps, h, g, refined, matched, seconds = _estimate(ctx, module, obj, cloud.points, eye, conf,
+                                                                    [conf.seed, k])
             row = {"trial": k, "points": len(cloud.points), "baseline": pose_errors(base.T_world_object, T_true,
                                                                                       points_m, ctx.centre),
                    "baseline_objective": base.objective, "baseline_runs": base.runs, "seconds_baseline": seconds["baseline"],

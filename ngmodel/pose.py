@@ -74,8 +74,81 @@ class PoseConf:
     twin_iterations: int = 50  # refinement of the twins (Adam), kept where it lowers the objective
     twin_lr_factor: float = 0.25  # the twins' learning rate, x lr
     twin_tolerance: float = 1.5  # a twin is kept while its objective <= this x the best
+    init: str = "auto"  # start rotations: "grid", the yaw / pitch / roll grid (the paper); "rest", the
+    # object's resting orientations (``rest_rotations``) at every ``rest_yaw_deg`` of yaw, each start
+    # standing on the table (needs ``scene`` with the table); "auto": "rest" where both are given
+    rest_yaw_deg: float = 15.0
+    table_weight: float = 1.0  # the object rests on the table: x |height of its lowest point| (normalised);
+    # needs ``scene`` (0: off, the paper's objective)
+    silhouette_weight: float = 1.0  # the object stays inside the view's silhouette: x mean distance
+    # (normalised) of its surface points' rays beyond the nearest observed ray; needs the camera (0: off)
+    silhouette_tolerance: float = 1.0  # rays this many x the cloud's median ray spacing off are free
+    scene_points: int = 256  # object surface points for the two scene terms (a seeded subsample)
     bf16: bool | None = None
     seed: int = 0
+
+
+@dataclass
+class Scene:
+    """What the robot knows of the scene besides the cloud (world frame, metres): the table plane and
+    the camera's position. With it the objective adds two terms (``table_weight``,
+    ``silhouette_weight``): a single view of the near side of a bottle lying down fits about as well
+    slid along its axis and sunk into the table, but such a pose puts the object below the table and
+    outside the part of the image where the object was seen."""
+
+    object_points_m: np.ndarray  # (m, 3) surface points, object frame
+    table_z_m: float | None = 0.0  # None: no table term
+    eye_m: np.ndarray | None = None  # (3,) camera position; None: no silhouette term
+
+
+class _SceneTerms:
+    """:class:`Scene` in the centred frame of one observed cloud, as torch tensors."""
+
+    def __init__(self, scene: Scene, points_w: np.ndarray, cen: np.ndarray, conf: PoseConf, scale_m: float,
+                 rng: np.random.Generator):
+        pts = np.asarray(scene.object_points_m, float).reshape(-1, 3)
+        if len(pts) > conf.scene_points:
+            pts = pts[rng.choice(len(pts), conf.scene_points, replace=False)]
+        self.points_o = torch.as_tensor(pts, dtype=torch.float32)
+        self.scale = float(scale_m)
+        self.w_table = conf.table_weight if scene.table_z_m is not None else 0.0
+        self.table_c = 0.0 if scene.table_z_m is None else float(scene.table_z_m - cen[2])
+        self.w_sil = conf.silhouette_weight if scene.eye_m is not None else 0.0
+        self.eye_c = self.rays = None
+        if self.w_sil > 0:
+            self.eye_c = torch.as_tensor(np.asarray(scene.eye_m, float) - cen, dtype=torch.float32)
+            p = np.asarray(points_w, float)
+            if len(p) > 2000:
+                p = p[rng.choice(len(p), 2000, replace=False)]
+            rays = p - np.asarray(scene.eye_m, float)
+            rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+            self.rays = torch.as_tensor(rays, dtype=torch.float32)
+            self.tol = conf.silhouette_tolerance * ray_spacing(rays)
+
+    def penalty(self, R: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """(H,) the scene terms of H poses (R (H, 3, 3), u (H, 3)), normalised units."""
+        pw = torch.einsum("hji,hmj->hmi", R, self.points_o[None] - u[:, None])  # R^T (p - u): world - cen
+        out = torch.zeros(len(R))
+        if self.w_table > 0:
+            out = out + self.w_table * (pw[..., 2].min(-1).values - self.table_c).abs() / self.scale
+        if self.w_sil > 0:
+            d = pw - self.eye_c
+            dist = d.norm(dim=-1)
+            cos = torch.einsum("hmi,ni->hmn", d / dist[..., None], self.rays).max(-1).values
+            angle = torch.sqrt(2 * torch.relu(1 - cos) + 1e-12)  # ~ the angle to the nearest observed ray
+            out = out + self.w_sil * (torch.relu(angle - self.tol) * dist).mean(-1) / self.scale
+        return out
+
+
+def ray_spacing(rays: np.ndarray) -> float:
+    """Median angle (radians) between each unit ray (n, 3) and its nearest neighbour: the view's
+    pixel pitch as the cloud samples it."""
+    from scipy.spatial import cKDTree
+
+    if len(rays) < 2:
+        return 0.0
+    d, _ = cKDTree(rays).query(rays, k=2)
+    return float(np.median(d[:, 1]))
 
 
 @dataclass
@@ -142,6 +215,16 @@ def euler_grid(step_deg: float) -> np.ndarray:
     return Rotation.from_euler("ZYX", angles, degrees=True).as_matrix()
 
 
+def rest_grid(rest_rotations: np.ndarray, yaw_step_deg: float) -> np.ndarray:
+    """(K * n, 3, 3) object-to-world rotations: each resting orientation of ``rest_rotations``
+    (K, 3, 3) turned about the world's vertical by every ``yaw_step_deg``."""
+    yaw = np.radians(np.arange(0.0, 360.0, yaw_step_deg))
+    Rz = np.zeros((len(yaw), 3, 3))
+    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1] = np.cos(yaw), -np.sin(yaw), np.sin(yaw), np.cos(yaw)
+    Rz[:, 2, 2] = 1.0
+    return np.einsum("yij,kjl->kyil", Rz, np.asarray(rest_rotations, float)).reshape(-1, 3, 3)
+
+
 def check_cloud(points_w: np.ndarray, object_radius_m: float, min_points: int = 30) -> np.ndarray:
     """The observed cloud as (N, 3) float64, or a clear error for an unusable one."""
     p = np.asarray(points_w, float)
@@ -165,6 +248,7 @@ class _Objective:
         self.module, self.z, self.bf16 = module, z.detach().float(), bf16
         self.offset = torch.as_tensor(offset_m, dtype=torch.float32)
         self.scale = float(scale_m)
+        self.scene: _SceneTerms | None = None  # the table and silhouette terms, when the scene is known
         for p in module.parameters():
             p.requires_grad_(False)
         module.eval()
@@ -240,10 +324,12 @@ def _optimise(obj: _Objective, R0: torch.Tensor, u0: torch.Tensor, xc: torch.Ten
 def _value(obj: _Objective, R: torch.Tensor, u: torch.Tensor, xc: torch.Tensor, domain: float,
            xg: torch.Tensor | None = None, w_contact: float = 0.0) -> torch.Tensor:
     """(H,) objective of H poses (R (H, 3, 3), u (H, 3)) over the centred cloud ``xc``: mean |f_o| plus
-    the out-of-domain penalty, plus ``w_contact`` x mean |f_h| at the contact points ``xg``."""
+    the out-of-domain penalty, plus the scene terms (``obj.scene``, where set), plus ``w_contact`` x mean |f_h| at the contact points ``xg``."""
     H = len(R)
     xo = torch.einsum("hij,hnj->hni", R, xc[None].expand(H, -1, -1)) + u[:, None]
     f = obj.sdf(xo)[..., 0].abs().mean(1) + obj.outside(xo, domain)
+    if obj.scene is not None:
+        f = f + obj.scene.penalty(R, u)
     if xg is not None and len(xg) and w_contact > 0:
         xgo = torch.einsum("hij,hnj->hni", R, xg[None].expand(H, -1, -1)) + u[:, None]
         f = f + w_contact * obj.sdf(xgo)[..., 1].abs().mean(1)
@@ -262,6 +348,15 @@ def _from_T(T_world_object: np.ndarray, c: np.ndarray) -> tuple[np.ndarray, np.n
     return R, R @ (c - T_world_object[:3, 3])
 
 
+def _objective(module, z: torch.Tensor, offset_m: np.ndarray, scale_m: float, conf: PoseConf,
+               scene: Scene | None, points_w: np.ndarray, cen: np.ndarray) -> _Objective:
+    """The objective with code ``z``, and the scene terms of ``scene`` (if given) about the centroid ``cen``."""
+    obj = _Objective(module, z, offset_m, scale_m, conf.bf16)
+    if scene is not None and (conf.table_weight > 0 or conf.silhouette_weight > 0):
+        obj.scene = _SceneTerms(scene, points_w, cen, conf, scale_m, np.random.default_rng([conf.seed, 5]))
+    return obj
+
+
 def _observed(points_w: np.ndarray, radius_m: float, conf: PoseConf, rng: np.random.Generator):
     """The checked cloud, subsampled to ``max_points``: its centroid (3,) and centred points (n, 3)."""
     p = check_cloud(points_w, radius_m)
@@ -274,29 +369,44 @@ def _observed(points_w: np.ndarray, radius_m: float, conf: PoseConf, rng: np.ran
 def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: np.ndarray, scale_m: float,
                       centre_m: np.ndarray, radius_m: float, conf: PoseConf | None = None,
                       rng: np.random.Generator | None = None, view_dir: np.ndarray | None = None,
-                      axes_o: np.ndarray | None = None) -> PoseEstimate:
+                      axes_o: np.ndarray | None = None, scene: Scene | None = None,
+                      rest_rotations: np.ndarray | None = None) -> PoseEstimate:
     """The baseline pose of the paper (object SDF only). ``centre_m``: the object's centre in its frame;
     ``view_dir``: unit direction from the camera towards the cloud (world), for ``depth_shifts``;
     ``axes_o``: (3, 3) rows, the object's principal axes (object frame) for the twins (default: the
-    frame's own axes)."""
+    frame's own axes); ``scene``: the table and camera, for the scene terms (None: the object SDF
+    alone, as the paper); ``rest_rotations``: (K, 3, 3) the object's resting orientations (object to
+    world), for ``init="rest"``."""
     c = conf or PoseConf()
     rng = rng if rng is not None else np.random.default_rng(c.seed)
     cen, xc = _observed(points_w, radius_m, c, rng)
-    obj = _Objective(module, z, offset_m, scale_m, c.bf16)
-    rot = torch.as_tensor(euler_grid(c.grid_deg), dtype=torch.float32)
+    obj = _objective(module, z, offset_m, scale_m, c, scene, points_w, cen)
+    init = c.init
+    if init == "auto":
+        init = "rest" if rest_rotations is not None and scene is not None and scene.table_z_m is not None else "grid"
+    if init == "grid":
+        rot = torch.as_tensor(euler_grid(c.grid_deg), dtype=torch.float32)
+    elif init == "rest":
+        if rest_rotations is None or scene is None or scene.table_z_m is None:
+            raise NgModelError("pose.init=rest needs the object's resting orientations and the table's height")
+        rot = torch.as_tensor(rest_grid(rest_rotations, c.rest_yaw_deg), dtype=torch.float32).transpose(1, 2)
+    else:
+        raise NgModelError(f"pose.init={c.init!r}: expected 'grid', 'rest' or 'auto'")
     shifts = [0.0] if view_dir is None else list(c.depth_shifts) or [0.0]
     v = torch.zeros(3) if view_dir is None else torch.as_tensor(view_dir / np.linalg.norm(view_dir), dtype=torch.float32)
     centre = torch.as_tensor(centre_m, dtype=torch.float32)
     grid = rot.repeat(len(shifts), 1, 1)  # (S * G, 3, 3): every rotation at every shift
     # the object's centre at c + s r v in the world  =>  u = centre - R (s r v)
     u_grid = torch.cat([centre - torch.einsum("gij,j->gi", rot, s * radius_m * v) for s in shifts])
+    if init == "rest":  # each start stands on the table: lower (or raise) it by its lowest point's height
+        pts = torch.as_tensor(np.asarray(scene.object_points_m, float), dtype=torch.float32)
+        low = torch.einsum("gji,gmj->gmi", grid, pts[None] - u_grid[:, None])[..., 2].min(-1).values
+        dz = float(scene.table_z_m - cen[2]) - low
+        u_grid = u_grid - grid[:, :, 2] * dz[:, None]  # u - R (dz e_z)
     xg = xc[torch.as_tensor(rng.choice(len(xc), min(c.grid_points, len(xc)), replace=False))]
     with torch.no_grad():  # score the grid
-        scores = []
-        for s in range(0, len(grid), 64):
-            xo = torch.einsum("hij,nj->hni", grid[s:s + 64], xg) + u_grid[s:s + 64, None]
-            scores.append(obj.sdf(xo)[..., 0].abs().mean(1) + obj.outside(xo, c.domain_radius))
-        scores = torch.cat(scores)
+        scores = torch.cat([_value(obj, grid[s:s + 64], u_grid[s:s + 64], xg, c.domain_radius)
+                            for s in range(0, len(grid), 64)])
     top = torch.argsort(scores)[:c.top_k].numpy()
     order = rng.permutation(top)
     best = None
@@ -358,13 +468,15 @@ def match_contacts(contacts_w: np.ndarray, points_w: np.ndarray, radius_m: float
 
 def refine_with_contact(module, z_grasp: torch.Tensor, points_w: np.ndarray, matched_w: np.ndarray,
                         start: PoseEstimate, offset_m: np.ndarray, scale_m: float, radius_m: float,
-                        conf: PoseConf | None = None, rng: np.random.Generator | None = None) -> PoseEstimate:
-    """Refine ``start`` with the hand-SDF term at the matched contact points (paper eq. 6)."""
+                        conf: PoseConf | None = None, rng: np.random.Generator | None = None,
+                        scene: Scene | None = None) -> PoseEstimate:
+    """Refine ``start`` with the hand-SDF term at the matched contact points (paper eq. 6); with
+    ``scene``, the scene terms stay in the objective (and in the guard's object term)."""
     c = conf or PoseConf()
     rng = rng if rng is not None else np.random.default_rng(c.seed)
     cen, xc = _observed(points_w, radius_m, c, rng)
     R0, u0 = _from_T(start.T_world_object, cen)
-    obj = _Objective(module, z_grasp, offset_m, scale_m, c.bf16)
+    obj = _objective(module, z_grasp, offset_m, scale_m, c, scene, points_w, cen)
     xg = torch.as_tensor(np.asarray(matched_w, float).reshape(-1, 3) - cen, dtype=torch.float32)
     R0t, u0t = torch.as_tensor(R0[None], dtype=torch.float32), torch.as_tensor(u0[None], dtype=torch.float32)
     R, u, f = _optimise(obj, R0t, u0t, xc, c.contact_iterations, c.lr * 0.25, xg, c.contact_weight, c.domain_radius,

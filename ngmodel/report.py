@@ -287,7 +287,8 @@ def transfer_markdown(results: dict) -> str:
 def pose_markdown(results: dict) -> str:
     s = results["summary"]
     md = ["## 6D pose with grasp contact and the pick test", "",
-          f"{s['trials']} seeded table-top poses of {results['object']}, one noisy single-view cloud each; the Fetch "
+          f"{s['trials']} seeded table-top poses of {results['object']}, one noisy single-view cloud each "
+          f"(estimator `{results.get('config', {}).get('estimator', 'grid')}`); the Fetch "
           f"training grasp nearest to the gripper is executed through each estimate; the true-pose column applies the same rule with a perfect pose.", "",
           "| | baseline | with contact | true pose |", "|---|---|---|---|",
           f"| pick success | {s['success_baseline']:.3f} | {s['success_contact']:.3f} | {s['success_true_pose']:.3f} |",
@@ -332,20 +333,28 @@ def _pooled(rows: list[dict], key: str, weight: str) -> float:
     return sum(v * n for v, n in pairs) / w if w else float("nan")
 
 
+POSE_FILES = ("pose.json", "pose_grid/pose.json")  # beside an evaluation's results.json: `ngmodel pose` with
+# the default estimator, and with `estimator=grid out=<eval>/pose_grid` (the Makefile's paper-tables runs both)
+
+
 def downstream_rows(results_files: list[Path], labels: list[str] | None = None) -> tuple[list[dict], list[dict]]:
-    """Per-object rows of the Table 2 analog (from the ``pose.json`` beside each evaluation's
-    ``results.json``) and of the human -> Fetch transfer headline (from ``transfer.json``); folders
-    without them are skipped. Each row names its ``object`` and its ``label``: ``labels[i]`` (one per
-    file, :func:`evaluation_labels`) or else the object."""
+    """Per-object rows of the Table 2 analog (from the ``pose.json`` files beside each evaluation's
+    ``results.json``, :data:`POSE_FILES`, one row per estimator) and of the human -> Fetch transfer
+    headline (from ``transfer.json``); folders without them are skipped. Each row names its
+    ``object``, its ``label`` (``labels[i]``, one per file, :func:`evaluation_labels`, or else the
+    object) and, for pose, its ``estimator`` (older files, which do not record it, came from the grid)."""
     import json
 
     pose, transfer = [], []
     for i, f in enumerate(results_files):
         folder = Path(f).parent
-        if (folder / "pose.json").exists():
-            p = json.loads((folder / "pose.json").read_text())
+        for name in POSE_FILES:
+            if not (folder / name).exists():
+                continue
+            p = json.loads((folder / name).read_text())
             s = p["summary"]
-            row = {"object": p["object"], "label": labels[i] if labels else p["object"], "trials": s["trials"],
+            row = {"object": p["object"], "label": labels[i] if labels else p["object"],
+                   "estimator": p.get("config", {}).get("estimator", "grid"), "trials": s["trials"],
                    **{k: s[k] for k in SUCCESS_KEYS}}
             for m in ("rotation_deg_median", "translation_mm_median", "adds_mm_median"):
                 row[m] = (s.get("baseline", {}).get(m), s.get("contact", {}).get(m))
@@ -362,6 +371,7 @@ def downstream_rows(results_files: list[Path], labels: list[str] | None = None) 
                                  "execution_success": h.get("execution_success"),
                                  "execution_all_pairs": (sum(c["execution_success"] * c["n"] for c in cells) / n_all
                                                          if n_all else None), "n_all_pairs": n_all})
+    pose.sort(key=lambda r: r["estimator"] != "tabletop")  # the default estimator's rows first (stable)
     return pose, transfer
 
 
@@ -385,12 +395,17 @@ def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
         md += ["## Pose + pick test per object (the paper's Table 2 analog)", "",
                "Pick success of the Fetch grasp executed through the estimated pose; paper (real Fetch, 7 objects "
                "x 5 trials): baseline 0.628, with contact 0.857.", "",
-               "| object | " + " | ".join(h for _, h in POSE_COLUMNS) + " |", "|---" * (len(POSE_COLUMNS) + 1) + "|"]
-        for r in pose:
-            md.append(f"| {r['label']} | {r['trials']} | " + " | ".join(_pair(r[k]) for k, _ in POSE_COLUMNS[1:]) + " |")
-        pooled = [_pooled(pose, k, "trials") for k in SUCCESS_KEYS]
-        md.append(f"| {_all_objects(pose)} | {sum(r['trials'] for r in pose)} | "
-                  + " | ".join(_fmt(v) for v in pooled) + " | | | |")
+               "Estimator `tabletop` (the default): starts at the object's resting orientations, with the table and "
+               "silhouette terms; `grid`: the paper's grid search on the object term alone (docs/downstream.md).", "",
+               "| object | estimator | " + " | ".join(h for _, h in POSE_COLUMNS) + " |",
+               "|---" * (len(POSE_COLUMNS) + 2) + "|"]
+        for est, rows in _by_estimator(pose):
+            for r in rows:
+                md.append(f"| {r['label']} | {est} | {r['trials']} | "
+                          + " | ".join(_pair(r[k]) for k, _ in POSE_COLUMNS[1:]) + " |")
+            pooled = [_pooled(rows, k, "trials") for k in SUCCESS_KEYS]
+            md.append(f"| {_all_objects(rows)} | {est} | {sum(r['trials'] for r in rows)} | "
+                      + " | ".join(_fmt(v) for v in pooled) + " | | | |")
     if transfer:
         md += ["", "## Human -> Fetch transfer per object", "",
                "Top-1 contact-map similarity of the transferred grasp, the oracle's, their ratio, and execution "
@@ -407,14 +422,23 @@ def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
     return "\n".join(md) + "\n" if md else ""
 
 
-def downstream_latex(pose: list[dict]) -> str:
-    lines = [r"\begin{tabular}{lrrrr}", r"\toprule", r"object & trials & baseline & with contact & true pose \\",
-             r"\midrule"]
+def _by_estimator(pose: list[dict]) -> list[tuple[str, list[dict]]]:
+    """The pose rows grouped by estimator, in their order of first appearance."""
+    groups: dict[str, list[dict]] = {}
     for r in pose:
-        lines.append(r["label"].replace("_", r"\_") + f" & {r['trials']} & " + " & ".join(
-            _fmt(r[k]) for k in SUCCESS_KEYS) + r" \\")
-    lines.append(r"\midrule")
-    lines.append("all & " + str(sum(r["trials"] for r in pose)) + " & " + " & ".join(
-        _fmt(_pooled(pose, k, "trials")) for k in SUCCESS_KEYS) + r" \\")
+        groups.setdefault(r.get("estimator", "grid"), []).append(r)
+    return list(groups.items())
+
+
+def downstream_latex(pose: list[dict]) -> str:
+    lines = [r"\begin{tabular}{llrrrr}", r"\toprule",
+             r"object & estimator & trials & baseline & with contact & true pose \\"]
+    for est, rows in _by_estimator(pose):
+        lines.append(r"\midrule")
+        for r in rows:
+            lines.append(r["label"].replace("_", r"\_") + f" & {est} & {r['trials']} & " + " & ".join(
+                _fmt(r[k]) for k in SUCCESS_KEYS) + r" \\")
+        lines.append(f"all & {est} & " + str(sum(r["trials"] for r in rows)) + " & " + " & ".join(
+            _fmt(_pooled(rows, k, "trials")) for k in SUCCESS_KEYS) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}"]
     return "\n".join(lines) + "\n"

@@ -127,15 +127,25 @@ def test_joined_table_pools_the_downstream_results_by_trials(tmp_path):
 
     folder("box", trials=10, base=0.5, contact=1.0, n=4, sim=0.6, oracle=0.8, execution=0.5)
     folder("can", trials=30, base=0.9, contact=0.8, n=6, sim=0.9, oracle=0.9, execution=1.0)
+    # the box also with the other estimator, in pose_grid/ (a file that records its estimator)
+    (tmp_path / "box" / "pose_grid").mkdir()
+    (tmp_path / "box" / "pose_grid" / "pose.json").write_text(json.dumps({"object": "box", "config": {
+        "estimator": "tabletop"}, "summary": {"trials": 20, "success_baseline": 0.2, "success_contact": 0.4,
+                                              "success_true_pose": 1.0}}))
     md = join_tables([tmp_path], tmp_path / "joined").read_text()
     # trial-weighted: baseline (10 x 0.5 + 30 x 0.9) / 40 = 0.80, contact (10 + 24) / 40 = 0.85
-    assert "| all 2 objects | 40 | 0.80 | 0.85 | 1.00 |" in md
+    assert "| all 2 objects | grid | 40 | 0.80 | 0.85 | 1.00 |" in md
+    # each estimator is pooled on its own, the default estimator first
+    assert "| 1 object | tabletop | 20 | 0.20 | 0.40 | 1.00 |" in md
+    assert md.index("| box | tabletop |") < md.index("| box | grid |")
     # transfer pooled by grasps: similarity (4 x 0.6 + 6 x 0.9) / 10 = 0.78; execution (2 + 6) / 10 = 0.80;
     # all pairs: box (2 + 4) / 8, can 12 / 12 -> 18 / 20 = 0.90
     assert "| all 2 objects | 10 | 0.78 |" in md and md.rstrip().endswith("| 0.80 | 0.90 |")
     saved = json.loads((tmp_path / "joined" / "downstream.json").read_text())
-    assert [r["object"] for r in saved["pose"]] == ["box", "can"]
-    assert "all & 40 & 0.80 & 0.85 & 1.00" in (tmp_path / "joined" / "table2.tex").read_text()
+    assert [(r["object"], r["estimator"]) for r in saved["pose"]] == [("box", "tabletop"), ("box", "grid"),
+                                                                       ("can", "grid")]
+    tex = (tmp_path / "joined" / "table2.tex").read_text()
+    assert "all & grid & 40 & 0.80 & 0.85 & 1.00" in tex and "all & tabletop & 20 & 0.20 & 0.40 & 1.00" in tex
 
 
 def test_two_evaluations_of_one_object_are_told_apart():

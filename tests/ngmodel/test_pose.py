@@ -280,3 +280,74 @@ def test_a_tilted_estimate_snaps_to_the_nearest_resting_orientation_about_its_ce
     level = np.eye(4)
     level[:3, :3] = truth
     assert np.allclose(snap_to_rest(level, rests, centre), level)  # a resting pose stays as it is
+
+
+def _lying_box_scene(slide_m=0.0, sink_m=0.0):
+    """A box lying on the table, its noiseless single view, and a scene of the table and camera."""
+    from scipy.spatial.transform import Rotation
+
+    from ngdata.views import render_partial
+    from ngmodel.pose import Scene
+
+    box = trimesh.creation.box(extents=(2 * HALF).numpy())
+    T_true = np.eye(4)
+    T_true[:3, :3] = Rotation.from_euler("yz", [90, 40], degrees=True).as_matrix()  # long axis along the table
+    T_true[:3, 3] = [0.02, 0.01, float(HALF[0])]  # resting on its 6 x 16 cm face
+    cloud = render_partial(box, T_true, depth_noise_m=0.0, size=96)
+    eye = -cloud.extrinsics[:3, :3].T @ cloud.extrinsics[:3, 3]
+    surface = np.asarray(box.sample(1500, seed=1))
+    return box, T_true, cloud, Scene(surface, table_z_m=0.0, eye_m=eye)
+
+
+def test_scene_terms_vanish_at_the_truth_and_catch_a_slid_or_sunk_pose():
+    from ngmodel.pose import _from_T, _objective
+
+    box, T_true, cloud, scene = _lying_box_scene()
+    conf = PoseConf(bf16=False)
+    cen = cloud.points.mean(0)
+    obj = _objective(BoxSDF(0.2), torch.zeros(4), np.zeros(3), 0.2, conf, scene, cloud.points, cen)
+
+    def terms(T):
+        R, u = _from_T(T, cen)
+        return float(obj.scene.penalty(torch.as_tensor(R[None], dtype=torch.float32),
+                                       torch.as_tensor(u[None], dtype=torch.float32))[0])
+
+    assert terms(T_true) < 1e-3  # the lowest sampled point is on the table; every ray is seen
+    slid = T_true.copy()
+    slid[:3, 3] += T_true[:3, 2] * 0.04  # 4 cm along the long axis: part of the box leaves the silhouette
+    assert terms(slid) > 0.01
+    sunk = T_true.copy()
+    sunk[2, 3] -= 0.01  # 1 cm into the table: the table term alone is 0.01 m / 0.2 m
+    obj.scene.w_sil = 0.0
+    assert abs(terms(sunk) - 0.05) < 2e-3
+
+
+def test_rest_grid_turns_each_resting_orientation_about_the_vertical():
+    from scipy.spatial.transform import Rotation
+
+    from ngmodel.pose import rest_grid
+
+    rests = Rotation.random(2, random_state=0).as_matrix()
+    grid = rest_grid(rests, 90.0)
+    assert grid.shape == (8, 3, 3)
+    rz = Rotation.from_euler("z", 270, degrees=True).as_matrix()
+    assert np.allclose(grid[7], rz @ rests[1]) and np.allclose(grid[0], rests[0])
+
+
+def test_the_tabletop_start_recovers_a_lying_box_and_needs_its_inputs():
+    from ngdata.pick import stable_poses
+
+    box, T_true, cloud, scene = _lying_box_scene()
+    rests = stable_poses(box, n=6)[:, :3, :3]
+    conf = PoseConf(iterations=100, bf16=False, threshold=0.002, twins=False)
+    est = estimate_baseline(BoxSDF(0.2), torch.zeros(4), cloud.points, np.zeros(3), 0.2, np.zeros(3), 0.1, conf,
+                            np.random.default_rng(0), view_dir=cloud.points.mean(0) - scene.eye_m, scene=scene,
+                            rest_rotations=rests)
+    err = pose_errors(est.T_world_object, T_true, np.asarray(box.sample(2000, seed=0)), np.zeros(3))
+    assert err["adds_mm"] < 3.0 and err["translation_mm"] < 1.0, err  # ADD-S: the sampling spacing
+    with pytest.raises(NgModelError, match="pose.init=rest needs"):
+        estimate_baseline(BoxSDF(0.2), torch.zeros(4), cloud.points, np.zeros(3), 0.2, np.zeros(3), 0.1,
+                          PoseConf(init="rest", bf16=False), np.random.default_rng(0))
+    with pytest.raises(NgModelError, match="pose.init='best'"):
+        estimate_baseline(BoxSDF(0.2), torch.zeros(4), cloud.points, np.zeros(3), 0.2, np.zeros(3), 0.1,
+                          PoseConf(init="best", bf16=False), np.random.default_rng(0))
