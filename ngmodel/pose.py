@@ -10,6 +10,11 @@ points ``(x_o - offset) / scale``; objectives are in normalised SDF units.
   starts with the centre pushed back along the viewing direction), ``R`` at a random pick among
   the five best rotations of a 45-degree yaw / pitch / roll grid; if the objective ends above a
   threshold, the next pick is tried (bounded restarts); the best result is kept.
+- Scene terms (:class:`Scene`, where the table and camera are known): the object's lowest point on
+  the table (``table_weight``) and its surface inside the rays of the observed points
+  (``silhouette_weight``); with ``init="rest"`` the starts are the object's resting orientations at
+  every ``rest_yaw_deg`` of yaw, standing on the table (:func:`rest_grid`). The ``tabletop``
+  estimator preset (conf/estimator/) turns these on; ``grid`` is the paper's search.
 - Symmetric twins (``twins``): a single view of a box, a can or a bottle fits the object turned
   180 degrees about one of its principal axes about as well as the truth. The best estimate's three
   twins are refined briefly and kept, with the estimate, as :attr:`PoseEstimate.alternatives`
