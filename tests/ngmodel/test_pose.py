@@ -351,3 +351,22 @@ def test_the_tabletop_start_recovers_a_lying_box_and_needs_its_inputs():
     with pytest.raises(NgModelError, match="pose.init='best'"):
         estimate_baseline(BoxSDF(0.2), torch.zeros(4), cloud.points, np.zeros(3), 0.2, np.zeros(3), 0.1,
                           PoseConf(init="best", bf16=False), np.random.default_rng(0))
+
+
+def test_the_estimator_presets_set_the_pose_search():
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from ngdata.config import CONF_DIR
+    from ngmodel.config import register_configs
+
+    register_configs()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        default = OmegaConf.to_object(compose("pose"))
+        grid = OmegaConf.to_object(compose("pose", overrides=["estimator=grid"]))
+        mixed = OmegaConf.to_object(compose("pose", overrides=["estimator=grid", "pose.silhouette_weight=2.0"]))
+    assert (default.estimator, default.pose.init, default.snap_to_rest) == ("tabletop", "rest", True)
+    assert default.pose.table_weight > 0 and default.pose.silhouette_weight > 0
+    assert (grid.estimator, grid.pose.init, grid.snap_to_rest) == ("grid", "grid", False)
+    assert grid.pose.table_weight == 0 and grid.pose.silhouette_weight == 0
+    assert mixed.pose.silhouette_weight == 2.0 and mixed.pose.init == "grid"  # a preset, then one setting changed
