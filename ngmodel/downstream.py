@@ -95,6 +95,9 @@ class PoseRunConf:
     image_size: int = 160
     xy_range_m: float = 0.05  # object centre uniform in a square of this half-width
     stable_poses: int = 3  # resting poses drawn from (most probable first)
+    rest_tilt_deg: float = 0.0  # each scene's resting pose tilted by this much about a random horizontal
+    # axis (then set on the table): the tabletop estimator starts from, and snaps to, the model's own
+    # resting orientations, which are the scenes' exactly unless tilted; a real object settles near them
     graspable_poses: bool = True  # draw only resting poses in which some held training grasp of
     # grasp_hand clears the table (a pose no grasp can reach says nothing about pose estimation)
     home_m: list[float] = field(default_factory=lambda: [0.35, 0.0, 0.35])  # the gripper's current position
@@ -102,7 +105,8 @@ class PoseRunConf:
     clearance_m: float = 0.005  # a grasp whose hand comes closer to the table (under the estimate) is skipped
     rest_on_table: bool = True  # both estimates are moved along z until the object touches the table
     # (ngmodel.pose.rest_on_table); false: the fits as they come
-    estimator: str = "tabletop"  # the name of the estimator preset (conf/estimator/), for the reports:
+    estimator: str = "tabletop"  # the name of the estimator preset (conf/estimator/), a label for the reports
+    # (the settings themselves are pose.* and snap_to_rest, recorded in full beside it):
     # "tabletop" (the object rests on the known table in view of a known camera) or "grid" (the paper's
     # grid search on the object term alone)
     snap_to_rest: bool = True  # both estimates are first turned to the nearest of the object's resting
@@ -112,7 +116,8 @@ class PoseRunConf:
     figures: int = 3
     cloud: str | None = None  # one query instead of the trials: .npz with `points` (N, 3), an observed cloud of
     # the object in the table's frame (metres, z up, the table at z = 0), and optionally `eye` (3,), the camera
-    # position (for pose.depth_shifts); writes the estimates and the grasp to execute (pose_<name>.json)
+    # position (for pose.depth_shifts and the silhouette term); writes the estimates and the grasp to execute
+    # (pose_<name>.json)
     pose: PoseConf = field(default_factory=PoseConf)
     pick: PickSettings = field(default_factory=PickSettings)
 
@@ -408,10 +413,23 @@ def _scene_poses(mesh, conf: PoseRunConf, rng: np.random.Generator, graspable=No
                                f"{conf.grasp_hand} training grasp clear of the table; raise stable_poses or set "
                                "graspable_poses=false")
     out = []
+    tilt_rng = np.random.default_rng([conf.seed, 9])  # its own stream: rest_tilt_deg=0 leaves the scenes as they were
     for _ in range(conf.poses):
         T0 = stable[int(rng.integers(len(stable)))]
+        if conf.rest_tilt_deg > 0:
+            T0 = tilted(T0, tilt_rng.uniform(0, 2 * np.pi), np.radians(conf.rest_tilt_deg))
         yaw = rng.uniform(0, 2 * np.pi)
         out.append(place_on_table(mesh, T0, yaw, rng.uniform(-conf.xy_range_m, conf.xy_range_m, 2)))
+    return out
+
+
+def tilted(T: np.ndarray, azimuth_rad: float, angle_rad: float) -> np.ndarray:
+    """``T`` turned by ``angle_rad`` about the horizontal axis at ``azimuth_rad`` (world frame)."""
+    from scipy.spatial.transform import Rotation
+
+    axis = np.array([np.cos(azimuth_rad), np.sin(azimuth_rad), 0.0])
+    out = np.array(T, float)
+    out[:3, :3] = Rotation.from_rotvec(angle_rad * axis).as_matrix() @ out[:3, :3]
     return out
 
 
@@ -562,7 +580,8 @@ def pose_query(conf: PoseRunConf) -> dict:
                                                             [conf.seed, 0])
     out = {"query": str(file), "object": obj.name, "checkpoint": str(ckpt), "points": len(points_w),
            "T_baseline": base.T_world_object.tolist(), "baseline_objective": base.objective,
-           "hypotheses": len(hyps), "hypothesis": h, "grasp_hand": conf.grasp_hand, "grasp": None}
+           "hypotheses": len(hyps), "hypothesis": h, "grasp_hand": conf.grasp_hand, "grasp": None,
+           "estimator": conf.estimator, "config": asdict(conf)}
     if g is not None:
         T_est = refined.T_world_object
         out.update(T_contact=T_est.tolist(), contact_points=len(matched), contact_kept=refined.contact_kept,

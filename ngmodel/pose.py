@@ -54,7 +54,7 @@ class PoseConf:
     top_k: int = 5
     iterations: int = 150
     lr: float = 0.02
-    threshold: float = 0.01  # accept a run whose mean |f_o| (normalised) is below this
+    threshold: float = 0.01  # accept a run whose objective (mean |f_o| plus the scene terms, normalised) is below this
     restarts: int = 5  # runs at most (each from another of the top-k grid rotations)
     depth_shifts: list[float] = field(default_factory=lambda: [0.0, 0.3, 0.6])  # grid translations: the
     # object's centre this many object radii beyond the cloud's centroid along the viewing direction
@@ -69,8 +69,9 @@ class PoseConf:
     # and moves it only along the table (yaw, x, y): the object rests on the table in the baseline's
     # resting pose, and the hand term cannot tilt it off a good object fit (demo model, 20 trials: pick
     # success with contact 0.65 against 0.40 unconstrained, baseline 0.60; docs/results.md)
-    contact_guard: float = 1.25  # the contact refinement is kept only while the object term (mean |f_o|)
-    # stays within this x its value at the start pose; otherwise the start pose stands (0: always keep)
+    contact_guard: float = 1.25  # the contact refinement is kept only while the object evidence (mean |f_o|
+    # plus the scene terms, without the hand term) stays within this x its value at the start pose; otherwise
+    # the start pose stands (0: always keep)
     domain_radius: float = 0.9  # observed points beyond this (normalised) radius are penalised by their
     # distance: the decoder is trained inside the unit ball only
     code: str = "random"  # the object SDF's code: "random", an arbitrary training code (the paper);
@@ -159,7 +160,7 @@ def ray_spacing(rays: np.ndarray) -> float:
 @dataclass
 class PoseEstimate:
     T_world_object: np.ndarray  # (4, 4)
-    objective: float  # mean |f_o| (plus the contact term for refine_with_contact), normalised
+    objective: float  # mean |f_o| plus the scene terms (plus the contact term for refine_with_contact), normalised
     runs: int
     accepted: bool  # objective below the threshold
     # (T_world_object (4, 4), objective) of the hypotheses the observation cannot tell apart, best
@@ -376,7 +377,8 @@ def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: n
                       rng: np.random.Generator | None = None, view_dir: np.ndarray | None = None,
                       axes_o: np.ndarray | None = None, scene: Scene | None = None,
                       rest_rotations: np.ndarray | None = None) -> PoseEstimate:
-    """The baseline pose of the paper (object SDF only). ``centre_m``: the object's centre in its frame;
+    """The baseline pose: the paper's (object SDF only) without ``scene``; with it, the scene terms
+    join the objective and, with ``rest_rotations``, the starts are resting orientations. ``centre_m``: the object's centre in its frame;
     ``view_dir``: unit direction from the camera towards the cloud (world), for ``depth_shifts``;
     ``axes_o``: (3, 3) rows, the object's principal axes (object frame) for the twins (default: the
     frame's own axes); ``scene``: the table and camera, for the scene terms (None: the object SDF
@@ -487,7 +489,7 @@ def refine_with_contact(module, z_grasp: torch.Tensor, points_w: np.ndarray, mat
     R, u, f = _optimise(obj, R0t, u0t, xc, c.contact_iterations, c.lr * 0.25, xg, c.contact_weight, c.domain_radius,
                         planar=c.contact_planar)
     T = _to_T(R[0].numpy().astype(float), u[0].numpy().astype(float), cen)
-    if c.contact_guard > 0:  # the object term alone, before and after, with the same code
+    if c.contact_guard > 0:  # the object and scene terms without the hand term, before and after, same code
         with torch.no_grad():
             f_start, f_end = (float(_value(obj, Rk, uk, xc, c.domain_radius)[0]) for Rk, uk in ((R0t, u0t), (R, u)))
         if f_end > c.contact_guard * f_start:

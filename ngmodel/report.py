@@ -371,8 +371,16 @@ def downstream_rows(results_files: list[Path], labels: list[str] | None = None) 
                                  "execution_success": h.get("execution_success"),
                                  "execution_all_pairs": (sum(c["execution_success"] * c["n"] for c in cells) / n_all
                                                          if n_all else None), "n_all_pairs": n_all})
-    pose.sort(key=lambda r: r["estimator"] != "tabletop")  # the default estimator's rows first (stable)
-    return pose, transfer
+    seen, unique = set(), []
+    for r in pose:  # e.g. a pose.json from before the tabletop default beside a pose_grid/pose.json
+        if (r["label"], r["estimator"]) in seen:
+            log.warning("%s: a second %s pose result; counted once (the first, eval/pose.json)", r["label"],
+                        r["estimator"])
+            continue
+        seen.add((r["label"], r["estimator"]))
+        unique.append(r)
+    unique.sort(key=lambda r: r["estimator"] != "tabletop")  # the default estimator's rows first (stable)
+    return unique, transfer
 
 
 def _pair(v) -> str:

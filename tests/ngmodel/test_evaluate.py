@@ -117,7 +117,7 @@ def test_joined_table_pools_the_downstream_results_by_trials(tmp_path):
         f.mkdir()
         (f / "results.json").write_text(json.dumps({"object": name}))  # not an evaluation: no Table 1 rows
         stats = {"rotation_deg_median": 5.0, "translation_mm_median": 4.0, "adds_mm_median": 3.0}
-        (f / "pose.json").write_text(json.dumps({"object": name, "summary": {
+        (f / "pose.json").write_text(json.dumps({"object": name, "config": {"estimator": "tabletop"}, "summary": {
             "trials": trials, "success_baseline": base, "success_contact": contact, "success_true_pose": 1.0,
             "baseline": stats, "contact": stats}}))
         cell = {"similarity": sim, "oracle_similarity": oracle, "n": n, "ratio_to_oracle": sim / oracle,
@@ -127,17 +127,24 @@ def test_joined_table_pools_the_downstream_results_by_trials(tmp_path):
 
     folder("box", trials=10, base=0.5, contact=1.0, n=4, sim=0.6, oracle=0.8, execution=0.5)
     folder("can", trials=30, base=0.9, contact=0.8, n=6, sim=0.9, oracle=0.9, execution=1.0)
-    # the box also with the other estimator, in pose_grid/ (a file that records its estimator)
-    (tmp_path / "box" / "pose_grid").mkdir()
-    (tmp_path / "box" / "pose_grid" / "pose.json").write_text(json.dumps({"object": "box", "config": {
-        "estimator": "tabletop"}, "summary": {"trials": 20, "success_baseline": 0.2, "success_contact": 0.4,
-                                              "success_true_pose": 1.0}}))
     md = join_tables([tmp_path], tmp_path / "joined").read_text()
     # trial-weighted: baseline (10 x 0.5 + 30 x 0.9) / 40 = 0.80, contact (10 + 24) / 40 = 0.85
-    assert "| all 2 objects | grid | 40 | 0.80 | 0.85 | 1.00 |" in md
-    # each estimator is pooled on its own, the default estimator first
-    assert "| 1 object | tabletop | 20 | 0.20 | 0.40 | 1.00 |" in md
-    assert md.index("| box | tabletop |") < md.index("| box | grid |")
+    assert "| all 2 objects | tabletop | 40 | 0.80 | 0.85 | 1.00 |" in md
+    # the box also with the paper's search, in pose_grid/ (an older file: no estimator recorded = grid)
+    grid = {"object": "box", "summary": {"trials": 20, "success_baseline": 0.2, "success_contact": 0.4,
+                                         "success_true_pose": 1.0}}
+    (tmp_path / "box" / "pose_grid").mkdir()
+    (tmp_path / "box" / "pose_grid" / "pose.json").write_text(json.dumps(grid))
+    # the can's pose.json written before the default changed, and its pose_grid/ run: one grid row
+    (tmp_path / "can" / "pose.json").write_text(json.dumps(dict(grid, object="can")))
+    (tmp_path / "can" / "pose_grid").mkdir()
+    (tmp_path / "can" / "pose_grid" / "pose.json").write_text(json.dumps(
+        {"object": "can", "config": {"estimator": "grid"}, "summary": dict(grid["summary"], trials=30)}))
+    md = join_tables([tmp_path], tmp_path / "joined").read_text()
+    assert "| 1 object | tabletop | 10 | 0.50 | 1.00 | 1.00 |" in md
+    # each estimator pooled on its own, the default first; the can's second grid result counted once
+    assert "| all 2 objects | grid | 40 | 0.20 | 0.40 | 1.00 |" in md
+    assert md.index("| box | tabletop |") < md.index("| box | grid |") and md.count("| can | grid |") == 1
     # transfer pooled by grasps: similarity (4 x 0.6 + 6 x 0.9) / 10 = 0.78; execution (2 + 6) / 10 = 0.80;
     # all pairs: box (2 + 4) / 8, can 12 / 12 -> 18 / 20 = 0.90
     assert "| all 2 objects | 10 | 0.78 |" in md and md.rstrip().endswith("| 0.80 | 0.90 |")
@@ -145,7 +152,7 @@ def test_joined_table_pools_the_downstream_results_by_trials(tmp_path):
     assert [(r["object"], r["estimator"]) for r in saved["pose"]] == [("box", "tabletop"), ("box", "grid"),
                                                                        ("can", "grid")]
     tex = (tmp_path / "joined" / "table2.tex").read_text()
-    assert "all & grid & 40 & 0.80 & 0.85 & 1.00" in tex and "all & tabletop & 20 & 0.20 & 0.40 & 1.00" in tex
+    assert "all & tabletop & 10 & 0.50 & 1.00 & 1.00" in tex and "all & grid & 40 & 0.20 & 0.40 & 1.00" in tex
 
 
 def test_two_evaluations_of_one_object_are_told_apart():

@@ -370,3 +370,21 @@ def test_the_estimator_presets_set_the_pose_search():
     assert (grid.estimator, grid.pose.init, grid.snap_to_rest) == ("grid", "grid", False)
     assert grid.pose.table_weight == 0 and grid.pose.silhouette_weight == 0
     assert mixed.pose.silhouette_weight == 2.0 and mixed.pose.init == "grid"  # a preset, then one setting changed
+
+
+def test_each_resting_start_is_a_resting_orientation_standing_on_the_table():
+    from scipy.spatial.transform import Rotation
+
+    from ngmodel.pose import Scene, rest_grid
+
+    box, T_true, cloud, _ = _lying_box_scene()
+    corners = np.asarray(box.vertices)
+    rests = Rotation.random(3, random_state=1).as_matrix()  # any orientations: none of them the truth's
+    scene = Scene(corners, table_z_m=0.0, eye_m=None)
+    conf = PoseConf(iterations=0, restarts=1, twins=False, bf16=False, table_weight=0.0)
+    est = estimate_baseline(BoxSDF(0.2), torch.zeros(4), cloud.points, np.zeros(3), 0.2, np.zeros(3), 0.1, conf,
+                            np.random.default_rng(0), scene=scene, rest_rotations=rests)
+    T = est.T_world_object  # with no iterations, a start as it was made
+    starts = rest_grid(rests, conf.rest_yaw_deg)
+    assert np.abs(starts - T[:3, :3]).max(axis=(1, 2)).min() < 1e-5  # object to world: one of Rz @ rest
+    assert abs((corners @ T[:3, :3].T + T[:3, 3])[:, 2].min()) < 1e-5  # its lowest corner on the table
