@@ -189,3 +189,16 @@ def test_transfer_executes_in_the_most_probable_resting_pose_the_hand_clears():
     assert T[2, 3] == pytest.approx(0.05) and lo == pytest.approx(0.03)
     T, lo = _clearance_pose(np.stack([flip, lifted(0.0)]), hand, np.eye(4), np.zeros(0), clearance_m=0.01)
     assert lo == pytest.approx(-0.02) and T[2, 3] == 0.0  # none clears: the one that leaves the hand highest
+
+
+def test_a_tilted_scene_turns_about_a_horizontal_axis_by_the_angle():
+    from ngmodel.downstream import tilted
+
+    T = np.eye(4)
+    T[:3, 3] = [0.1, 0.2, 0.3]
+    out = tilted(T, azimuth_rad=0.4, angle_rad=np.radians(5))
+    R = out[:3, :3]
+    assert np.isclose(np.degrees(np.arccos((np.trace(R) - 1) / 2)), 5.0)
+    axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    assert abs(axis[2]) < 1e-12 and np.isclose(np.arctan2(axis[1], axis[0]), 0.4)  # horizontal, at the azimuth
+    assert np.allclose(out[:3, 3], T[:3, 3])  # the table placement sets the position afterwards
