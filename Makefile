@@ -38,8 +38,7 @@ bench: $(STAMP)
 
 # The paper's Table 1 and the Table 2 analog over the seven objects, one object after another:
 # build its store, train, evaluate, then the pose + pick test (with each estimator, conf/estimator/)
-# and grasp transfer; then one joined
-# table in $(TABLES). Resumable: a step whose output exists is skipped, and an interrupted training
+# and grasp transfer; then one joined table in $(TABLES). Resumable: a step whose output exists is skipped, and an interrupted training
 # resumes from its last.ckpt. `make paper-tables OBJECTS="soup_can" EXP=cpu_fp32 WORKERS=2`.
 # EXP defaults to `cpu` where the CPU computes bf16 natively (AMX or AVX512-BF16), else `cpu_fp32`.
 OBJECTS ?= cracker_box soup_can mustard_bottle pudding_box gelatin_box potted_meat_can bleach_cleanser

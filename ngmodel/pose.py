@@ -133,7 +133,7 @@ class _SceneTerms:
 
     def penalty(self, R: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """(H,) the scene terms of H poses (R (H, 3, 3), u (H, 3)), normalised units."""
-        pw = torch.einsum("hji,hmj->hmi", R, self.points_o[None] - u[:, None])  # R^T (p - u): world - cen
+        pw = _centred_world(R, u, self.points_o)
         out = torch.zeros(len(R))
         if self.w_table > 0:
             out = out + self.w_table * (pw[..., 2].min(-1).values - self.table_c).abs() / self.scale
@@ -144,6 +144,12 @@ class _SceneTerms:
             angle = torch.sqrt(2 * torch.relu(1 - cos) + 1e-12)  # ~ the angle to the nearest observed ray
             out = out + self.w_sil * (torch.relu(angle - self.tol) * dist).mean(-1) / self.scale
         return out
+
+
+def _centred_world(R: torch.Tensor, u: torch.Tensor, points_o: torch.Tensor) -> torch.Tensor:
+    """(H, m, 3) object-frame points (m, 3) in the world, minus the cloud's centroid, under H poses
+    (R (H, 3, 3), u (H, 3)): the inverse of ``x_o = R (x_w - c) + u``, i.e. ``R^T (p - u)``."""
+    return torch.einsum("hji,hmj->hmi", R, points_o[None] - u[:, None])
 
 
 def ray_spacing(rays: np.ndarray) -> float:
@@ -224,10 +230,9 @@ def euler_grid(step_deg: float) -> np.ndarray:
 def rest_grid(rest_rotations: np.ndarray, yaw_step_deg: float) -> np.ndarray:
     """(K * n, 3, 3) object-to-world rotations: each resting orientation of ``rest_rotations``
     (K, 3, 3) turned about the world's vertical by every ``yaw_step_deg``."""
-    yaw = np.radians(np.arange(0.0, 360.0, yaw_step_deg))
-    Rz = np.zeros((len(yaw), 3, 3))
-    Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1] = np.cos(yaw), -np.sin(yaw), np.sin(yaw), np.cos(yaw)
-    Rz[:, 2, 2] = 1.0
+    from scipy.spatial.transform import Rotation
+
+    Rz = Rotation.from_euler("z", np.arange(0.0, 360.0, yaw_step_deg)[:, None], degrees=True).as_matrix()
     return np.einsum("yij,kjl->kyil", Rz, np.asarray(rest_rotations, float)).reshape(-1, 3, 3)
 
 
@@ -407,7 +412,7 @@ def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: n
     u_grid = torch.cat([centre - torch.einsum("gij,j->gi", rot, s * radius_m * v) for s in shifts])
     if init == "rest":  # each start stands on the table: lower (or raise) it by its lowest point's height
         pts = torch.as_tensor(np.asarray(scene.object_points_m, float), dtype=torch.float32)
-        low = torch.einsum("gji,gmj->gmi", grid, pts[None] - u_grid[:, None])[..., 2].min(-1).values
+        low = _centred_world(grid, u_grid, pts)[..., 2].min(-1).values
         dz = float(scene.table_z_m - cen[2]) - low
         u_grid = u_grid - grid[:, :, 2] * dz[:, None]  # u - R (dz e_z)
     xg = xc[torch.as_tensor(rng.choice(len(xc), min(c.grid_points, len(xc)), replace=False))]

@@ -434,7 +434,7 @@ def _by_estimator(pose: list[dict]) -> list[tuple[str, list[dict]]]:
     """The pose rows grouped by estimator, in their order of first appearance."""
     groups: dict[str, list[dict]] = {}
     for r in pose:
-        groups.setdefault(r.get("estimator", "grid"), []).append(r)
+        groups.setdefault(r["estimator"], []).append(r)
     return list(groups.items())
 
 
