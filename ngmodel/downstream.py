@@ -113,6 +113,9 @@ class PoseRunConf:
     # orientations (rest_poses stable poses, any yaw; ngmodel.pose.snap_to_rest)
     rest_poses: int = 8  # the resting orientations for snap_to_rest and pose.init=rest
     snap_refit: bool = True
+    twin_fallback: bool = True  # where no kept hypothesis (the estimate and the twins within
+    # pose.twin_tolerance) leaves a reachable grasp, the other twins are tried too, best objective first:
+    # a robot acts on the best hypothesis it can act on (false: such a trial has no grasp)
     figures: int = 3
     cloud: str | None = None  # one query instead of the trials: .npz with `points` (N, 3), an observed cloud of
     # the object in the table's frame (metres, z up, the table at z = 0), and optionally `eye` (3,), the camera
@@ -449,6 +452,27 @@ def choose_grasp(hand, T_base: np.ndarray, q: np.ndarray, ok: np.ndarray, T_worl
     return best
 
 
+def reachable_hypothesis(kept: list, fallbacks: list, choose, settle=None) -> tuple[list, int, int | None]:
+    """(hypotheses, index used, grasp or None): :func:`first_reachable` over the ``kept`` poses, and
+    only where none of them leaves a grasp, over the ``fallbacks`` (appended to the hypotheses).
+    ``settle(poses, stream)``: the estimator's finishing steps (snap, table, refit), run on each list
+    as it is needed (stream 3 for the kept, 4 for the fallbacks: their own random streams)."""
+    settle = settle or (lambda poses, stream: poses)
+    hyps = settle(list(kept), 3)
+    h, g = first_reachable(hyps, choose)
+    if g is None and fallbacks:
+        extra = settle(list(fallbacks), 4)
+        h2, g = first_reachable(extra, choose)
+        h = len(hyps) + h2 if g is not None else h
+        hyps = hyps + extra
+    return hyps, h, g
+
+
+def _kept(base: PoseEstimate) -> int:
+    """How many of the hypotheses :func:`_estimate` returns are kept ones (the rest are fallbacks)."""
+    return max(1, len(base.alternatives))
+
+
 def first_reachable(hypotheses: list, choose) -> tuple[int, int | None]:
     """(hypothesis index, grasp) of the first pose hypothesis for which ``choose(T_world_object)``
     finds a grasp; (0, None) when none does. The hypotheses come best first, so a twin is used
@@ -521,27 +545,35 @@ def _pose_context(conf: PoseRunConf, module, obj, train, hands, rng: np.random.G
 def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, eye_m, conf: PoseRunConf, key: list[int]):
     """Baseline pose, the grasp it leaves reachable, and the pose refined with that grasp's contact:
     (baseline, hypotheses, index of the hypothesis used, grasp (row of ``ctx``) or None, refined or
-    None, matched contact points, seconds {"baseline", "contact"}). ``eye_m``: the camera's position
-    (world, metres) or None; ``key`` seeds the two random steps."""
+    None, matched contact points, seconds {"baseline", "contact"}). The hypotheses are the kept ones
+    (``baseline.alternatives``), then, where none of those leaves a reachable grasp and
+    ``conf.twin_fallback``, the fallbacks (so an index >= ``len(baseline.alternatives)`` is a fallback).
+    ``eye_m``: the camera's position (world, metres) or None; ``key`` seeds the random steps."""
     t0 = time.time()
     view_dir = None if eye_m is None else points_w.mean(0) - eye_m
     scene = Scene(ctx.points_m, table_z_m=0.0, eye_m=eye_m)
     base = estimate_baseline(module, ctx.z_any, points_w, obj.offset_m, obj.scale_m, ctx.centre, ctx.radius,
                              conf.pose, np.random.default_rng([*key, 1]), view_dir=view_dir, axes_o=ctx.axes,
                              scene=scene, rest_rotations=ctx.rest_rotations)
-    hyps = [T for T, _ in base.alternatives] or [base.T_world_object]
-    if conf.snap_to_rest:
-        hyps = [snap_to_rest(T, ctx.rest_rotations, ctx.centre) for T in hyps]
-    if conf.rest_on_table:
-        hyps = [rest_on_table(T, ctx.points_m) for T in hyps]
-    if conf.snap_to_rest and conf.snap_refit:  # the object term again (no contacts), along the table only
-        along = replace(conf.pose, contact_planar=True)
-        hyps = [refine_with_contact(module, ctx.z_any, points_w, np.zeros((0, 3)),
-                                    PoseEstimate(T, 0.0, 1, True), obj.offset_m, obj.scale_m, ctx.radius, along,
-                                    np.random.default_rng([*key, 3]), scene=scene).T_world_object for T in hyps]
+
+    def settle(poses: list, stream: int) -> list:  # the estimator's finishing steps, per hypothesis
+        if conf.snap_to_rest:
+            poses = [snap_to_rest(T, ctx.rest_rotations, ctx.centre) for T in poses]
         if conf.rest_on_table:
-            hyps = [rest_on_table(T, ctx.points_m) for T in hyps]
-    h, g = first_reachable(hyps, ctx.choose)
+            poses = [rest_on_table(T, ctx.points_m) for T in poses]
+        if conf.snap_to_rest and conf.snap_refit:  # the object term again (no contacts), along the table only
+            along = replace(conf.pose, contact_planar=True)
+            poses = [refine_with_contact(module, ctx.z_any, points_w, np.zeros((0, 3)),
+                                         PoseEstimate(T, 0.0, 1, True), obj.offset_m, obj.scale_m, ctx.radius,
+                                         along, np.random.default_rng([*key, stream]), scene=scene).T_world_object
+                     for T in poses]
+            if conf.rest_on_table:
+                poses = [rest_on_table(T, ctx.points_m) for T in poses]
+        return poses
+
+    hyps, h, g = reachable_hypothesis([T for T, _ in base.alternatives] or [base.T_world_object],
+                                      [T for T, _ in base.fallbacks] if conf.twin_fallback else [],
+                                      ctx.choose, settle)
     base.T_world_object = hyps[h]
     seconds = {"baseline": time.time() - t0, "contact": 0.0}
     if g is None:
@@ -580,7 +612,8 @@ def pose_query(conf: PoseRunConf) -> dict:
                                                             [conf.seed, 0])
     out = {"query": str(file), "object": obj.name, "checkpoint": str(ckpt), "points": len(points_w),
            "T_baseline": base.T_world_object.tolist(), "baseline_objective": base.objective,
-           "hypotheses": len(hyps), "hypothesis": h, "grasp_hand": conf.grasp_hand, "grasp": None,
+           "hypotheses": len(hyps), "hypothesis": h, "fallback": h >= _kept(base), "grasp_hand": conf.grasp_hand,
+           "grasp": None,
            "estimator": conf.estimator, "config": asdict(conf)}
     if g is not None:
         T_est = refined.T_world_object
@@ -627,7 +660,7 @@ def run_pose(conf: PoseRunConf) -> dict:
             row = {"trial": k, "points": len(cloud.points), "baseline": pose_errors(base.T_world_object, T_true,
                                                                                       points_m, ctx.centre),
                    "baseline_objective": base.objective, "baseline_runs": base.runs, "seconds_baseline": seconds["baseline"],
-                   "hypotheses": len(hyps), "hypothesis": h,
+                   "hypotheses": len(hyps), "hypothesis": h, "fallback": h >= _kept(base),
                    "T_true": T_true.tolist(), "T_baseline": base.T_world_object.tolist()}
             # the oracle: the same rule with a perfect pose (for a symmetric object the estimate may be
             # a symmetric twin of the truth, so the grasp is chosen again under the true pose)
@@ -683,7 +716,9 @@ def summarise_pose(trials: list[dict]) -> dict:
                         "adds_below_10mm": float((a["adds_mm"] < 10).mean()),
                         "adds_below_20mm": float((a["adds_mm"] < 20).mean())}
     reach = [t for t in trials if t["grasp"] is not None]
-    out["twin_used"] = sum(t.get("hypothesis", 0) > 0 for t in trials)  # trials executed through a twin
+    # trials executed through a kept twin, and through a fallback twin (PoseRunConf.twin_fallback)
+    out["twin_used"] = sum(t.get("hypothesis", 0) > 0 and not t.get("fallback", False) for t in trials)
+    out["fallback_used"] = sum(bool(t.get("fallback", False)) and t["grasp"] is not None for t in trials)
     for key in ("baseline", "contact", "true_pose"):
         out[f"success_{key}"] = float(np.mean([t.get(f"success_{key}", False) for t in trials]))
         # among the trials where the estimate left a reachable grasp

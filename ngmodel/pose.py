@@ -172,6 +172,9 @@ class PoseEstimate:
     # (T_world_object (4, 4), objective) of the hypotheses the observation cannot tell apart, best
     # first (the estimate itself and its kept symmetric twins); empty when twins were not searched
     alternatives: list = field(default_factory=list)
+    # (T_world_object, objective) of the twins beyond ``twin_tolerance``, best first: the hypotheses
+    # of last resort (ngmodel.downstream tries them only where no kept one leaves a reachable grasp)
+    fallbacks: list = field(default_factory=list)
     contact_kept: bool = True  # refine_with_contact: False when the guard returned the start pose
 
 
@@ -433,16 +436,16 @@ def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: n
     R, u, f = best
     if not c.twins:
         return PoseEstimate(_to_T(R, u, cen), f, runs, f < c.threshold)
-    alternatives = _twins(obj, R, u, f, cen, xc, np.eye(3) if axes_o is None else axes_o, centre_m, c)
+    alternatives, fallbacks = _twins(obj, R, u, f, cen, xc, np.eye(3) if axes_o is None else axes_o, centre_m, c)
     T, f = alternatives[0]
-    return PoseEstimate(T, f, runs, f < c.threshold, alternatives)
+    return PoseEstimate(T, f, runs, f < c.threshold, alternatives, fallbacks)
 
 
 def _twins(obj: _Objective, R: np.ndarray, u: np.ndarray, f: float, cen: np.ndarray, xc: torch.Tensor,
            axes_o: np.ndarray, centre_m: np.ndarray, c: PoseConf) -> list:
     """The estimate (R, u) and its three 180-degree twins, the twins refined for ``twin_iterations``
-    (where that lowers their objective);
-    those within ``twin_tolerance`` x the best objective, best first."""
+    (where that lowers their objective), as two lists of (T_world_object, objective), best first:
+    those within ``twin_tolerance`` x the best objective, and the rest."""
     F = twin_flips(axes_o, centre_m)  # x_o' = F x_o for T' = T F (F is its own inverse)
     R_tw = np.einsum("kij,jl->kil", F[:, :3, :3], R)
     u_tw = np.einsum("kij,j->ki", F[:, :3, :3], u) + F[:, :3, 3]
@@ -455,7 +458,8 @@ def _twins(obj: _Objective, R: np.ndarray, u: np.ndarray, f: float, cen: np.ndar
     hyps = [(_to_T(R, u, cen), f)] + [(_to_T(R_t[k].numpy().astype(float), u_t[k].numpy().astype(float), cen), float(f_t[k]))
                                       for k in range(len(F))]
     hyps.sort(key=lambda h: h[1])
-    return [h for h in hyps if h[1] <= c.twin_tolerance * hyps[0][1]]
+    bound = c.twin_tolerance * hyps[0][1]
+    return [h for h in hyps if h[1] <= bound], [h for h in hyps if h[1] > bound]
 
 
 def contact_points_world(contact_map: np.ndarray, object_points_m: np.ndarray, T_world_object: np.ndarray,

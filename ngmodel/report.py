@@ -305,6 +305,8 @@ def pose_markdown(results: dict) -> str:
            f"Trials with a reachable grasp: {s['with_grasp']} of {s['trials']}"
            + (f" ({s['twin_used']} through a symmetric twin of the best estimate, the best leaving none)"
               if s.get("twin_used") else "")
+           + (f" ({s['fallback_used']} through a twin beyond the objective's tolerance, no closer one leaving any)"
+              if s.get("fallback_used") else "")
            + f"; {s['seconds_per_trial']:.1f} s of pose estimation per trial."]
     if results.get("figure"):
         md += ["", "![pose](fig/pose.png)"]

@@ -105,6 +105,8 @@ def test_baseline_keeps_only_the_twins_the_view_cannot_tell_apart(sdf, kept):
     assert np.allclose(est.alternatives[0][0], est.T_world_object) and est.alternatives[0][1] == est.objective
     fs = [f for _, f in est.alternatives]
     assert fs == sorted(fs)  # best first
+    assert len(est.alternatives) + len(est.fallbacks) == 4  # the estimate and its three twins
+    assert all(f > 1.5 * fs[0] for _, f in est.fallbacks)  # beyond twin_tolerance
     pts = np.asarray(box.sample(2000, seed=0))
     for T, _ in est.alternatives:  # every kept twin is a pose of the shape that fits the cloud
         assert pose_errors(T, T_true, pts, np.zeros(3))["adds_mm"] < 3.0
@@ -131,6 +133,27 @@ def test_first_reachable_takes_a_twin_only_when_the_best_leaves_no_grasp():
     assert first_reachable(hyps, lambda T: 7) == (0, 7)
     assert first_reachable(hyps, lambda T: 5 if T[0, 0] == 3 else None) == (2, 5)
     assert first_reachable(hyps, lambda T: None) == (0, None)
+
+
+def test_fallback_twins_are_tried_only_when_no_kept_hypothesis_leaves_a_grasp():
+    from ngmodel.downstream import reachable_hypothesis
+
+    kept, fallbacks = [np.eye(4) * k for k in (1, 2)], [np.eye(4) * k for k in (3, 4)]
+    settled = []
+
+    def settle(poses, stream):
+        settled.append(stream)
+        return [T + 10 for T in poses]  # the finishing steps move every pose
+
+    hyps, h, g = reachable_hypothesis(kept, fallbacks, lambda T: 1 if T[0, 0] == 12 else None, settle)
+    assert (h, g, len(hyps), settled) == (1, 1, 2, [3])  # a kept twin suffices: fallbacks untouched
+    settled.clear()
+    hyps, h, g = reachable_hypothesis(kept, fallbacks, lambda T: 9 if T[0, 0] == 14 else None, settle)
+    assert (h, g, len(hyps), settled) == (3, 9, 4, [3, 4]) and hyps[h][0, 0] == 14
+    hyps, h, g = reachable_hypothesis(kept, [], lambda T: 9 if T[0, 0] == 4 else None)  # fallback off
+    assert (h, g, len(hyps)) == (0, None, 2)
+    hyps, h, g = reachable_hypothesis(kept, fallbacks, lambda T: None)
+    assert (h, g, len(hyps)) == (0, None, 4)
 
 
 def test_bad_clouds_are_named():
