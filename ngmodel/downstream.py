@@ -116,6 +116,7 @@ class PoseRunConf:
     twin_fallback: bool = True  # where no kept hypothesis (the estimate and the twins within
     # pose.twin_tolerance) leaves a reachable grasp, the other twins are tried too, best objective first:
     # a robot acts on the best hypothesis it can act on (false: such a trial has no grasp)
+    twin_fallback_max_ratio: float = 10.0  # but only twins whose objective is within this x the best
     figures: int = 3
     cloud: str | None = None  # one query instead of the trials: .npz with `points` (N, 3), an observed cloud of
     # the object in the table's frame (metres, z up, the table at z = 0), and optionally `eye` (3,), the camera
@@ -452,9 +453,10 @@ def choose_grasp(hand, T_base: np.ndarray, q: np.ndarray, ok: np.ndarray, T_worl
     return best
 
 
-def reachable_hypothesis(kept: list, fallbacks: list, choose, settle=None) -> tuple[list, int, int | None]:
-    """(hypotheses, index used, grasp or None): :func:`first_reachable` over the ``kept`` poses, and
-    only where none of them leaves a grasp, over the ``fallbacks`` (appended to the hypotheses).
+def reachable_hypothesis(kept: list, fallbacks: list, choose, settle=None) -> tuple[list, int, int | None, int]:
+    """(hypotheses, index used, grasp or None, how many hypotheses are kept ones): :func:`first_reachable`
+    over the ``kept`` poses, and only where none of them leaves a grasp, over the ``fallbacks``
+    (appended to the hypotheses, so an index >= the kept count is a fallback).
     ``settle(poses, stream)``: the estimator's finishing steps (snap, table, refit), run on each list
     as it is needed (stream 3 for the kept, 4 for the fallbacks: their own random streams)."""
     settle = settle or (lambda poses, stream: poses)
@@ -464,13 +466,8 @@ def reachable_hypothesis(kept: list, fallbacks: list, choose, settle=None) -> tu
         extra = settle(list(fallbacks), 4)
         h2, g = first_reachable(extra, choose)
         h = len(hyps) + h2 if g is not None else h
-        hyps = hyps + extra
-    return hyps, h, g
-
-
-def _kept(base: PoseEstimate) -> int:
-    """How many of the hypotheses :func:`_estimate` returns are kept ones (the rest are fallbacks)."""
-    return max(1, len(base.alternatives))
+        return hyps + extra, h, g, len(hyps)
+    return hyps, h, g, len(hyps)
 
 
 def first_reachable(hypotheses: list, choose) -> tuple[int, int | None]:
@@ -542,13 +539,40 @@ def _pose_context(conf: PoseRunConf, module, obj, train, hands, rng: np.random.G
                                         if conf.snap_to_rest or conf.pose.init in ("rest", "auto") else None))
 
 
-def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, eye_m, conf: PoseRunConf, key: list[int]):
-    """Baseline pose, the grasp it leaves reachable, and the pose refined with that grasp's contact:
-    (baseline, hypotheses, index of the hypothesis used, grasp (row of ``ctx``) or None, refined or
-    None, matched contact points, seconds {"baseline", "contact"}). The hypotheses are the kept ones
-    (``baseline.alternatives``), then, where none of those leaves a reachable grasp and
-    ``conf.twin_fallback``, the fallbacks (so an index >= ``len(baseline.alternatives)`` is a fallback).
-    ``eye_m``: the camera's position (world, metres) or None; ``key`` seeds the random steps."""
+@dataclass
+class _Estimate:
+    """What :func:`_estimate` found for one observed cloud."""
+
+    base: PoseEstimate  # the baseline; its T_world_object is the hypothesis used
+    hyps: list  # the settled poses tried: the kept hypotheses, then (where needed) the fallbacks
+    kept: int  # how many of hyps are kept ones
+    h: int  # the hypothesis used (0 where none leaves a grasp)
+    g: int | None  # the grasp (row of the context) or None
+    objective: float  # the objective of the hypothesis used (as fitted, before the finishing steps)
+    refined: PoseEstimate | None = None  # with contact
+    matched: np.ndarray | None = None  # (L, 3) the observed points matched to the grasp's contacts
+    seconds: dict = field(default_factory=dict)  # {"baseline", "contact"}
+
+    @property
+    def fallback(self) -> bool:
+        return self.h >= self.kept
+
+    def record(self) -> dict:
+        """The fields a trial row and a query share."""
+        best = self.base.objective
+        return {"baseline_objective": best, "accepted": bool(self.base.accepted), "hypotheses": len(self.hyps),
+                "kept": self.kept, "hypothesis": self.h, "fallback": self.fallback,
+                "hypothesis_objective": self.objective,
+                "objective_ratio": self.objective / best if best > 0 else float("nan")}
+
+
+def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, eye_m, conf: PoseRunConf,
+              key: list[int]) -> _Estimate:
+    """Baseline pose, the grasp it leaves reachable, and the pose refined with that grasp's contact.
+    The hypotheses tried are the kept ones (``baseline.alternatives``), then, where none of those
+    leaves a reachable grasp and ``conf.twin_fallback``, the fallbacks within
+    ``conf.twin_fallback_max_ratio`` x the best objective. ``eye_m``: the camera's position (world,
+    metres) or None; ``key`` seeds the random steps."""
     t0 = time.time()
     view_dir = None if eye_m is None else points_w.mean(0) - eye_m
     scene = Scene(ctx.points_m, table_z_m=0.0, eye_m=eye_m)
@@ -571,24 +595,27 @@ def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, eye_m, conf:
                 poses = [rest_on_table(T, ctx.points_m) for T in poses]
         return poses
 
-    hyps, h, g = reachable_hypothesis([T for T, _ in base.alternatives] or [base.T_world_object],
-                                      [T for T, _ in base.fallbacks] if conf.twin_fallback else [],
-                                      ctx.choose, settle)
+    kept = base.alternatives or [(base.T_world_object, base.objective)]
+    fallbacks = [(T, f) for T, f in base.fallbacks if f <= conf.twin_fallback_max_ratio * base.objective]
+    fallbacks = fallbacks if conf.twin_fallback else []
+    hyps, h, g, n_kept = reachable_hypothesis([T for T, _ in kept], [T for T, _ in fallbacks], ctx.choose, settle)
     base.T_world_object = hyps[h]
-    seconds = {"baseline": time.time() - t0, "contact": 0.0}
+    est = _Estimate(base, hyps, n_kept, h, g, [f for _, f in kept + fallbacks][h],
+                    seconds={"baseline": time.time() - t0, "contact": 0.0})
     if g is None:
-        return base, hyps, h, None, None, None, seconds
+        return est
     t1 = time.time()
     contacts = contact_points_world(ctx.phi[g], ctx.points_m, base.T_world_object, conf.pose)
-    matched = match_contacts(contacts, points_w, conf.pose.contact_match_m)
-    refined = refine_with_contact(module, ctx.codes[ctx.rows[g]], points_w, matched, base, obj.offset_m,
+    est.matched = match_contacts(contacts, points_w, conf.pose.contact_match_m)
+    refined = refine_with_contact(module, ctx.codes[ctx.rows[g]], points_w, est.matched, base, obj.offset_m,
                                   obj.scale_m, ctx.radius, conf.pose, np.random.default_rng([*key, 2]), scene=scene)
     if conf.snap_to_rest:
         refined.T_world_object = snap_to_rest(refined.T_world_object, ctx.rest_rotations, ctx.centre)
     if conf.rest_on_table:
         refined.T_world_object = rest_on_table(refined.T_world_object, ctx.points_m)
-    seconds["contact"] = time.time() - t1
-    return base, hyps, h, g, refined, matched, seconds
+    est.refined = refined
+    est.seconds["contact"] = time.time() - t1
+    return est
 
 
 def pose_query(conf: PoseRunConf) -> dict:
@@ -598,29 +625,56 @@ def pose_query(conf: PoseRunConf) -> dict:
     file = Path(conf.cloud)
     if not file.is_file():
         raise NgModelError(f"cloud={conf.cloud}: no such file")
-    data = np.load(file)
+    try:
+        data = np.load(file, allow_pickle=False)
+    except (ValueError, OSError) as e:
+        raise NgModelError(f"cloud={conf.cloud}: not a NumPy .npz file ({e}); expected 'points' (N, 3) and "
+                           "optionally 'eye' (3,), metres in the table's frame") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise NgModelError(f"cloud={conf.cloud}: a single array, not an .npz; save it with "
+                           "np.savez(FILE, points=points, eye=eye)")
     if "points" not in data:
-        raise NgModelError(f"cloud={conf.cloud}: missing array 'points' (N, 3), metres in the table's frame")
+        raise NgModelError(f"cloud={conf.cloud}: missing array 'points' (N, 3), metres in the table's frame "
+                           f"(it has {', '.join(data.files) or 'no arrays'})")
     ctx = _pose_context(conf, module, obj, train, hands, np.random.default_rng(conf.seed))
     points_w = check_cloud(np.asarray(data["points"], float), ctx.radius)
+    low = float(points_w[:, 2].min())
+    if not -0.02 <= low <= 2 * ctx.radius:
+        raise NgModelError(f"cloud={conf.cloud}: its lowest point is at z = {low:.3f} m, but the object rests on the "
+                           "table at z = 0: is the cloud in the table's frame (metres, z up)?")
     eye = None
     if "eye" in data:
         eye = np.asarray(data["eye"], float).reshape(-1)
         if eye.shape != (3,) or not np.isfinite(eye).all():
             raise NgModelError(f"cloud={conf.cloud}: 'eye' must be the camera position, 3 numbers in metres")
-    base, hyps, h, g, refined, matched, seconds = _estimate(ctx, module, obj, points_w, eye, conf,
-                                                            [conf.seed, 0])
+        if eye[2] <= 0 or np.linalg.norm(eye - points_w.mean(0)) <= ctx.radius:
+            raise NgModelError(f"cloud={conf.cloud}: 'eye' {eye.tolist()} is below the table or inside the object; "
+                               "it is the camera's position in the table's frame (metres)")
+    est = _estimate(ctx, module, obj, points_w, eye, conf, [conf.seed, 0])
+    base, g = est.base, est.g
     out = {"query": str(file), "object": obj.name, "checkpoint": str(ckpt), "points": len(points_w),
-           "T_baseline": base.T_world_object.tolist(), "baseline_objective": base.objective,
-           "hypotheses": len(hyps), "hypothesis": h, "fallback": h >= _kept(base), "grasp_hand": conf.grasp_hand,
-           "grasp": None,
-           "estimator": conf.estimator, "config": asdict(conf)}
-    if g is not None:
-        T_est = refined.T_world_object
-        out.update(T_contact=T_est.tolist(), contact_points=len(matched), contact_kept=refined.contact_kept,
-                   grasp=int(ctx.store_idx[g]), T_world_base=(T_est @ ctx.T_base[g]).tolist(), q=ctx.q[g].tolist(),
-                   joint_names=obj.hand(conf.grasp_hand).joint_names)
-    out["seconds"] = seconds
+           "T_baseline": base.T_world_object.tolist(), **est.record(), "grasp_hand": conf.grasp_hand,
+           "grasp": None, "estimator": conf.estimator, "config": asdict(conf)}
+    if not base.accepted:
+        log.warning("%s: the best fit's objective %.4f is above pose.threshold %.4f; the pose may be wrong",
+                    file, base.objective, conf.pose.threshold)
+    if g is None:
+        log.warning("%s: no %s grasp clears the table under any pose hypothesis", file, conf.grasp_hand)
+    else:
+        if est.fallback:
+            log.warning("%s: executing a fallback twin (objective %.1f x the best's): no better-fitting pose "
+                        "leaves a reachable grasp", file, est.objective / max(base.objective, 1e-12))
+        T_est = est.refined.T_world_object
+        T_grasp = T_est @ ctx.T_base[g]
+        clear = float(ctx.hand.pose(T_grasp, ctx.q[g]).points[0][:, 2].min())
+        out.update(T_contact=T_est.tolist(), contact_points=len(est.matched), contact_kept=est.refined.contact_kept,
+                   grasp=int(ctx.store_idx[g]), T_world_base=T_grasp.tolist(), q=ctx.q[g].tolist(),
+                   joint_names=obj.hand(conf.grasp_hand).joint_names, table_clearance_m=clear,
+                   contact_grasp_clear=clear >= conf.clearance_m)
+        if clear < conf.clearance_m:
+            log.warning("%s: under the with-contact pose the grasp's hand comes %.1f mm from the table "
+                        "(clearance_m %.1f mm)", file, 1e3 * clear, 1e3 * conf.clearance_m)
+    out["seconds"] = est.seconds
     path = folder / f"pose_{file.stem}.json"
     path.write_text(json.dumps(out, indent=2))
     out["file"] = str(path)
@@ -655,12 +709,11 @@ def run_pose(conf: PoseRunConf) -> dict:
                                    conf.image_size, depth_noise_m=conf.depth_noise_m,
                                    rng=np.random.default_rng([conf.seed, k]))
             eye = -cloud.extrinsics[:3, :3].T @ cloud.extrinsics[:3, 3]  # camera position (world)
-            base, hyps, h, g, refined, matched, seconds = _estimate(ctx, module, obj, cloud.points, eye, conf,
-                                                                    [conf.seed, k])
+            est = _estimate(ctx, module, obj, cloud.points, eye, conf, [conf.seed, k])
+            base, g, refined, matched = est.base, est.g, est.refined, est.matched
             row = {"trial": k, "points": len(cloud.points), "baseline": pose_errors(base.T_world_object, T_true,
                                                                                       points_m, ctx.centre),
-                   "baseline_objective": base.objective, "baseline_runs": base.runs, "seconds_baseline": seconds["baseline"],
-                   "hypotheses": len(hyps), "hypothesis": h, "fallback": h >= _kept(base),
+                   **est.record(), "baseline_runs": base.runs, "seconds_baseline": est.seconds["baseline"],
                    "T_true": T_true.tolist(), "T_baseline": base.T_world_object.tolist()}
             # the oracle: the same rule with a perfect pose (for a symmetric object the estimate may be
             # a symmetric twin of the truth, so the grasp is chosen again under the true pose)
@@ -675,7 +728,7 @@ def run_pose(conf: PoseRunConf) -> dict:
                            reason_baseline="no reachable grasp", reason_contact="no reachable grasp")
                 trials.append(row)
                 continue
-            row.update(grasp=int(ctx.store_idx[g]), contact_points=len(matched), seconds_contact=seconds["contact"],
+            row.update(grasp=int(ctx.store_idx[g]), contact_points=len(matched), seconds_contact=est.seconds["contact"],
                        contact_kept=refined.contact_kept,
                        contact=pose_errors(refined.T_world_object, T_true, points_m, ctx.centre),
                        T_contact=refined.T_world_object.tolist())

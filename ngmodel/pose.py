@@ -20,7 +20,9 @@ points ``(x_o - offset) / scale``; objectives are in normalised SDF units.
   twins are refined briefly and kept, with the estimate, as :attr:`PoseEstimate.alternatives`
   while their objective stays within ``twin_tolerance`` x the best: the
   observation cannot tell them apart, so the pick test executes the first of them, in objective
-  order, that leaves a reachable grasp (``ngmodel.downstream.first_reachable``).
+  order, that leaves a reachable grasp (``ngmodel.downstream.first_reachable``). The other twins
+  are :attr:`PoseEstimate.fallbacks`, tried only where none of those leaves one
+  (``ngmodel.downstream.reachable_hypothesis``).
 - :func:`refine_with_contact`: from the baseline pose, add mean |f_h(x_g, z*)| over the observed
   points ``x_g`` matched to the chosen grasp's contact points (object points with a high contact
   map value, moved by the baseline pose, nearest observed point within a radius); by default
@@ -434,6 +436,9 @@ def estimate_baseline(module, z: torch.Tensor, points_w: np.ndarray, offset_m: n
         if best[2] < c.threshold:
             break
     R, u, f = best
+    if not np.isfinite(f):
+        raise NgModelError(f"pose objective is {f}: the decoder returns non-finite values at the observed points "
+                           "(a diverged checkpoint?)")
     if not c.twins:
         return PoseEstimate(_to_T(R, u, cen), f, runs, f < c.threshold)
     alternatives, fallbacks = _twins(obj, R, u, f, cen, xc, np.eye(3) if axes_o is None else axes_o, centre_m, c)

@@ -137,6 +137,22 @@ def test_a_pose_query_estimates_one_observed_cloud_and_names_bad_ones(smoke_run,
     if r["grasp"] is not None:  # the grasp to execute, in the table's frame under the with-contact pose
         assert np.asarray(r["T_world_base"]).shape == (4, 4) and len(r["q"]) == len(r["joint_names"])
     assert json.loads((tmp_path / "pose_obs.json").read_text())["T_baseline"] == r["T_baseline"]
+    assert r["kept"] >= 1 and r["hypothesis_objective"] >= r["baseline_objective"] > 0
+    assert isinstance(r["accepted"], bool) and r["fallback"] == (r["hypothesis"] >= r["kept"])
+    if r["grasp"] is not None:
+        assert r["contact_grasp_clear"] == (r["table_clearance_m"] >= PoseRunConf().clearance_m)
+    np.save(tmp_path / "single.npy", cloud.points)
+    with pytest.raises(NgModelError, match="not an .npz"):
+        run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), cloud=str(tmp_path / "single.npy")))
+    (tmp_path / "text.npz").write_text("0 0 0\n1 1 1\n")
+    with pytest.raises(NgModelError, match="not a NumPy .npz"):
+        run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), cloud=str(tmp_path / "text.npz")))
+    np.savez(tmp_path / "lifted.npz", points=cloud.points + [0.0, 0.0, 1.5])  # e.g. in the camera's frame
+    with pytest.raises(NgModelError, match="table's frame"):
+        run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), cloud=str(tmp_path / "lifted.npz")))
+    np.savez(tmp_path / "eyelow.npz", points=cloud.points, eye=eye * [1.0, 1.0, -1.0])
+    with pytest.raises(NgModelError, match="below the table"):
+        run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), cloud=str(tmp_path / "eyelow.npz")))
     np.savez(tmp_path / "few.npz", points=cloud.points[:5])
     with pytest.raises(NgModelError, match="at least 30"):
         run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), cloud=str(tmp_path / "few.npz")))
@@ -202,3 +218,57 @@ def test_a_tilted_scene_turns_about_a_horizontal_axis_by_the_angle():
     axis = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
     assert abs(axis[2]) < 1e-12 and np.isclose(np.arctan2(axis[1], axis[0]), 0.4)  # horizontal, at the azimuth
     assert np.allclose(out[:3, 3], T[:3, 3])  # the table placement sets the position afterwards
+
+
+def test_the_pose_summary_counts_kept_twins_and_fallbacks_apart():
+    from ngmodel.downstream import summarise_pose
+
+    def row(h, fallback, grasp):
+        return {"hypothesis": h, "fallback": fallback, "grasp": grasp, "seconds_baseline": 1.0,
+                "success_baseline": grasp is not None, "success_contact": False, "success_true_pose": True}
+
+    s = summarise_pose([row(0, False, 1), row(1, False, 2), row(2, True, 3), row(0, False, None)])
+    assert (s["with_grasp"], s["twin_used"], s["fallback_used"]) == (3, 1, 1)
+    assert s["success_baseline"] == 0.75 and s["success_baseline_reachable"] == 1.0
+
+
+def test_estimate_falls_back_to_a_far_twin_only_when_allowed(monkeypatch):
+    """_estimate on a stub context: the kept hypothesis leaves no grasp, a fallback twin does."""
+    from types import SimpleNamespace
+
+    import ngmodel.downstream as ds
+    from ngmodel.pose import PoseEstimate
+
+    T0, T1, T2 = (np.eye(4) for _ in range(3))
+    T1[:3, 3], T2[:3, 3] = [0.0, 0.0, 0.1], [0.0, 0.0, 0.2]
+    base = PoseEstimate(T0.copy(), 0.001, 1, True, alternatives=[(T0, 0.001)], fallbacks=[(T1, 0.004), (T2, 0.05)])
+    monkeypatch.setattr(ds, "estimate_baseline", lambda *a, **k: PoseEstimate(
+        base.T_world_object.copy(), base.objective, 1, True, list(base.alternatives), list(base.fallbacks)))
+    monkeypatch.setattr(ds, "contact_points_world", lambda *a, **k: np.zeros((0, 3)))
+    monkeypatch.setattr(ds, "refine_with_contact", lambda module, z, pts, matched, start, *a, **k: PoseEstimate(
+        start.T_world_object.copy(), start.objective, 1, True))
+    reach = {0.1: 4, 0.2: 5}  # the grasp each pose (by its height) leaves reachable
+    ctx = SimpleNamespace(points_m=np.zeros((4, 3)), z_any=None, centre=np.zeros(3), radius=0.1, axes=np.eye(3),
+                          rest_rotations=None, phi=np.zeros((9, 3)), codes=np.zeros((9, 2)), rows=np.arange(9),
+                          choose=lambda T: reach.get(round(float(T[2, 3]), 3)))
+    obj = SimpleNamespace(offset_m=np.zeros(3), scale_m=0.2)
+    pts = np.random.default_rng(0).normal(0, 0.02, (50, 3))
+
+    def run(**kw):
+        conf = PoseRunConf(snap_to_rest=False, rest_on_table=False, **kw)
+        return ds._estimate(ctx, None, obj, pts, None, conf, [0, 0])
+
+    e = run()
+    assert (e.h, e.g, e.kept, e.fallback, e.objective) == (1, 4, 1, True, 0.004)
+    r = e.record()
+    assert r["objective_ratio"] == 4.0 and r["fallback"] and r["accepted"]
+    assert np.allclose(e.base.T_world_object, T1) and np.allclose(e.refined.T_world_object, T1)
+    e = run(twin_fallback=False)
+    assert (e.h, e.g, e.fallback, e.refined) == (0, None, False, None)
+    e = run(twin_fallback_max_ratio=3.0)  # both twins fit too badly to be tried
+    assert (e.g, len(e.hyps)) == (None, 1)
+    reach.pop(0.1)
+    e = run()  # the first fallback leaves no grasp either, and the second fits 50 x worse than the best
+    assert e.g is None and len(e.hyps) == 2
+    e = run(twin_fallback_max_ratio=100.0)
+    assert (e.h, e.g, e.objective) == (2, 5, 0.05)

@@ -145,15 +145,15 @@ def test_fallback_twins_are_tried_only_when_no_kept_hypothesis_leaves_a_grasp():
         settled.append(stream)
         return [T + 10 for T in poses]  # the finishing steps move every pose
 
-    hyps, h, g = reachable_hypothesis(kept, fallbacks, lambda T: 1 if T[0, 0] == 12 else None, settle)
-    assert (h, g, len(hyps), settled) == (1, 1, 2, [3])  # a kept twin suffices: fallbacks untouched
+    hyps, h, g, n = reachable_hypothesis(kept, fallbacks, lambda T: 1 if T[0, 0] == 12 else None, settle)
+    assert (h, g, len(hyps), n, settled) == (1, 1, 2, 2, [3])  # a kept twin suffices: fallbacks untouched
     settled.clear()
-    hyps, h, g = reachable_hypothesis(kept, fallbacks, lambda T: 9 if T[0, 0] == 14 else None, settle)
-    assert (h, g, len(hyps), settled) == (3, 9, 4, [3, 4]) and hyps[h][0, 0] == 14
-    hyps, h, g = reachable_hypothesis(kept, [], lambda T: 9 if T[0, 0] == 4 else None)  # fallback off
-    assert (h, g, len(hyps)) == (0, None, 2)
-    hyps, h, g = reachable_hypothesis(kept, fallbacks, lambda T: None)
-    assert (h, g, len(hyps)) == (0, None, 4)
+    hyps, h, g, n = reachable_hypothesis(kept, fallbacks, lambda T: 9 if T[0, 0] == 14 else None, settle)
+    assert (h, g, len(hyps), n, settled) == (3, 9, 4, 2, [3, 4]) and hyps[h][0, 0] == 14
+    hyps, h, g, n = reachable_hypothesis(kept, [], lambda T: 9 if T[0, 0] == 4 else None)  # fallback off
+    assert (h, g, len(hyps), n) == (0, None, 2, 2)
+    hyps, h, g, n = reachable_hypothesis(kept, fallbacks, lambda T: None)
+    assert (h, g, len(hyps), n) == (0, None, 4, 2)
 
 
 def test_bad_clouds_are_named():
