@@ -417,7 +417,7 @@ def _scene_poses(mesh, conf: PoseRunConf, rng: np.random.Generator, graspable=No
                                f"{conf.grasp_hand} training grasp clear of the table; raise stable_poses or set "
                                "graspable_poses=false")
     out = []
-    tilt_rng = np.random.default_rng([conf.seed, 9])  # its own stream: rest_tilt_deg=0 leaves the scenes as they were
+    tilt_rng = np.random.default_rng([conf.seed, 9])  # apart from the scene draws: rest_tilt_deg=0 leaves the scenes as they were
     for _ in range(conf.poses):
         T0 = stable[int(rng.integers(len(stable)))]
         if conf.rest_tilt_deg > 0:
