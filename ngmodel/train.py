@@ -87,7 +87,7 @@ def resolve_resume(cfg: TrainConf) -> Path | None:
 
 def check_checkpoint(path: Path, conf: dict, num_scenes: int, labels: list[str], object_name: str) -> int:
     """Refuse a checkpoint that does not match this run's latent size, scenes or object; returns
-    the epoch it was saved at."""
+    how many epochs it had trained (those a resumed run does not repeat)."""
     ck = torch.load(path, map_location="cpu", weights_only=False)
     hp = ck.get("hyper_parameters", {})
     old = hp.get("conf", {})
@@ -100,7 +100,10 @@ def check_checkpoint(path: Path, conf: dict, num_scenes: int, labels: list[str],
     for key in ("model",):
         if old.get(key) != conf[key]:
             raise NgModelError(f"{path}: model settings differ from this run ({old.get(key)} vs {conf[key]})")
-    return int(ck.get("epoch", 0))
+    progress = ck.get("loops", {}).get("fit_loop", {}).get("epoch_progress", {}).get("current", {})
+    if "processed" in progress:  # Lightning's count of the epochs whose training steps all ran
+        return int(progress["processed"])
+    return int(ck.get("epoch", -1)) + 1
 
 
 def build_trainer(cfg: TrainConf, out: Path, callbacks=None):
@@ -157,7 +160,8 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
     metrics = {
         "object": object_name, "dataset": str(cfg.dataset), "experiment": cfg.experiment, "scenes": len(table),
         "hands": table.hands, "epochs": trainer.current_epoch, "steps": trainer.global_step,
-        "seconds": seconds, "points_per_second": points / max(seconds, 1e-9),
+        "resumed_from_epoch": start_epoch, "epochs_this_run": trainer.current_epoch - start_epoch,
+        "seconds": seconds, "points_per_second": points / max(seconds, 1e-9),  # both of this run's epochs
         "final_losses": final_losses,
         "final_inside_recall": final_inside,  # share of the last epoch's inside samples predicted inside
         "precision": resolve_precision(cfg.trainer.precision, cfg.trainer.accelerator),
@@ -171,7 +175,9 @@ def format_metrics(m: dict) -> str:
     f = m["final_losses"]
     terms = ", ".join(f"{k} {v:.5f}" for k, v in f.items())
     inside = ", ".join(f"{k} {v:.0%}" for k, v in m.get("final_inside_recall", {}).items()) or "-"
-    return (f"trained {m['object']} ({m['scenes']} scenes, {len(m['hands'])} hands) for {m['epochs']} epochs "
+    resumed = (f" ({m['epochs_this_run']} in this run, resumed at epoch {m['resumed_from_epoch']})"
+               if m.get("resumed_from_epoch") else "")
+    return (f"trained {m['object']} ({m['scenes']} scenes, {len(m['hands'])} hands) for {m['epochs']} epochs{resumed} "
             f"in {m['seconds']:.0f} s ({m['points_per_second']:.0f} points/s, {m['precision']})\n"
             f"  final losses: {terms}\n"
             f"  inside samples predicted inside: {inside}\n  checkpoint: {m['checkpoint']}")

@@ -17,7 +17,7 @@ from ngmodel.config import register_configs
 from ngmodel.data import DataConf, EpochBatches, load_scenes
 from ngmodel.errors import NgModelError
 from ngmodel.module import NeuralGrasps
-from ngmodel.train import module_conf, run_train
+from ngmodel.train import format_metrics, module_conf, run_train
 
 
 def _cfg(overrides):
@@ -93,7 +93,9 @@ def test_resume_takes_the_same_next_step(tiny_store, tmp_path):
     run_train(_smoke(tiny_store, a, "trainer.max_epochs=3"))
     b = tmp_path / "b"
     run_train(_smoke(tiny_store, b, "trainer.max_epochs=2"))
-    run_train(_smoke(tiny_store, b, "trainer.max_epochs=3", "resume=last"))
+    m = run_train(_smoke(tiny_store, b, "trainer.max_epochs=3", "resume=last"))
+    assert (m["epochs"], m["resumed_from_epoch"], m["epochs_this_run"]) == (3, 2, 1)
+    assert "(1 in this run, resumed at epoch 2)" in format_metrics(m)
     sa = torch.load(a / "checkpoints" / "final.ckpt", weights_only=False)["state_dict"]
     sb = torch.load(b / "checkpoints" / "final.ckpt", weights_only=False)["state_dict"]
     for k in sa:
