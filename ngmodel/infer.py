@@ -3,9 +3,10 @@
 :func:`infer_latents` optimises the codes of T scenes at once (batched), with the training loss's
 clamp and prior: each iteration draws ``samples`` SDF samples per scene (half inside, half outside
 when the input is ordered that way), Adam at ``lr``, x0.1 every ``decay_at`` of the iterations
-(an eighth by default). The authors used lr 5e-3, 800 iterations, 8,000 samples and a decay at half;
-our default lr is 5e-2, because at 5e-3 the inferred codes stay near the origin, far inside the
-cloud of trained codes (docs/results.md). Targets may be NaN (unknown, e.g. the hand SDF of a sample
+(an eighth by default). The authors used lr 5e-3, 800 iterations, 8,000 samples and a decay at half.
+From a random start (``init="random"``) 5e-3 leaves the codes near the origin, far inside the cloud of
+trained codes, so 5e-2 was our default; from the best-fitting training code (``init="train"``, the
+default) 5e-3 is better: the codes refine their start instead of drifting off it (docs/results.md). Targets may be NaN (unknown, e.g. the hand SDF of a sample
 made from an object point) and are then ignored.
 
 :func:`sdf_samples_from_cloud`: SDF samples from a labelled point cloud with normals, DeepSDF's way
@@ -30,7 +31,9 @@ class InferConf:
     """``infer.*``"""
 
     iterations: int = 800
-    lr: float = 5e-2  # 10x the authors': the trained codes' scale is reached within the iterations
+    lr: float = 5e-3  # the authors'; from a training code's start (init=train) it keeps what that code
+    # gets right: on the cracker box's unused split, Near Z 0.840 vs 0.820 at 5e-2, Spearman 0.947 vs
+    # 0.922, inside recall object 0.80 vs 0.59, the same final L1 (bench/infer.py); with init=random use 5e-2
     samples: int = 512  # per scene per iteration (DeepSDF: 8,000 on a GPU; 512 keeps 25 grasps of the
     # paper decoder within ~5 minutes on 2 CPU cores, see bench/infer.py)
     decay_at: float = 0.125  # lr x0.1 every this fraction of the iterations (DeepSDF's step decay):
@@ -40,7 +43,8 @@ class InferConf:
     init: str = "train"  # train: each scene starts from the training code whose decoded SDFs fit its
     # samples best (a multi-start on the decoder alone; Near Z 0.77 vs 0.74 on the cpu run, see
     # bench/infer.py); random: z ~ N(0, sigma^2) (DeepSDF)
-    init_samples: int = 256  # per scene, for scoring the training codes (init=train)
+    init_samples: int = 1024  # per scene, for scoring the training codes (init=train); the cracker box's
+    # unused split, 0 iterations: Near Z 0.819 at 256, 0.840 at 1,024, 0.837 at 4,096
     bf16: bool | None = None  # autocast the decoder to bf16 (None: where the device computes it natively,
     # ngmodel.speed.native_bf16: AMX or AVX512-BF16 CPUs, bf16 GPUs; fp32 elsewhere, where bf16 is emulated)
     seed: int = 0
