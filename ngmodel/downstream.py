@@ -437,6 +437,11 @@ def tilted(T: np.ndarray, azimuth_rad: float, angle_rad: float) -> np.ndarray:
     return out
 
 
+def hand_height_m(hand, T_world_base: np.ndarray, q: np.ndarray) -> float:
+    """Height (m) of the posed hand's lowest surface point above the table (world z = 0)."""
+    return float(hand.pose(T_world_base, q).points[0][:, 2].min())
+
+
 def choose_grasp(hand, T_base: np.ndarray, q: np.ndarray, ok: np.ndarray, T_world_object: np.ndarray,
                  home_m: np.ndarray, clearance_m: float) -> int | None:
     """Index of the grasp whose palm is nearest to ``home_m`` under ``T_world_object``, among those
@@ -444,8 +449,7 @@ def choose_grasp(hand, T_base: np.ndarray, q: np.ndarray, ok: np.ndarray, T_worl
     best, best_d = None, np.inf
     for g in np.flatnonzero(ok):
         T = T_world_object @ T_base[g]
-        pts = hand.pose(T, q[g]).points[0]
-        if pts[:, 2].min() < clearance_m:
+        if hand_height_m(hand, T, q[g]) < clearance_m:
             continue
         d = float(np.linalg.norm((T @ hand.T_base_palm)[:3, 3] - home_m))
         if d < best_d:
@@ -596,8 +600,8 @@ def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, eye_m, conf:
         return poses
 
     kept = base.alternatives or [(base.T_world_object, base.objective)]
-    fallbacks = [(T, f) for T, f in base.fallbacks if f <= conf.twin_fallback_max_ratio * base.objective]
-    fallbacks = fallbacks if conf.twin_fallback else []
+    fallbacks = [(T, f) for T, f in base.fallbacks
+                 if conf.twin_fallback and f <= conf.twin_fallback_max_ratio * base.objective]
     hyps, h, g, n_kept = reachable_hypothesis([T for T, _ in kept], [T for T, _ in fallbacks], ctx.choose, settle)
     base.T_world_object = hyps[h]
     est = _Estimate(base, hyps, n_kept, h, g, [f for _, f in kept + fallbacks][h],
@@ -666,7 +670,7 @@ def pose_query(conf: PoseRunConf) -> dict:
                         "leaves a reachable grasp", file, est.objective / max(base.objective, 1e-12))
         T_est = est.refined.T_world_object
         T_grasp = T_est @ ctx.T_base[g]
-        clear = float(ctx.hand.pose(T_grasp, ctx.q[g]).points[0][:, 2].min())
+        clear = hand_height_m(ctx.hand, T_grasp, ctx.q[g])
         out.update(T_contact=T_est.tolist(), contact_points=len(est.matched), contact_kept=est.refined.contact_kept,
                    grasp=int(ctx.store_idx[g]), T_world_base=T_grasp.tolist(), q=ctx.q[g].tolist(),
                    joint_names=obj.hand(conf.grasp_hand).joint_names, table_clearance_m=clear,
