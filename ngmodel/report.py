@@ -160,8 +160,8 @@ def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     """One Table 1 over several evaluations (a multirun over objects): per object our test row, the
     exact-SDF row, the paper's row and our train row; written as ``table.md``, ``table.csv`` and ``table.tex``.
     Where the evaluation folders also hold ``pose.json`` / ``transfer.json``, ``table.md`` goes on with the
-    Table 2 analog and the human -> Fetch transfer per object with pooled rows (also ``downstream.json``,
-    ``table2.tex``)."""
+    Table 2 analog, the human -> Fetch transfer per object with pooled rows and the transfer matrix pooled
+    over the objects (also ``downstream.json``, ``table2.tex``, ``transfer.tex``)."""
     import json
 
     found = find_results(paths)
@@ -180,10 +180,14 @@ def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     write_tables(out, rows)
     md = "\n".join(_table_markdown(rows)) + "\n"
     pose, transfer = downstream_rows(found, labels)
+    pooled = pooled_transfer_matrix(found)
     if pose or transfer:  # the evaluations also ran `ngmodel pose` / `ngmodel transfer`
         md += "\n" + downstream_markdown(pose, transfer)
+        if pooled:
+            md += "\n" + pooled_transfer_markdown(pooled)
+            (out / "transfer.tex").write_text(transfer_latex(pooled))
         with open(out / "downstream.json", "w") as f:
-            json.dump({"pose": pose, "transfer": transfer}, f, indent=2)
+            json.dump({"pose": pose, "transfer": transfer, "transfer_matrix": pooled}, f, indent=2)
     if pose:
         (out / "table2.tex").write_text(downstream_latex(pose))
     (out / "table.md").write_text(md)
@@ -237,7 +241,10 @@ def _transfer_cells(results: dict, source: str, oracle: bool) -> list[str]:
     """One row of the transfer matrix: similarity [/ oracle] [/ execution success] per target hand."""
     cells = []
     for t in results["hands"]:
-        c = results["matrix"][f"{source}->{t}"]
+        c = results["matrix"].get(f"{source}->{t}", {})
+        if "similarity" not in c:  # a pair no result has
+            cells.append("-")
+            continue
         v = f"{c['similarity']:.2f}" + (f" / {c['oracle_similarity']:.2f}" if oracle else "")
         if "execution_success" in c:
             v += f" / {c['execution_success']:.2f}"
@@ -385,6 +392,33 @@ def downstream_rows(results_files: list[Path], labels: list[str] | None = None) 
     return unique, transfer
 
 
+
+def pooled_transfer_matrix(results_files: list[Path]) -> dict | None:
+    """The 5 x 5 transfer matrix pooled over the evaluations' ``transfer.json`` files: per (source,
+    target) cell the similarity, the oracle's and the execution success, each weighted by the cell's
+    test grasps ``n``, and ``ratio_to_oracle`` of the pooled means. Hands are those of the first
+    file, in its order; a cell missing from a file is left out of that cell's pool. None without any
+    transfer result."""
+    import json
+
+    runs = [json.loads((Path(f).parent / "transfer.json").read_text()) for f in results_files
+            if (Path(f).parent / "transfer.json").exists()]
+    if not runs:
+        return None
+    hands = list(runs[0].get("hands") or dict.fromkeys(h for k in runs[0]["matrix"] for h in k.split("->")))
+    matrix = {}
+    for s in hands:
+        for t in hands:
+            cells = [r["matrix"][f"{s}->{t}"] for r in runs if f"{s}->{t}" in r.get("matrix", {})]
+            cell = {"n": sum(c["n"] for c in cells)}
+            for k in ("similarity", "oracle_similarity", "execution_success"):
+                if any(k in c for c in cells):
+                    cell[k] = _pooled(cells, k, "n")
+            if cell.get("oracle_similarity"):
+                cell["ratio_to_oracle"] = cell["similarity"] / cell["oracle_similarity"]
+            matrix[f"{s}->{t}"] = cell
+    return {"hands": hands, "objects": [r["object"] for r in runs], "matrix": matrix}
+
 def _pair(v) -> str:
     return f"{_fmt(v[0])} / {_fmt(v[1])}" if isinstance(v, (tuple, list)) else _fmt(v)
 
@@ -430,6 +464,20 @@ def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
                                ("similarity", "oracle_similarity", "ratio_to_oracle", "execution_success"))
                   + f" | {_fmt(_pooled(transfer, 'execution_all_pairs', 'n_all_pairs'))} |")
     return "\n".join(md) + "\n" if md else ""
+
+
+def pooled_transfer_markdown(pooled: dict) -> str:
+    """The pooled transfer matrix (:func:`pooled_transfer_matrix`) as a Markdown section."""
+    hands, n = pooled["hands"], len(pooled["objects"])
+    grasps = max(c["n"] for c in pooled["matrix"].values())
+    md = ["## Transfer matrix over all objects", "",
+          f"Every (source, target) pair pooled over {n} object{'s' if n > 1 else ''} (up to {grasps} test grasps "
+          "per source hand), weighted by grasps. Cell: contact-map similarity of the top-1 transferred grasp / the "
+          "oracle's / pick success of executing it.", "",
+          "| source \\ target | " + " | ".join(hands) + " |", "|---" * (len(hands) + 1) + "|"]
+    for s in hands:
+        md.append(f"| {s} | " + " | ".join(_transfer_cells(pooled, s, oracle=True)) + " |")
+    return "\n".join(md) + "\n"
 
 
 def _by_estimator(pose: list[dict]) -> list[tuple[str, list[dict]]]:

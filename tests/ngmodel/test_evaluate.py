@@ -147,8 +147,15 @@ def test_joined_table_pools_the_downstream_results_by_trials(tmp_path):
     assert md.index("| box | tabletop |") < md.index("| box | grid |") and md.count("| can | grid |") == 1
     # transfer pooled by grasps: similarity (4 x 0.6 + 6 x 0.9) / 10 = 0.78; execution (2 + 6) / 10 = 0.80;
     # all pairs: box (2 + 4) / 8, can 12 / 12 -> 18 / 20 = 0.90
-    assert "| all 2 objects | 10 | 0.78 |" in md and md.rstrip().endswith("| 0.80 | 0.90 |")
+    assert "| all 2 objects | 10 | 0.78 |" in md and "| 0.80 | 0.90 |\n" in md
+    # the matrix pooled cell by cell, weighted by grasps: human -> fetch as the headline above; fetch -> fetch
+    # executed (4 + 6) / 10; human -> human in no file
+    matrix = md[md.index("## Transfer matrix over all objects"):]
+    assert "| human | - | 0.78 / 0.86 / 0.80 |" in matrix and "| fetch | - | 0.78 / 0.86 / 1.00 |" in matrix
     saved = json.loads((tmp_path / "joined" / "downstream.json").read_text())
+    cell = saved["transfer_matrix"]["matrix"]["human->fetch"]
+    assert cell["n"] == 10 and cell["ratio_to_oracle"] == pytest.approx(0.78 / 0.86)
+    assert "human & - & 0.78 / 0.80" in (tmp_path / "joined" / "transfer.tex").read_text()
     assert [(r["object"], r["estimator"]) for r in saved["pose"]] == [("box", "tabletop"), ("box", "grid"),
                                                                        ("can", "grid")]
     tex = (tmp_path / "joined" / "table2.tex").read_text()
