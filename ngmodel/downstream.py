@@ -117,7 +117,7 @@ class PoseRunConf:
     # pose.twin_tolerance) leaves a reachable grasp, the other twins are tried too, best objective first:
     # a robot acts on the best hypothesis it can act on (false: such a trial has no grasp)
     twin_fallback_max_ratio: float = 10.0  # but only twins whose objective is within this x the best
-    figures: int = 3
+    figures: int = 3  # trials drawn in fig/pose.png, failed picks first
     cloud: str | None = None  # one query instead of the trials: .npz with `points` (N, 3), an observed cloud of
     # the object in the table's frame (metres, z up, the table at z = 0), and optionally `eye` (3,), the camera
     # position (for pose.depth_shifts and the silhouette term); writes the estimates and the grasp to execute
@@ -703,7 +703,7 @@ def run_pose(conf: PoseRunConf) -> dict:
     ctx = _pose_context(conf, module, obj, train, hands, rng)
     mesh = ctx.om.mesh
     T_base, q, points_m = ctx.T_base, ctx.q, ctx.points_m
-    trials, figs = [], []
+    trials, drawn = [], []  # drawn: per trial (k, observed cloud, T_true, T_baseline, T_contact or None)
     # table clearance does not depend on yaw or position: one check per resting pose
     graspable = (lambda T: ctx.choose(T) is not None) if conf.graspable_poses else None
     sim = PickSimulator(mesh, object_mass(ctx.om), ctx.hand, conf.pick)
@@ -731,6 +731,7 @@ def run_pose(conf: PoseRunConf) -> dict:
                 row.update(grasp=None, success_baseline=False, success_contact=False,
                            reason_baseline="no reachable grasp", reason_contact="no reachable grasp")
                 trials.append(row)
+                drawn.append((k, cloud.points, T_true, base.T_world_object, None))
                 continue
             row.update(grasp=int(ctx.store_idx[g]), contact_points=len(matched), seconds_contact=est.seconds["contact"],
                        contact_kept=refined.contact_kept,
@@ -740,10 +741,11 @@ def run_pose(conf: PoseRunConf) -> dict:
                 r = sim.pick(T_true, T_est @ T_base[g], q[g])
                 row[f"success_{key}"], row[f"reason_{key}"] = bool(r.success), r.reason
             trials.append(row)
-            if len(figs) < conf.figures:
-                figs.append((k, cloud.points, T_true, base.T_world_object, refined.T_world_object))
+            drawn.append((k, cloud.points, T_true, base.T_world_object, refined.T_world_object))
     finally:
         sim.close()
+    picked = figure_trials(trials, conf.figures)
+    figs = [(*drawn[i], _outcome(trials[i])) for i in picked]
     results = {"object": obj.name, "checkpoint": str(ckpt), "trials": trials, "poses": conf.poses,
                "summary": summarise_pose(trials), "seconds": time.time() - t_start, "config": asdict(conf)}
     (folder / "pose.json").write_text(json.dumps(results, indent=2))
@@ -759,6 +761,22 @@ def run_pose(conf: PoseRunConf) -> dict:
     (folder / "pose.tex").write_text(pose_latex(results))
     refresh_index(folder)
     return results
+
+
+def figure_trials(trials: list[dict], n: int) -> list[int]:
+    """Indices of the ``n`` trials to draw: failed picks first (with contact failed, then the baseline
+    alone), each group in trial order, then held ones, so a figure shows what went wrong."""
+    def rank(i):
+        t = trials[i]
+        return (bool(t["success_contact"]), bool(t["success_baseline"]), i)
+
+    return sorted(sorted(range(len(trials)), key=rank)[:max(n, 0)])
+
+
+def _outcome(trial: dict) -> str:
+    """A figure title's pick outcome, e.g. "baseline held, with contact pushed off"."""
+    b, c = trial["reason_baseline"], trial["reason_contact"]
+    return f"{b}" if b == c == "no reachable grasp" else f"baseline {b}, with contact {c}"
 
 
 def summarise_pose(trials: list[dict]) -> dict:

@@ -201,21 +201,24 @@ def query_figure(path: Path, obj, conf, ranked: list[dict], query: dict | None =
 
 
 def pose_figure(path: Path, object_points_m: np.ndarray, scenes) -> Path:
-    """Per scene: the observed cloud (black) with the object's points under the true (grey), baseline
-    (blue) and with-contact (green) poses, seen from above and from the side."""
+    """Per scene ``(trial, observed (N, 3) m, T_true, T_baseline, T_contact or None, outcome)``: the
+    observed cloud (black) with the object's points under the true (grey), baseline (blue) and
+    with-contact (green) poses, seen from above and from the side, titled with the pick outcome."""
     plt = _plt()
     n = max(len(scenes), 1)
     fig, axes = plt.subplots(n, 2, figsize=(8, 3.6 * n), squeeze=False)
-    for row, (k, obs, T_true, T_base, T_contact) in enumerate(scenes):
+    for row, (k, obs, T_true, T_base, T_contact, outcome) in enumerate(scenes):
         for col, (a, b, name) in enumerate(((0, 1, "top (x, y)"), (0, 2, "side (x, z)"))):
             ax = axes[row, col]
             for T, colour, label in ((T_true, "0.75", "true"), (T_base, "tab:blue", "baseline"),
                                      (T_contact, "tab:green", "with contact")):
+                if T is None:  # no reachable grasp: no contact step
+                    continue
                 p = object_points_m @ T[:3, :3].T + T[:3, 3]
                 ax.scatter(p[:, a], p[:, b], s=1, c=colour, label=label, alpha=0.6)
             ax.scatter(obs[:, a], obs[:, b], s=1, c="k", label="observed")
             ax.set_aspect("equal")
-            ax.set_title(f"trial {k}: {name}", fontsize=9)
+            ax.set_title(f"trial {k}, {name}:\n{outcome}" if col == 0 else f"trial {k}, {name}", fontsize=9)
             if row == 0 and col == 0:
                 ax.legend(fontsize=7, markerscale=5)
     fig.tight_layout()

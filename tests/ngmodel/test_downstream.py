@@ -115,6 +115,7 @@ def test_pose_run_records_errors_and_pick_outcomes(smoke_run, tmp_path):
     s = r["summary"]
     assert 0 <= s["success_baseline"] <= 1 and 0 <= s["success_true_pose"] <= 1
     assert "pick success" in (tmp_path / "pose.md").read_text()
+    assert r["figure"] and Path(r["figure"]).stat().st_size > 0  # a failure here is only a logged warning
     with pytest.raises(NgModelError, match="grasp_hand='human'"):
         run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), grasp_hand="human"))
 
@@ -230,6 +231,22 @@ def test_the_pose_summary_counts_kept_twins_and_fallbacks_apart():
     s = summarise_pose([row(0, False, 1), row(1, False, 2), row(2, True, 3), row(0, False, None)])
     assert (s["with_grasp"], s["twin_used"], s["fallback_used"]) == (3, 1, 1)
     assert s["success_baseline"] == 0.75 and s["success_baseline_reachable"] == 1.0
+
+
+def test_the_pose_figure_shows_failed_picks_first():
+    from ngmodel.downstream import _outcome, figure_trials
+
+    def row(base, contact, reason="held"):
+        return {"success_baseline": base, "success_contact": contact, "reason_baseline": reason if base else "slipped",
+                "reason_contact": reason if contact else "pushed off"}
+
+    trials = [row(True, True), row(True, False), row(True, True), row(False, True), row(False, False)]
+    assert figure_trials(trials, 3) == [1, 3, 4]  # the three failures, drawn in trial order
+    assert figure_trials(trials, 4) == [0, 1, 3, 4]  # then the first held trial
+    assert figure_trials(trials, 0) == [] and figure_trials([], 3) == []
+    assert _outcome(trials[1]) == "baseline held, with contact pushed off"
+    none = {"reason_baseline": "no reachable grasp", "reason_contact": "no reachable grasp"}
+    assert _outcome(none) == "no reachable grasp"
 
 
 def test_estimate_falls_back_to_a_far_twin_only_when_allowed(monkeypatch):
