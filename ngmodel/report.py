@@ -179,8 +179,8 @@ def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     write_tables(out, rows)
     md = "\n".join(_table_markdown(rows)) + "\n"
-    pose, transfer = downstream_rows(found, labels)
-    pooled = pooled_transfer_matrix(found)
+    pose, transfer, transfer_runs = downstream_rows(found, labels)
+    pooled = pooled_transfer_matrix(transfer_runs)
     if pose or transfer:  # the evaluations also ran `ngmodel pose` / `ngmodel transfer`
         md += "\n" + downstream_markdown(pose, transfer)
         if pooled:
@@ -346,15 +346,17 @@ POSE_FILES = ("pose.json", "pose_grid/pose.json")  # beside an evaluation's resu
 # the default estimator, and with `estimator=grid out=<eval>/pose_grid` (the Makefile's paper-tables runs both)
 
 
-def downstream_rows(results_files: list[Path], labels: list[str] | None = None) -> tuple[list[dict], list[dict]]:
+def downstream_rows(results_files: list[Path], labels: list[str] | None = None
+                    ) -> tuple[list[dict], list[dict], list[dict]]:
     """Per-object rows of the Table 2 analog (from the ``pose.json`` files beside each evaluation's
     ``results.json``, :data:`POSE_FILES`, one row per estimator) and of the human -> Fetch transfer
     headline (from ``transfer.json``); folders without them are skipped. Each row names its
     ``object``, its ``label`` (``labels[i]``, one per file, :func:`evaluation_labels`, or else the
-    object) and, for pose, its ``estimator`` (older files, which do not record it, came from the grid)."""
+    object) and, for pose, its ``estimator`` (older files, which do not record it, came from the grid).
+    Third, the ``transfer.json`` contents as loaded, for :func:`pooled_transfer_matrix`."""
     import json
 
-    pose, transfer = [], []
+    pose, transfer, runs = [], [], []
     for i, f in enumerate(results_files):
         folder = Path(f).parent
         for name in POSE_FILES:
@@ -370,6 +372,7 @@ def downstream_rows(results_files: list[Path], labels: list[str] | None = None) 
             pose.append(row)
         if (folder / "transfer.json").exists():
             t = json.loads((folder / "transfer.json").read_text())
+            runs.append(t)
             h = t.get("headline")
             if h:
                 cells = [c for c in t["matrix"].values() if "execution_success" in c]
@@ -389,20 +392,15 @@ def downstream_rows(results_files: list[Path], labels: list[str] | None = None) 
         seen.add((r["label"], r["estimator"]))
         unique.append(r)
     unique.sort(key=lambda r: r["estimator"] != "tabletop")  # the default estimator's rows first (stable)
-    return unique, transfer
+    return unique, transfer, runs
 
 
-
-def pooled_transfer_matrix(results_files: list[Path]) -> dict | None:
-    """The 5 x 5 transfer matrix pooled over the evaluations' ``transfer.json`` files: per (source,
+def pooled_transfer_matrix(runs: list[dict]) -> dict | None:
+    """The 5 x 5 transfer matrix pooled over ``transfer.json`` results (``runs``): per (source,
     target) cell the similarity, the oracle's and the execution success, each weighted by the cell's
     test grasps ``n``, and ``ratio_to_oracle`` of the pooled means. Hands are those of the first
     file, in its order; a cell missing from a file is left out of that cell's pool. None without any
     transfer result."""
-    import json
-
-    runs = [json.loads((Path(f).parent / "transfer.json").read_text()) for f in results_files
-            if (Path(f).parent / "transfer.json").exists()]
     if not runs:
         return None
     hands = list(runs[0].get("hands") or dict.fromkeys(h for k in runs[0]["matrix"] for h in k.split("->")))
@@ -418,6 +416,7 @@ def pooled_transfer_matrix(results_files: list[Path]) -> dict | None:
                 cell["ratio_to_oracle"] = cell["similarity"] / cell["oracle_similarity"]
             matrix[f"{s}->{t}"] = cell
     return {"hands": hands, "objects": [r["object"] for r in runs], "matrix": matrix}
+
 
 def _pair(v) -> str:
     return f"{_fmt(v[0])} / {_fmt(v[1])}" if isinstance(v, (tuple, list)) else _fmt(v)
