@@ -1,16 +1,34 @@
-# Set-up is part of every target: a missing .venv is created and the project installed into it.
+# Set-up is part of every target: a missing .venv is created and the project installed into it,
+# from the lock (requirements.lock: the exact, hash-checked versions of the tested environment).
+# `make test LOCK=` installs from pyproject.toml's ranges instead (a platform the lock does not cover).
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+LOCK ?= requirements.lock
+LOCKVENV := .venv-lock
 
-.PHONY: demo test test-slow bench lint clean paper-tables
+.PHONY: demo test test-slow bench lint clean paper-tables lock
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml $(LOCK)
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
+ifneq ($(strip $(LOCK)),)
+	$(BIN)/python -m pip install --quiet --require-hashes --no-deps -r $(LOCK)
+	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
+	$(BIN)/python -m pip check
+else
 	$(BIN)/python -m pip install --quiet -e '.[dev]'
+endif
 	touch $(STAMP)
+
+# Refresh the lock to the newest versions pyproject.toml's ranges admit, reinstall from it and run the
+# tests. Commit requirements.lock only when they pass.
+lock:
+	test -x $(LOCKVENV)/bin/pip-compile || ($(PY) -m venv $(LOCKVENV) && $(LOCKVENV)/bin/python -m pip install --quiet pip-tools==7.7.0)
+	CUSTOM_COMPILE_COMMAND="make lock" $(LOCKVENV)/bin/pip-compile --quiet --upgrade --extra dev --generate-hashes --strip-extras --allow-unsafe \
+		--no-emit-find-links --no-emit-index-url --no-emit-trusted-host --output-file requirements.lock pyproject.toml
+	rm -rf $(VENV)
+	$(MAKE) test
 
 # The demo: pictures of the objects and hands, a small dataset (the cracker box, five hands, 10 grasps
 # each), a short training, the evaluation report, grasp transfer and pose + pick tests
@@ -79,7 +97,7 @@ $(RUNS)/%/eval/transfer.json: $(RUNS)/%/eval/results.json | $(STAMP)
 	$(BIN)/ngmodel transfer checkpoint=$(RUNS)/$*
 
 lint: $(STAMP)
-	$(BIN)/ruff check ngdata ngmodel tests bench
+	$(BIN)/ruff check ngdata ngmodel tests bench tools
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) $(LOCKVENV) build *.egg-info

@@ -8,7 +8,6 @@ Hydra apps (``key=value`` overrides, multirun): ``demo``, ``sample``, ``build``.
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 from pathlib import Path
@@ -31,7 +30,7 @@ def cmd_hands(args) -> int:
 
     rows = [hand_entry(n) for n in list_hands()]
     if args.json:
-        print(json.dumps(rows, indent=2))
+        args.emit(rows)
     else:
         _print_table([{**r, "links": len(r["links"]), "source": f"{r['source']['package']} {r['source']['version']}"}
                       for r in rows], ["name", "dof", "links", "source", "license"])
@@ -45,7 +44,7 @@ def cmd_objects(args) -> int:
     if args.all is False:
         rows = [r for r in rows if r["paper"]]
     if args.json:
-        print(json.dumps(rows, indent=2))
+        args.emit(rows)
     else:
         _print_table(rows, ["name", "id", "paper", "license"])
         if not args.all:
@@ -63,7 +62,7 @@ def cmd_object(args) -> int:
         save_png(render_views([(obj.mesh, PALETTE["object"])], title=f"{obj.name} ({obj.source})"), args.png)
         facts["png"] = args.png
     if args.json:
-        print(json.dumps(facts, indent=2))
+        args.emit(facts)
     else:
         print(f"{facts['name']} ({facts['source']})")
         print(f"  extents   {' x '.join(f'{x:.4f}' for x in facts['extents_m'])} m")
@@ -95,7 +94,7 @@ def cmd_hand(args) -> int:
         save_png(render_views(hand_scene(hand, hand.check_q(q)[0]), title=f"{hand.name}: q={args.q}"), args.png)
         facts["png"] = args.png
     if args.json:
-        print(json.dumps(facts, indent=2))
+        args.emit(facts)
     else:
         print(f"{facts['title']} ({facts['name']}): {facts['dof']} DoF, {len(facts['links'])} links")
         print(f"  source  {facts['source']['package']} {facts['source']['version']}: {facts['source']['file']}")
@@ -263,7 +262,7 @@ def cmd_info(args) -> int:
 
     d = info(args.path)
     if args.json:
-        print(json.dumps(d, indent=2))
+        args.emit(d)
         return 0
     print(f"{d['path']}: {d['schema']} {d['schema_version']}, {'complete' if d['complete'] else 'INCOMPLETE'}, "
           f"{d['size_bytes'] / 2**20:.1f} MiB, {d['scenes']} scenes "
@@ -326,6 +325,12 @@ def main(argv: list[str] | None = None) -> int:
         if argv and argv[0] in HYDRA_APPS:
             return HYDRA_APPS[argv[0]](argv[1:])
         args = _parser().parse_args(argv)
+        if getattr(args, "json", False):
+            from ngdata.jsonout import json_stdout
+
+            with json_stdout() as emit:  # everything but the one document goes to stderr
+                args.emit = emit
+                return args.func(args)
         return args.func(args)
     except NgDataError as exc:
         print(f"ngdata: error: {exc}", file=sys.stderr)

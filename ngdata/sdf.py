@@ -55,6 +55,7 @@ def _warp():
             import warp as wp
 
             wp.config.log_level = wp.LOG_WARNING
+            wp.config.quiet = True  # no init banner: it goes to stdout, which a --json command owns
             with _quiet_stderr():  # the native layer warns on stderr that no CUDA driver exists
                 wp.init()
 

@@ -112,15 +112,44 @@ def _downstream_app(name: str):
     return app
 
 
+def _number(cell: str):
+    """A table.csv cell as JSON: a number where it is one, null where empty, else the text."""
+    if cell == "" or cell == "None":
+        return None
+    try:
+        return float(cell)
+    except ValueError:
+        return cell
+
+
 def _table_app(argv: list[str]) -> int:
-    """``ngmodel table PATH... [out=DIR]``: one Table 1 joined from several evaluations."""
+    """``ngmodel table PATH... [out=DIR] [--json]``: one Table 1 joined from several evaluations;
+    ``--json`` prints the rows (and the downstream rows, where there are any) as one JSON document."""
     from ngmodel.report import join_tables
 
+    as_json = "--json" in argv
+    argv = [a for a in argv if a != "--json"]
     outs = [a.split("=", 1)[1] for a in argv if a.startswith("out=")]
     paths = [a for a in argv if not a.startswith("out=")]
     if not paths:
-        print("usage: ngmodel table EVAL_OR_EXPERIMENT_FOLDER... [out=DIR]", file=sys.stderr)
+        print("usage: ngmodel table EVAL_OR_EXPERIMENT_FOLDER... [out=DIR] [--json]", file=sys.stderr)
         return 2
+    if as_json:
+        import csv
+        import json
+
+        from ngdata.jsonout import json_stdout
+
+        with json_stdout() as emit:
+            md = join_tables(paths, outs[-1] if outs else "outputs/table")
+            with open(md.parent / "table.csv", newline="") as f:
+                rows = [{k: _number(v) for k, v in r.items()} for r in csv.DictReader(f)]
+            doc = {"table1": rows, "files": {"md": str(md), "csv": str(md.parent / "table.csv")}}
+            downstream = md.parent / "downstream.json"
+            if downstream.exists():
+                doc["downstream"] = json.loads(downstream.read_text())
+            emit(doc)
+        return 0
     md = join_tables(paths, outs[-1] if outs else "outputs/table")
     print(md.read_text(), end="")
     print(f"  tables: {md.parent / 'table.md'}, table.csv, table.tex")
@@ -141,7 +170,7 @@ def main(argv: list[str] | None = None) -> int:
               "[trainer=cpu|gpu|ddp]")
         print("  eval   checkpoint=RUN_FOLDER_OR_CKPT [dataset=PATH] [out=DIR]")
         print("  transfer | pose   checkpoint=RUN_FOLDER [see conf/transfer.yaml, conf/pose.yaml]")
-        print("  table  EVAL_FOLDER... [out=DIR]   (one Table 1 over several evaluations; "
+        print("  table  EVAL_FOLDER... [out=DIR] [--json]   (one Table 1 over several evaluations; "
               "default out=outputs/table)")
         return 0
     if argv[0] not in COMMANDS:

@@ -162,7 +162,9 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
         "hands": table.hands, "epochs": trainer.current_epoch, "steps": trainer.global_step,
         "resumed_from_epoch": start_epoch, "epochs_this_run": trainer.current_epoch - start_epoch,
         "seconds": seconds, "points_per_second": points / max(seconds, 1e-9),  # both of this run's epochs
-        "final_losses": final_losses,
+        "final_losses": final_losses,  # raw terms of the last epoch (mean over its steps)
+        "loss_weights": {"sdf_object": cfg.loss.weight_object, "sdf_hand": cfg.loss.weight_hand,
+                         "triplet": cfg.loss.triplet_weight, "prior": cfg.loss.prior_weight},
         "final_inside_recall": final_inside,  # share of the last epoch's inside samples predicted inside
         "precision": resolve_precision(cfg.trainer.precision, cfg.trainer.accelerator),
         "checkpoint": str(out / "checkpoints" / "final.ckpt"),
@@ -172,12 +174,14 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
 
 
 def format_metrics(m: dict) -> str:
-    f = m["final_losses"]
-    terms = ", ".join(f"{k} {v:.5f}" for k, v in f.items())
+    f, w = m["final_losses"], m.get("loss_weights", {})
+    # each term as it enters the total (weight x raw value); a raw value only where the weight is not 1
+    terms = ", ".join(f"{k} {w.get(k, 1.0) * v:.3g}" + (f" (raw {v:.4g} x {w[k]:g})" if w.get(k, 1.0) != 1.0 else "")
+                      for k, v in f.items())
     inside = ", ".join(f"{k} {v:.0%}" for k, v in m.get("final_inside_recall", {}).items()) or "-"
     resumed = (f" ({m['epochs_this_run']} in this run, resumed at epoch {m['resumed_from_epoch']})"
                if m.get("resumed_from_epoch") else "")
     return (f"trained {m['object']} ({m['scenes']} scenes, {len(m['hands'])} hands) for {m['epochs']} epochs{resumed} "
             f"in {m['seconds']:.0f} s ({m['points_per_second']:.0f} points/s, {m['precision']})\n"
-            f"  final losses: {terms}\n"
+            f"  final losses, weighted as summed into the total: {terms}\n"
             f"  inside samples predicted inside: {inside}\n  checkpoint: {m['checkpoint']}")

@@ -4,6 +4,38 @@ import pytest
 
 logging.getLogger("trimesh").setLevel(logging.ERROR)
 
+_REPO = __import__("pathlib").Path(__file__).resolve().parents[1]
+_TOOL_DIRS = {".git", ".venv", ".venv-lock", "__pycache__", ".pytest_cache", ".ruff_cache"}
+
+
+def _checkout_state() -> tuple[set[str], str]:
+    """Every path in the checkout (tools' own folders aside) and ``git status --porcelain``."""
+    import os
+    import subprocess
+
+    paths = set()
+    for root, dirs, files in os.walk(_REPO):
+        dirs[:] = [d for d in dirs if d not in _TOOL_DIRS and not d.endswith(".egg-info")]
+        rel = os.path.relpath(root, _REPO)
+        paths.update(os.path.normpath(os.path.join(rel, n)) for n in dirs + files)
+    status = subprocess.run(["git", "status", "--porcelain"], cwd=_REPO, capture_output=True, text=True).stdout
+    return paths, status
+
+
+@pytest.fixture(scope="session", autouse=True)
+def checkout_stays_clean():
+    """Tests write only to temporary folders: after the session, no new path in the checkout (ignored
+    ones included, such as Hydra run folders under outputs/) and no tracked file changed."""
+    if not (_REPO / ".git").exists():
+        yield
+        return
+    before_paths, before_status = _checkout_state()
+    yield
+    after_paths, after_status = _checkout_state()
+    new = sorted(after_paths - before_paths)
+    assert not new, f"the tests left new paths in the checkout: {new[:10]}"
+    assert after_status == before_status, f"the tests changed tracked files:\n{after_status}"
+
 
 @pytest.fixture(scope="session")
 def all_hands():
@@ -33,3 +65,29 @@ def tiny_store(tmp_path_factory):
     plan = tiny_plan(tmp_path_factory.mktemp("tiny_build"))
     summary = run_build(plan, show_progress=False)
     return summary["store"]
+
+
+def run_script(name: str, *args: str, cwd=None, timeout: float = 600):
+    """Run an installed console script (``ngdata``, ``ngmodel``) as a user would: a subprocess from the
+    environment's bin folder. Returns the CompletedProcess with text stdout and stderr."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    exe = Path(sys.executable).parent / name
+    if not exe.exists():
+        found = shutil.which(name)
+        if found is None:
+            pytest.fail(f"console script {name!r} is not installed (pip install -e .)")
+        exe = Path(found)
+    return subprocess.run([str(exe), *args], capture_output=True, text=True, cwd=cwd, timeout=timeout)
+
+
+def run_json(name: str, *args: str, cwd=None):
+    """Run ``name args...`` (which must include ``--json``) and parse stdout as exactly one JSON document."""
+    import json
+
+    proc = run_script(name, *args, cwd=cwd)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return json.loads(proc.stdout), proc  # json.loads fails on any banner or second document

@@ -3,29 +3,28 @@ import json
 import trimesh
 
 from ngdata.cli import main
+from tests.conftest import run_json, run_script
 
 
-def test_hands_json_lists_all_five(capsys):
-    assert main(["hands", "--json"]) == 0
-    rows = json.loads(capsys.readouterr().out)
+def test_hands_json_lists_all_five():
+    """The installed script, as a pipe sees it: stdout is the one document, whatever the libraries print."""
+    rows, proc = run_json("ngdata", "hands", "--json")
     assert [r["name"] for r in rows] == ["fetch", "panda", "barrett", "allegro", "human"]
     for r in rows:
         assert {"name", "dof", "joints", "links", "source", "license"} <= set(r)
         assert r["dof"] == len(r["joints"])
 
 
-def test_object_json_and_png(tmp_path, capsys):
+def test_object_json_and_png(tmp_path):
     png = tmp_path / "box.png"
-    assert main(["object", "pudding_box", "--json", "--png", str(png)]) == 0
-    facts = json.loads(capsys.readouterr().out)
+    facts, _ = run_json("ngdata", "object", "pudding_box", "--json", "--png", str(png))
     assert facts["watertight"] and facts["deviation_m"]["max_m"] == 0.0
     assert png.stat().st_size > 1000
 
 
-def test_hand_json_with_preset_and_png(tmp_path, capsys):
+def test_hand_json_with_preset_and_png(tmp_path):
     png = tmp_path / "hand.png"
-    assert main(["hand", "barrett", "--q", "mid", "--json", "--png", str(png)]) == 0
-    facts = json.loads(capsys.readouterr().out)
+    facts, _ = run_json("ngdata", "hand", "barrett", "--q", "mid", "--json", "--png", str(png))
     assert facts["dof"] == 7 and facts["watertight"] and png.exists()
     med, dist = facts["q"]["finger_1_med_joint"], facts["q"]["finger_1_dist_joint"]
     assert med < 0 and dist < 0  # half-way closed: both joints moved in the closing direction
@@ -48,11 +47,33 @@ def test_objects_lists_the_paper_seven(capsys):
     assert main(["objects"]) == 0
     out = capsys.readouterr().out
     assert "cracker_box" in out and "bleach_cleanser" in out
-    assert main(["objects", "--json"]) == 0  # the same seven as JSON; --all: every YCB object
-    rows = json.loads(capsys.readouterr().out)
+    rows, _ = run_json("ngdata", "objects", "--json")  # the same seven as JSON; --all: every YCB object
     assert len(rows) == 7 and all(r["paper"] for r in rows)
-    assert main(["objects", "--json", "--all"]) == 0
-    assert len(json.loads(capsys.readouterr().out)) > 7
+    rows, _ = run_json("ngdata", "objects", "--json", "--all")
+    assert len(rows) > 7
+
+
+def test_json_stdout_survives_noisy_libraries(capsys):
+    """A library that prints to fd 1 (as Warp's init banner did) lands on stderr under --json."""
+    import os
+
+    from ngdata.jsonout import json_stdout
+
+    with json_stdout() as emit:
+        print("banner from Python")  # noqa: T201  (a library printing is what this test stands in for)
+        os.write(1, b"banner from native code\n")
+        emit({"ok": 1})
+    out = capsys.readouterr()
+    assert json.loads(out.out) == {"ok": 1} and "banner from Python" in out.err
+
+
+def test_json_errors_leave_stdout_empty(tmp_path):
+    """A bad input under --json: exit 2, one error line on stderr, nothing on stdout to mis-parse."""
+    proc = run_script("ngdata", "object", "banana_split", "--json")
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert "valid objects" in proc.stderr and "Traceback" not in proc.stderr
+    proc = run_script("ngdata", "info", str(tmp_path / "missing.zarr"), "--json")
+    assert proc.returncode == 2 and proc.stdout == "" and "no such dataset store" in proc.stderr
 
 
 def test_demo_writes_facts_and_pictures(tmp_path):
@@ -73,5 +94,5 @@ def test_a_bad_setting_is_one_clear_line_from_the_hydra_apps(tmp_path, capsys):
 
     assert main(["build", "physics.controller=pid", f"out={tmp_path / 'store'}"]) == 3
     assert "ngdata build: error: physics.controller='pid'" in capsys.readouterr().err
-    assert ngmodel_main(["pose", "pick.controller=torque"]) == 3
+    assert ngmodel_main(["pose", "pick.controller=torque", f"hydra.run.dir={tmp_path / 'log'}"]) == 3
     assert "ngmodel pose: error: pick.controller='torque'" in capsys.readouterr().err

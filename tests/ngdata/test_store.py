@@ -1,6 +1,5 @@
 """The dataset store: build, read, validate, pack, resume (on a tiny build made once per session)."""
 
-import json
 import shutil
 import zipfile
 from pathlib import Path
@@ -206,9 +205,10 @@ def test_bad_plans_are_clear_errors(tmp_path):
 
 def test_cli_info_validate_pack(tiny_store, tmp_path, capsys):
     from ngdata.cli import main
+    from tests.conftest import run_json
 
-    assert main(["info", tiny_store, "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["scenes"] == 12
+    doc, _ = run_json("ngdata", "info", tiny_store, "--json")  # the installed script, stdout parsed
+    assert doc["scenes"] == 12
     assert main(["validate", tiny_store, "--no-mesh-check"]) == 0
     assert main(["pack", tiny_store, str(tmp_path / "t.zip")]) == 0
     assert main(["validate", str(tmp_path / "missing.zarr")]) == 1

@@ -50,6 +50,12 @@ def test_joined_table_over_evaluations(smoke_run, tmp_path):
     assert "| cracker_box (ours, test) |" in md and "| soup_can (ours, test) |" in md
     assert "| cracker_box (paper) | 1.33 |" in md and "soup_can (paper)" not in md
     assert (tmp_path / "joined" / "table.csv").read_text().count("\n") == 1 + 4 + 3  # header; test, exact SDF, (paper), train
+    from tests.conftest import run_json, run_script
+
+    doc, _ = run_json("ngmodel", "table", str(a), str(tmp_path / "sweep"), f"out={tmp_path / 'j3'}", "--json")
+    assert len(doc["table1"]) == 7 and doc["table1"][0]["row"].startswith("cracker_box")
+    proc = run_script("ngmodel", "table", str(tmp_path / "nowhere"), f"out={tmp_path / 'j4'}", "--json")
+    assert proc.returncode == 2 and proc.stdout == "" and "nowhere" in proc.stderr
     (tmp_path / "empty").mkdir()
     with pytest.raises(NgDataError, match="empty: no evaluation results.json"):
         join_tables([tmp_path / "empty"], tmp_path / "j2")

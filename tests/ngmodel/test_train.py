@@ -149,3 +149,14 @@ def test_bad_inputs_fail_before_training(tiny_store, tmp_path):
     run_train(_smoke(tiny_store, tmp_path / "ok"))
     with pytest.raises(NgModelError, match="latent size 16 in the checkpoint, latent.dim=32"):
         run_train(_smoke(tiny_store, tmp_path / "ok", "latent.dim=32", "resume=last"))
+
+
+def test_summary_prints_weighted_loss_terms():
+    """The summary shows each term as it enters the total, and labels a raw value with its weight."""
+    m = {"object": "cracker_box", "scenes": 9, "hands": ["fetch"], "epochs": 2, "seconds": 1.0,
+         "points_per_second": 10.0, "precision": "32-true", "checkpoint": "x.ckpt",
+         "final_losses": {"sdf_object": 0.012, "triplet": 0.2, "prior": 6508.68789, "total": 0.05},
+         "loss_weights": {"sdf_object": 1.0, "triplet": 0.1, "prior": 1e-8}}
+    text = format_metrics(m)
+    assert "sdf_object 0.012," in text and "triplet 0.02 (raw 0.2 x 0.1)" in text
+    assert "prior 6.51e-05 (raw 6509 x 1e-08)" in text and "prior 6508" not in text
