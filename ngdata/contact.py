@@ -5,8 +5,12 @@
 - :func:`contact_map`: ``phi(p) = exp(-d(p) / alpha)`` for each object point ``p``, with ``d`` the
   distance to the hand's surface (exact, to the posed watertight hand mesh), in the same unit as
   ``alpha`` (metres by default; divide both by the scene scale for normalised units).
-- :func:`scene_normalisation`: one offset and scale per object, shared by all hands, that puts
-  every scene (object and hands) inside the unit sphere with a margin.
+- :func:`object_normalisation`: one offset and scale per object from the object alone (the default,
+  the authors' rule: vertex mean, 3 x the largest vertex radius), the same in every store of it.
+- :func:`scene_normalisation`: the older rule (``normalisation=scene``): the bounding-box centre, and
+  the largest radius over the object *and every hand point of the store's scenes*, so the scale
+  depends on which grasps a store holds.
+- :func:`points_outside_unit_sphere`: how many points a normalisation leaves outside the unit sphere.
 """
 
 from __future__ import annotations
@@ -42,6 +46,33 @@ def contact_map(object_points: np.ndarray, hand_mesh, alpha: float = DEFAULT_ALP
         raise ValueError(f"alpha must be positive, got {alpha}")
     d = SignedDistance(hand_mesh.vertices, hand_mesh.faces, sign=HAND_SIGN)(object_points)
     return np.exp(-np.maximum(d, 0.0) / alpha).astype(np.float32)
+
+
+NORMALISATIONS = ("object", "scene")
+
+
+def object_normalisation(object_vertices: np.ndarray, radius_factor: float = 3.0) -> tuple[np.ndarray, float]:
+    """Offset (3,) and scale (scalar, metres) from the object's vertices (V, 3) alone.
+
+    The authors' rule: the offset is the mean of the vertices; the scale is ``radius_factor`` times
+    the largest distance from it to a vertex, so the object fills a sphere of radius
+    ``1 / radius_factor`` and the hands have room around it (a hand part further than that from
+    the object's centre falls outside the unit sphere: count it with :func:`points_outside_unit_sphere`).
+    """
+    v = np.asarray(object_vertices, float).reshape(-1, 3)
+    if len(v) == 0:
+        raise ValueError("object_normalisation: the object has no vertices")
+    if not radius_factor >= 1:
+        raise ValueError(f"radius_factor must be >= 1, got {radius_factor}")
+    offset = v.mean(axis=0)
+    radius = float(np.linalg.norm(v - offset, axis=1).max())
+    return offset, radius_factor * radius
+
+
+def points_outside_unit_sphere(points_m: np.ndarray, offset: np.ndarray, scale: float) -> int:
+    """Number of points (N, 3), metres, whose normalised position ``(p - offset) / scale`` has norm > 1."""
+    p = (np.asarray(points_m, float).reshape(-1, 3) - offset) / scale
+    return int((np.linalg.norm(p, axis=1) > 1.0).sum())
 
 
 def scene_normalisation(object_vertices: np.ndarray, hand_points: list[np.ndarray],

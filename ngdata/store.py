@@ -207,6 +207,12 @@ class ObjectData:
     def scale_m(self) -> float:
         return float(self.attrs["scale_m"])
 
+    @property
+    def normalisation(self) -> dict:
+        """How offset_m and scale_m were chosen: ``rule`` ``object`` (from the object alone, data
+        version 16 on) or ``scene`` (stores before it also took the hands' points into the scale)."""
+        return dict(self.attrs.get("normalisation") or {"rule": "scene", "recorded": False})
+
     def to_metres(self, points_normalised: np.ndarray) -> np.ndarray:
         return np.asarray(points_normalised) * self.scale_m + self.offset_m
 

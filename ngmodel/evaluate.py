@@ -26,11 +26,18 @@ log = logging.getLogger(__name__)
 
 @dataclass
 class ChamferConf:
-    queries: int = 100000  # paper protocol: uniform in the unit ball
+    """``chamfer.*``. The default is the authors' Chamfer script, which produced the published table:
+    1,000,000 uniform queries in the unit ball, those with predicted SDF < 1e-4 against the rendered,
+    fused clouds, squared nearest distances, both directions summed (x1e-3). ``queries=100000`` is
+    the paper appendix's count, ``threshold=0`` the strict inside test."""
+
+    queries: int = 1_000_000  # paper protocol: uniform in the unit ball (batched through the decoder)
+    threshold: float = 1e-4  # a query is predicted on or inside where its SDF < threshold
     grid: int = 64  # surface protocol: marching-cubes grid per axis over [-1, 1]^3
     surface_points: int = 20000
     train_scenes_per_hand: int = 3  # training scenes in the train-set table (their trained codes)
-    oracle: bool = True  # also score the exact SDFs through the paper protocol (its floor, see below)
+    oracle: bool = True  # also score the exact SDFs through the same protocol: a reference row, not a
+    # floor (a field that is negative only in a thin shell under the surface scores lower)
     seed: int = 0
 
 
@@ -45,8 +52,28 @@ class EvalConf:
     infer: InferConf = field(default_factory=InferConf)
     chamfer: ChamferConf = field(default_factory=ChamferConf)
     ks: list[int] = field(default_factory=lambda: [1, 3, 5, 10])
+    codes: str | None = None  # codes_test.pt (or its eval folder) of an earlier evaluation of the same
+    # checkpoint and split: reuse its inferred codes instead of inferring again
     figures: bool = True
     examples: int = 3  # test grasps shown in the reconstruction / contact / retrieval figures
+
+
+def load_inferred_codes(path: str, labels: list[str]) -> tuple[torch.Tensor, dict, InferConf]:
+    """Codes (T, d), inference record and settings saved by an earlier evaluation (``codes_test.pt``,
+    or the folder holding it); refused where its scenes are not ``labels``."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "codes_test.pt"
+    if not p.exists():
+        raise NgModelError(f"codes={path}: no codes_test.pt there")
+    saved = torch.load(p, weights_only=False)
+    if list(saved.get("labels", [])) != list(labels):
+        raise NgModelError(f"codes={path}: its {len(saved.get('labels', []))} scenes are not this split's "
+                           f"{len(labels)} scenes (another checkpoint, store or split)")
+    if "infer" not in saved:
+        raise NgModelError(f"codes={path}: written before the inference settings were saved with the codes; "
+                           "evaluate again without codes=")
+    return saved["codes"], saved.get("record", {"final": {}}), InferConf(**saved["infer"])
 
 
 def resolve_checkpoint(path: str) -> Path:
@@ -146,7 +173,7 @@ def scene_chamfers(module, z, gt_obj: np.ndarray, gt_hand: np.ndarray, queries: 
                    bf16: bool | None) -> dict:
     """Both protocols for one scene (paper: x1e-3 normalised; surface: millimetres)."""
     f = predict_sdf(module, z, queries, bf16=bf16)
-    r = inside_chamfers(queries, f[:, 0], f[:, 1], gt_obj, gt_hand)
+    r = inside_chamfers(queries, f[:, 0], f[:, 1], gt_obj, gt_hand, conf.threshold)
     if surf_obj is not None:
         meshes = zero_level_meshes(module, z, conf.grid, bf16)
         for name, mesh, gt in (("object", meshes[0], surf_obj), ("hand", meshes[1], surf_hand)):
@@ -159,13 +186,13 @@ def scene_chamfers(module, z, gt_obj: np.ndarray, gt_hand: np.ndarray, queries: 
 
 
 def inside_chamfers(queries: np.ndarray, sdf_object: np.ndarray, sdf_hand: np.ndarray, gt_obj: np.ndarray,
-                    gt_hand: np.ndarray) -> dict:
+                    gt_hand: np.ndarray, threshold: float = 1e-4) -> dict:
     """The paper protocol (x1e-3) for given SDF values (Q, each) at ``queries`` (Q, 3): the queries
-    inside (SDF < 0) against the ground-truth clouds. With the exact SDFs this is the protocol's
-    floor: it scores interior points against surface clouds, so even a perfect reconstruction pays
-    for the object's thickness in normalised units."""
-    return {"cd_object": 1e3 * chamfer_paper(queries[sdf_object < 0], gt_obj),
-            "cd_hand": 1e3 * chamfer_paper(queries[sdf_hand < 0], gt_hand)}
+    with SDF < ``threshold`` against the ground-truth clouds. It scores interior points against
+    surface clouds, so the exact SDF pays for the object's depth (1 / scale^2) and for the query
+    density; it is a reference, not a lower bound (a thin shell under the surface scores lower)."""
+    return {"cd_object": 1e3 * chamfer_paper(queries[sdf_object < threshold], gt_obj),
+            "cd_hand": 1e3 * chamfer_paper(queries[sdf_hand < threshold], gt_hand)}
 
 
 def _cached(cache: dict, key: tuple, make):
@@ -235,18 +262,26 @@ def evaluate(conf: EvalConf) -> dict:
     test = load_scenes(ds, object_name, conf.split, hands)
     obj = ds.object(object_name)
     scale = obj.scale_m
+    if obj.normalisation.get("rule") != "object":
+        log.warning("%s: %s was normalised with the store-dependent `scene` rule (a store built before data "
+                    "version 16): its scale %.3f m depends on the store's grasps, so its Chamfer distances are not "
+                    "on the paper's scale; rebuild the store for the object-only rule", dataset, object_name, scale)
 
     # 1. latent inference, batched over all test scenes
     t0 = time.time()
-    z_test, record = infer_latents(module, test.xyz, test.sdf, conf.infer)
+    if conf.codes:  # re-score codes inferred by an earlier evaluation (another Chamfer protocol, say)
+        z_test, record, conf.infer = load_inferred_codes(conf.codes, test.labels())
+    else:
+        z_test, record = infer_latents(module, test.xyz, test.sdf, conf.infer)
     t_infer = time.time() - t0
-    torch.save({"codes": z_test, "labels": test.labels()}, out / "codes_test.pt")
+    torch.save({"codes": z_test, "labels": test.labels(), "infer": asdict(conf.infer), "record": record},
+               out / "codes_test.pt")
     z_train = module.codes.weight.detach().float()
 
     # 2. Chamfer, both protocols
     queries = uniform_ball(conf.chamfer.queries, conf.chamfer.seed)
     cache: dict = {}
-    per_scene, oracle_scene = [], []
+    per_scene, oracle_scene, hand_outside = [], [], []
     t0 = time.time()
     if conf.chamfer.oracle:  # the exact object SDF is the same for every scene of the object
         queries_m = obj.to_metres(queries)
@@ -255,6 +290,7 @@ def evaluate(conf: EvalConf) -> dict:
         hname, i = test.hands[int(test.hand[k])], int(test.index[k])
         hd = obj.hand(hname)
         pts, _, lab = hd.cloud(i)
+        hand_outside.extend(np.linalg.norm(pts[lab > 0], axis=1) > 1.0)  # no query reaches these
         so, sh = _ground_truth_surfaces(obj, hd, i, conf.chamfer.surface_points, conf.chamfer.seed, cache)
         r = scene_chamfers(module, z_test[k], pts[lab == 0], pts[lab > 0], queries, so, sh, scale, conf.chamfer,
                            conf.infer.bf16)
@@ -262,9 +298,10 @@ def evaluate(conf: EvalConf) -> dict:
         if conf.chamfer.oracle:
             exact_hand = exact_hand_sdf(obj, _meshes(obj, hname, cache)[1], hd.array("T_base", i), hd.array("q", i),
                                         queries_m)
-            r = inside_chamfers(queries, exact_obj, exact_hand, pts[lab == 0], pts[lab > 0])
+            r = inside_chamfers(queries, exact_obj, exact_hand, pts[lab == 0], pts[lab > 0], conf.chamfer.threshold)
             oracle_scene.append({"hand": hname, "index": i, **r})
     t_chamfer = time.time() - t0
+    outside_share = float(np.mean(hand_outside)) if hand_outside else float("nan")
 
     # 3. retrieval: test against training grasps, all and other hands only, per hand
     zt, zb = z_test.numpy(), z_train.numpy()
@@ -312,6 +349,7 @@ def evaluate(conf: EvalConf) -> dict:
     results = {
         "object": object_name, "checkpoint": str(ckpt), "dataset": str(dataset), "split": conf.split,
         "test_scenes": len(test), "train_scenes": len(train), "hands": hands, "scale_m": scale,
+        "normalisation": obj.normalisation, "hand_cloud_outside_unit_sphere": outside_share,
         "test": table_row(per_scene, ret_all), "train": table_row(train_scene, ret_train),
         "oracle": ({k: v for k, v in table_row(oracle_scene, ret_all).items() if k.startswith("cd_") or k == "empty"}
                    if oracle_scene else None),

@@ -2,11 +2,12 @@
 
 :func:`infer_latents` optimises the codes of T scenes at once (batched), with the training loss's
 clamp and prior: each iteration draws ``samples`` SDF samples per scene (half inside, half outside
-when the input is ordered that way), Adam at ``lr``, x0.1 every ``decay_at`` of the iterations
-(an eighth by default). The authors used lr 5e-3, 800 iterations, 8,000 samples and a decay at half.
-From a random start (``init="random"``) 5e-3 leaves the codes near the origin, far inside the cloud of
-trained codes, so 5e-2 was our default; from the best-fitting training code (``init="train"``, the
-default) 5e-3 is better: the codes refine their start instead of drifting off it (docs/results.md). Targets may be NaN (unknown, e.g. the hand SDF of a sample
+when the input is ordered that way), Adam at ``lr``, x0.1 every ``decay_at`` of the iterations.
+The defaults are the paper's protocol as the authors ran it: a random start z ~ N(0, sigma^2),
+800 iterations, lr 5e-3 with x0.1 at iteration 400, 8,000 samples per iteration. ``init="train"``
+(start from the training code whose decoded SDFs fit the scene's samples best) is a named
+ablation, not the paper: with it, retrieval measures nearest-neighbour search by SDF fit as much as
+the learned metric (docs/training.md). Targets may be NaN (unknown, e.g. the hand SDF of a sample
 made from an object point) and are then ignored.
 
 :func:`sdf_samples_from_cloud`: SDF samples from a labelled point cloud with normals, DeepSDF's way
@@ -30,33 +31,25 @@ log = logging.getLogger(__name__)
 class InferConf:
     """``infer.*``"""
 
-    iterations: int = 800
-    lr: float = 5e-3  # the authors'; from a training code's start (init=train) it keeps what that code
-    # gets right: on the cracker box's unused split, Near Z 0.840 vs 0.820 at 5e-2, Spearman 0.947 vs
-    # 0.922, inside recall object 0.80 vs 0.59, the same final L1 (bench/infer.py); with init=random use 5e-2
-    samples: int = 512  # per scene per iteration (DeepSDF: 8,000 on a GPU; 512 keeps 25 grasps of the
-    # paper decoder within ~5 minutes on 2 CPU cores, see bench/infer.py)
-    decay_at: float = 0.125  # lr x0.1 every this fraction of the iterations (DeepSDF's step decay):
-    # from a training code's start the codes settle within ~100 steps, and many more at lr 5e-2 on
-    # 512 noisy samples only make them drift (Near Z on the unused split: 0.746 at 0.5, i.e. one
-    # decay at half, 0.790 at 0.125; bench/infer.py --split unused)
-    init: str = "train"  # train: each scene starts from the training code whose decoded SDFs fit its
-    # samples best (a multi-start on the decoder alone; Near Z 0.77 vs 0.74 on the cpu run, see
-    # bench/infer.py); random: z ~ N(0, sigma^2) (DeepSDF)
-    init_samples: int = 1024  # per scene, for scoring the training codes (init=train); the cracker box's
-    # unused split, 0 iterations: Near Z 0.819 at 256, 0.840 at 1,024, 0.837 at 4,096
+    iterations: int = 800  # the paper's
+    lr: float = 5e-3  # the authors'
+    samples: int = 8000  # per scene per iteration (the authors'); fewer is a named speed option
+    decay_at: float = 0.5  # lr x0.1 every this fraction of the iterations (the authors': once, at 400)
+    init: str = "random"  # random: z ~ N(0, sigma^2) (the paper); train: the best-fitting training code
+    # (an ablation: a multi-start over the training codes by SDF fit)
+    init_samples: int = 1024  # per scene, for scoring the training codes (init=train only)
     bf16: bool | None = None  # autocast the decoder to bf16 (None: where the device computes it natively,
     # ngmodel.speed.native_bf16: AMX or AVX512-BF16 CPUs, bf16 GPUs; fp32 elsewhere, where bf16 is emulated)
     seed: int = 0
 
 
-def _masked_clamped_l1(pred, target, delta):
+def _masked_clamped_l1(pred, target, delta, clamp="target_side"):
     from ngmodel.losses import clamped_l1
 
     ok = ~torch.isnan(target)
     if ok.all():
-        return clamped_l1(pred, target, delta)
-    return clamped_l1(pred[ok], target[ok], delta) if ok.any() else pred.sum() * 0
+        return clamped_l1(pred, target, delta, clamp)
+    return clamped_l1(pred[ok], target[ok], delta, clamp) if ok.any() else pred.sum() * 0
 
 
 @torch.no_grad()
@@ -124,8 +117,9 @@ def infer_latents(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, co
         y = torch.gather(sdf, 1, pick[..., None].expand(-1, -1, 2))
         with autocast_bf16(device_type=x.device.type, flag=c.bf16):
             pred = module(z, x).float()
-        lo = _masked_clamped_l1(pred[..., 0], y[..., 0], lossc.delta)
-        lh = _masked_clamped_l1(pred[..., 1], y[..., 1], lossc.delta)
+        clamp = getattr(lossc, "clamp", "target_side")  # checkpoints from before loss.clamp existed
+        lo = _masked_clamped_l1(pred[..., 0], y[..., 0], lossc.delta, clamp)
+        lh = _masked_clamped_l1(pred[..., 1], y[..., 1], lossc.delta, clamp)
         prior = z.pow(2).sum(1).mean() / sigma**2
         loss = lossc.weight_object * lo + lossc.weight_hand * lh + lossc.prior_weight * prior
         opt.zero_grad()

@@ -15,8 +15,11 @@ from __future__ import annotations
 import torch
 
 
-def clamped_l1(pred: torch.Tensor, target: torch.Tensor, delta: float = 0.05) -> torch.Tensor:
+def clamped_l1(pred: torch.Tensor, target: torch.Tensor, delta: float = 0.05, clamp: str = "target_side") -> torch.Tensor:
     """Mean clamped L1 over all elements (same shapes, normalised SDF units).
+
+    ``clamp="both"`` is DeepSDF's and the paper's ``|clamp(pred) - clamp(target)|``. The default
+    ``"target_side"`` differs only outside the band:
 
     Equal to DeepSDF's ``|clamp(pred) - clamp(target)|`` whenever ``|pred| <= delta``. Beyond the
     band, the prediction is clamped only on the side of a clamped target (``target >= delta``:
@@ -25,6 +28,10 @@ def clamped_l1(pred: torch.Tensor, target: torch.Tensor, delta: float = 0.05) ->
     output that drifts to ``+delta`` everywhere (the median of mostly-far targets) stops learning.
     """
     t = target.clamp(-delta, delta)
+    if clamp == "both":
+        return (pred.clamp(-delta, delta) - t).abs().mean()
+    if clamp != "target_side":
+        raise ValueError(f"loss.clamp={clamp!r}: use target_side or both")
     p = torch.where(target >= delta, pred.clamp(max=delta), torch.where(target <= -delta, pred.clamp(min=-delta), pred))
     return (p - t).abs().mean()
 

@@ -34,7 +34,8 @@ class DecoderConf:
     dropout_layers: int = 12  # dropout after the first this-many hidden layers
     skip: list[int] = field(default_factory=list)  # hidden layers that get [z, xyz] concatenated to their input
     latent_dim: int = 128
-    dropout_impl: str = "fast"  # fast (ngmodel.speed.FastDropout, ~50x cheaper masks) | torch (nn.Dropout)
+    dropout_impl: str = "torch"  # torch (nn.Dropout, the paper's) | fast (ngmodel.speed.FastDropout: CPU
+    # masks ~50x cheaper there, p rounded to a multiple of 1/256; the CPU experiments use it)
 
 
 class Decoder(nn.Module):

@@ -34,19 +34,23 @@ class LatentConf:
 class LossConf:
     """``loss.*``. Total = w_o L1_o + w_h L1_h + w_t triplet + w_p prior.
 
-    ``prior_weight`` multiplies ``mean_b ||z_b||^2 / sigma^2``: the default 1e-8 with sigma = 0.01
-    equals DeepSDF's regulariser 1e-4 ||z||^2 per sample. ``margin_scale`` multiplies the contact-map
-    L2 distances of the triplet margin; the default 1 / sqrt(P) turns them into root-mean-square
-    per-point differences (margins in [0, 1]) whatever the point-set size P.
+    The defaults are the paper's (appendix B): weights 1.0 on both SDF terms and the triplet loss,
+    delta 0.05 with DeepSDF's clamp, the raw L2 contact-map margin, and the prior (1 / sigma^2)
+    sum_i ||z_i||^2 beside SDF terms summed over a scene's M = 20,000 samples, i.e. weight 1 / M on
+    ``mean_b ||z_b||^2 / sigma^2`` beside our per-sample means. The CPU experiments name their
+    deviations (docs/training.md, "Deviations").
     """
 
     delta: float = 0.05  # clamp of the L1 terms (normalised units)
+    clamp: str = "both"  # both: DeepSDF's and the paper's; target_side: the prediction is clamped only
+    # where its target is (a hand output stuck beyond +delta keeps a gradient)
     weight_object: float = 1.0
     weight_hand: float = 1.0
-    triplet_weight: float = 0.1
-    triplets: int = 64  # random triplets per batch (0: no triplet loss)
-    margin_scale: float | None = None  # None: 1 / sqrt(P)
-    prior_weight: float = 1e-8
+    triplet_weight: float = 1.0
+    triplets: int = 64  # random triplets per batch (0: no triplet loss); the paper: "a fixed number"
+    margin_scale: float | None = 1.0  # on the contact-map L2 distances of the margin; None: 1 / sqrt(P)
+    # (root-mean-square per-point differences, margins in [0, 1])
+    prior_weight: float = 5e-5  # 1 / 20,000; DeepSDF's 1e-4 ||z||^2 per sample is 1e-8 at sigma 0.01
 
 
 @dataclass
@@ -87,6 +91,10 @@ class NeuralGrasps(L.LightningModule):
         self.save_hyperparameters()
         c = ModuleConf(model=DecoderConf(**conf["model"]), latent=LatentConf(**conf["latent"]),
                        loss=LossConf(**conf["loss"]), optim=OptimConf(**conf["optim"]))
+        if c.loss.clamp not in ("target_side", "both"):
+            from ngmodel.errors import NgModelError
+
+            raise NgModelError(f"loss.clamp={c.loss.clamp!r}: use target_side or both")
         if c.model.latent_dim != c.latent.dim:
             c.model.latent_dim = c.latent.dim
         self.c = c
@@ -110,8 +118,8 @@ class NeuralGrasps(L.LightningModule):
         z = self.codes(batch["scene"])
         pred = self(z, batch["xyz"]).float()
         sdf = batch["sdf"]
-        terms = {"sdf_object": clamped_l1(pred[..., 0], sdf[..., 0], c.delta),
-                 "sdf_hand": clamped_l1(pred[..., 1], sdf[..., 1], c.delta)}
+        terms = {"sdf_object": clamped_l1(pred[..., 0], sdf[..., 0], c.delta, c.clamp),
+                 "sdf_hand": clamped_l1(pred[..., 1], sdf[..., 1], c.delta, c.clamp)}
         if c.triplets > 0 and len(z) >= 3:
             g = torch.Generator().manual_seed(self.seed * 7919 + self.global_step)
             trip = sample_triplets(len(z), c.triplets, g).to(z.device)

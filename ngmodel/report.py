@@ -81,18 +81,34 @@ def _inside_lines(results: dict) -> list[str]:
             "Chamfer distance is defined and the pose task's contact term has nothing to pull on.", ""]
 
 
+def _protocol_sentence(results: dict) -> str:
+    """What this evaluation's Chamfer and inference were, in one sentence (from its config)."""
+    cfg = results.get("config", {})
+    ch, inf = cfg.get("chamfer", {}), cfg.get("infer", {})
+    norm = results.get("normalisation", {}).get("rule", "scene")
+    q, thr = ch.get("queries", 100000), ch.get("threshold", 0.0)
+    paper = q == 1_000_000 and thr == 1e-4 and inf.get("init") == "random" and norm == "object"
+    return (f"Chamfer distances (x1e-3, normalised units, scale {results.get('scale_m', float('nan')):.3f} m, "
+            f"normalisation `{norm}`): {q:,} uniform queries in the unit sphere, those with predicted SDF < {thr:g} "
+            "against the rendered, fused clouds, mean squared nearest-neighbour distance each way, summed. Codes "
+            f"inferred from {'a random start' if inf.get('init') == 'random' else 'the best-fitting training code'}, "
+            f"{inf.get('iterations', '?')} iterations of {inf.get('samples', '?')} samples. "
+            + ("This is the paper's protocol (the authors' Chamfer script)." if paper else
+               "**Not the paper's protocol** in at least one of these settings (docs/training.md lists them).") + " ")
+
+
 def markdown(results: dict) -> str:
     rows = table_rows(results)
     md = [f"# Evaluation: {results['object']}", "",
           f"Checkpoint `{results['checkpoint']}`, store `{results['dataset']}`: {results['test_scenes']} "
           f"{results['split']} grasps, {results['train_scenes']} training grasps, hands {', '.join(results['hands'])}.",
           "", "## Table 1 layout", "",
-          "Chamfer distances: the paper's protocol (x1e-3, normalised units: 100,000 uniform queries in the unit "
-          "sphere, predicted inside points against the ground-truth clouds, mean squared nearest-neighbour distance "
-          "each way, summed). The exact-SDF row scores the ground-truth signed distances through the same protocol: its "
-          "floor, since interior points are measured against surface clouds (a perfect reconstruction still pays "
-          "for the object's thickness). Retrieval: contact-map similarity of the training grasp nearest (Near Z) / farthest "
-          "(Far Z) in latent space, and of the nearest / farthest by contact map (the oracle, GT).", "",
+          _protocol_sentence(results),
+          "The exact-SDF row scores the ground-truth signed distances through the same protocol: a reference, "
+          "not a lower bound (interior points are measured against surface clouds, so the exact SDF pays for the "
+          "object's depth; a field negative only in a thin shell under the surface scores lower). Retrieval: "
+          "contact-map similarity of the training grasp nearest (Near Z) / farthest (Far Z) in latent space, and of "
+          "the nearest / farthest by contact map (the oracle, GT).", "",
           *_table_markdown(rows)]
     for label, key in (("test", "test"), ("train", "train")):
         empty = {k: v for k, v in results[key].get("empty", {}).items() if v}

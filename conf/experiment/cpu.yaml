@@ -4,9 +4,17 @@
 # native bf16 see cpu_fp32): fewer samples per scene per epoch than the paper's 20,000, more epochs.
 experiment: cpu
 dataset: outputs/datasets/paper/dataset.zarr
+model:
+  dropout_impl: fast  # CPU masks ~50x cheaper than nn.Dropout's; p 0.2 -> 0.199
 data:
   samples: 2048
   scenes_per_batch: 16
+loss:
+  # deviations from the paper (docs/training.md, "Deviations"):
+  triplet_weight: 0.1
+  margin_scale: null  # 1 / sqrt(P)
+  prior_weight: 1.0e-8  # DeepSDF's
+  clamp: target_side
 optim:
   # 10x the paper's: each code gets one update per epoch, and 160 epochs are few. Neither 1e-2 nor
   # 3e-2 gets the hands right on every object (docs/results.md): at 1e-2 the mustard bottle's and a

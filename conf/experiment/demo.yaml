@@ -5,9 +5,16 @@ dataset: outputs/demo/dataset/dataset.zarr
 model:
   layers: 8
   width: 256
+  dropout_impl: fast
 data:
   samples: 2048
   scenes_per_batch: 8
+loss:
+  # deviations from the paper (docs/training.md, "Deviations"):
+  triplet_weight: 0.1
+  margin_scale: null  # 1 / sqrt(P)
+  prior_weight: 1.0e-8  # DeepSDF's
+  clamp: target_side
 optim:
   lr_codes: 1.0e-2  # 10x the paper's: with 1e-3 the hand output never turned negative inside a hand
   step_epochs: 60

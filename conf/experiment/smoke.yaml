@@ -6,6 +6,7 @@ model:
   width: 64
   dropout_layers: 0
   skip: []
+  dropout_impl: fast
 latent:
   dim: 16
 data:
@@ -13,6 +14,11 @@ data:
   scenes_per_batch: 4
 loss:
   triplets: 16
+  # deviations from the paper (docs/training.md, "Deviations"):
+  triplet_weight: 0.1
+  margin_scale: null  # 1 / sqrt(P)
+  prior_weight: 1.0e-8  # DeepSDF's
+  clamp: target_side
 trainer:
   max_epochs: 2
   checkpoint_every: 1

@@ -7,4 +7,4 @@ norm: weight
 dropout: 0.2
 dropout_layers: 8
 skip: [4]
-dropout_impl: fast  # fast: numpy SFC64 mask bytes (ngmodel/speed.py) | torch: nn.Dropout
+dropout_impl: torch  # nn.Dropout, exactly p; fast: FastDropout (CPU only, p to a multiple of 1/256)

@@ -6,4 +6,4 @@ norm: batch
 dropout: 0.2
 dropout_layers: 12
 skip: []
-dropout_impl: fast  # fast: numpy SFC64 mask bytes (ngmodel/speed.py) | torch: nn.Dropout
+dropout_impl: torch  # nn.Dropout, exactly p; fast: FastDropout (CPU only, p to a multiple of 1/256)

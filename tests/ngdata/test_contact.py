@@ -41,3 +41,20 @@ def test_normalisation_puts_every_scene_in_the_unit_sphere():
     for p in [box.vertices, *hands]:
         assert (np.linalg.norm((p - offset) / scale, axis=1) <= 0.9 + 1e-9).all()
     assert scale == pytest.approx(0.4 / 0.9)
+
+
+def test_object_normalisation_is_the_authors_rule_and_ignores_hands():
+    from ngdata.contact import object_normalisation, points_outside_unit_sphere
+
+    box = trimesh.creation.box(extents=[0.1, 0.2, 0.3])
+    box.apply_translation([1.0, 2.0, 3.0])
+    offset, scale = object_normalisation(box.vertices)
+    np.testing.assert_allclose(offset, box.vertices.mean(0))
+    assert scale == pytest.approx(3 * np.linalg.norm(box.vertices - offset, axis=1).max())
+    # the older scene rule moves with the hands a store holds; the object rule has no hand input at all
+    far_hand = [np.array([[1.0, 2.0, 3.5]])]
+    assert scene_normalisation(box.vertices, far_hand)[1] > scene_normalisation(box.vertices, [])[1]
+    assert points_outside_unit_sphere(far_hand[0], offset, scale) == 0
+    assert points_outside_unit_sphere(np.array([[1.0, 2.0, 3.0 + 1.01 * scale]]), offset, scale) == 1
+    with pytest.raises(ValueError, match="radius_factor"):
+        object_normalisation(box.vertices, 0.5)

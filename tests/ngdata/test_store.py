@@ -213,3 +213,38 @@ def test_cli_info_validate_pack(tiny_store, tmp_path, capsys):
     assert main(["pack", tiny_store, str(tmp_path / "t.zip")]) == 0
     assert main(["validate", str(tmp_path / "missing.zarr")]) == 1
     assert "no such dataset store" in capsys.readouterr().err
+
+
+def test_store_records_the_object_only_normalisation(tiny_store):
+    """Every store of an object gets the same scale: the one from its vertices alone, recorded with
+    the count of hand points it leaves outside the unit sphere."""
+    from ngdata.contact import object_normalisation
+    from ngdata.store import open_dataset
+
+    o = open_dataset(tiny_store).object("cracker_box")
+    offset, scale = object_normalisation(o.load_object().mesh.vertices)
+    assert o.scale_m == pytest.approx(scale) and np.allclose(o.offset_m, offset)
+    n = o.normalisation
+    assert n["rule"] == "object" and n["radius_factor"] == 3.0
+    assert 0 <= n["hand_points_outside"] < n["hand_points"]
+    assert open_dataset(tiny_store).attrs["data_version"] >= 16
+
+
+def test_a_store_from_before_the_rule_reads_as_scene_normalised(tiny_store):
+    from ngdata.store import ObjectData, open_dataset
+
+    o = open_dataset(tiny_store).object("cracker_box")
+
+    class OldGroup:  # the attrs of a data-version-15 object group: no normalisation record
+        attrs = {k: v for k, v in o.attrs.items() if k != "normalisation"}
+
+    assert ObjectData(OldGroup(), "cracker_box").normalisation["rule"] == "scene"
+
+
+def test_unknown_normalisation_is_a_clear_error(tmp_path):
+    from ngdata.build import run_build
+
+    plan = tiny_plan(tmp_path)
+    plan.normalisation = "bbox"
+    with pytest.raises(NgDataError, match="normalisation='bbox': use object or scene"):
+        run_build(plan, show_progress=False)

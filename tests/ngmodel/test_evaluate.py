@@ -3,6 +3,7 @@
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -204,3 +205,43 @@ def test_report_of_zero_inference_iterations_has_no_final_loss():
     assert "no final loss" in _inference_line({"scenes": 25, "iterations": 0, "seconds": 1.0})
     line = _inference_line({"scenes": 25, "iterations": 800, "seconds": 1.0, "sdf_object": 0.004, "sdf_hand": 0.0062})
     assert line.endswith("final clamped L1 object 0.0040, hand 0.0062.")
+
+
+def test_reference_fields_and_the_threshold():
+    """The exact SDF is a reference, not a floor: a field negative only in a thin shell under the
+    surface scores lower; the script's threshold 1e-4 admits queries the strict test leaves out."""
+    from ngmodel.evaluate import inside_chamfers, uniform_ball
+
+    q = uniform_ball(200_000, 0)
+    g = np.random.default_rng(1).normal(size=(4000, 3))
+    surface = 0.5 * g / np.linalg.norm(g, axis=1, keepdims=True)  # a sphere of radius 0.5
+    exact = np.linalg.norm(q, axis=1) - 0.5
+    shell = np.where(exact > -0.02, exact, 1.0)
+    no_hand = np.ones(len(q))
+    cd_exact = inside_chamfers(q, exact, no_hand, surface, surface)["cd_object"]
+    cd_shell = inside_chamfers(q, shell, no_hand, surface, surface)["cd_object"]
+    assert cd_shell < 0.5 * cd_exact
+    near = np.full(len(q), 5e-5)
+    assert np.isfinite(inside_chamfers(q, near, no_hand, surface, surface, threshold=1e-4)["cd_object"])
+    assert inside_chamfers(q, near, no_hand, surface, surface, threshold=0.0)["cd_object"] == float("inf")
+
+
+def test_rescoring_saved_codes_and_the_paper_defaults(smoke_run, tmp_path):
+    """codes= reuses an evaluation's inferred codes (and records their settings); other scenes' codes
+    are refused. The defaults are the paper's protocol."""
+    import dataclasses
+
+    assert (InferConf().init, InferConf().iterations, InferConf().lr, InferConf().samples,
+            InferConf().decay_at) == ("random", 800, 5e-3, 8000, 0.5)
+    assert (ChamferConf().queries, ChamferConf().threshold) == (1_000_000, 1e-4)
+    a = evaluate(_conf(smoke_run, out=str(tmp_path / "a"), figures=False))
+    conf = _conf(smoke_run, out=str(tmp_path / "b"), figures=False, codes=str(tmp_path / "a"))
+    conf.infer = dataclasses.replace(conf.infer, iterations=1)  # overridden by the saved settings
+    b = evaluate(conf)
+    assert b["retrieval"]["all"] == a["retrieval"]["all"] and b["config"]["infer"]["iterations"] == 30
+    assert a["normalisation"]["rule"] == "object"
+    saved = torch.load(tmp_path / "a" / "codes_test.pt", weights_only=False)
+    saved["labels"] = saved["labels"][:-1]
+    torch.save(saved, tmp_path / "short.pt")
+    with pytest.raises(NgModelError, match="not this split's"):
+        evaluate(_conf(smoke_run, out=str(tmp_path / "c"), figures=False, codes=str(tmp_path / "short.pt")))

@@ -66,3 +66,16 @@ def test_inside_recall_counts_inside_samples_predicted_inside():
     # an output floored at zero has a small L1 near a thin hand but no interior at all
     assert float(inside_recall(torch.tensor([0.0004, 0.0004, 0.0004, 0.01, 0.05]), target)) == 0.0
     assert torch.isnan(inside_recall(torch.zeros(3), torch.ones(3)))
+
+
+def test_clamp_both_is_deepsdf_and_bad_names_are_refused():
+    """loss.clamp=both (the paper's): an overshoot past the band for a near target has no gradient."""
+    p = torch.tensor([0.3], requires_grad=True)
+    loss = clamped_l1(p, torch.tensor([0.01]), 0.05, clamp="both")
+    assert torch.isclose(loss, torch.tensor(0.04))
+    loss.backward()
+    assert p.grad.item() == 0.0
+    pred, target = torch.tensor([0.0, 0.02, -0.04]), torch.tensor([0.01, 0.03, -0.02])
+    assert torch.isclose(clamped_l1(pred, target, clamp="both"), clamped_l1(pred, target))  # equal in the band
+    with pytest.raises(ValueError, match="loss.clamp='abs'"):
+        clamped_l1(pred, target, clamp="abs")

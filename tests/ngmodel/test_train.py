@@ -160,3 +160,18 @@ def test_summary_prints_weighted_loss_terms():
     text = format_metrics(m)
     assert "sdf_object 0.012," in text and "triplet 0.02 (raw 0.2 x 0.1)" in text
     assert "prior 6.51e-05 (raw 6509 x 1e-08)" in text and "prior 6508" not in text
+
+
+def test_experiment_paper_is_the_published_settings():
+    """experiment=paper: appendix B and the authors' schedule, with no deviation left in."""
+    c = _cfg(["experiment=paper"])
+    assert (c.model.layers, c.model.width, c.model.norm, c.model.dropout, c.model.dropout_layers) == (12, 512, "batch",
+                                                                                                      0.2, 12)
+    assert c.model.dropout_impl == "torch" and c.latent.dim == 128 and c.latent.sigma == 0.01
+    assert (c.loss.weight_object, c.loss.weight_hand, c.loss.triplet_weight, c.loss.margin_scale) == (1, 1, 1, 1)
+    assert (c.loss.delta, c.loss.clamp, c.loss.prior_weight) == (0.05, "both", 1 / 20000)
+    assert (c.data.samples, c.data.scenes_per_batch, c.trainer.max_epochs) == (20000, 16, 2000)
+    assert (c.optim.lr_decoder, c.optim.lr_codes, c.optim.step_epochs, c.optim.gamma) == (5e-4, 1e-3, 500, 0.5)
+    cpu = _cfg(["experiment=cpu_fp32"])  # the CPU experiments name their deviations
+    assert (cpu.loss.triplet_weight, cpu.loss.margin_scale, cpu.loss.clamp, cpu.model.dropout_impl) == (
+        0.1, None, "target_side", "fast")
