@@ -63,6 +63,9 @@ OBJECTS ?= cracker_box soup_can mustard_bottle pudding_box gelatin_box potted_me
 EXP ?= $(shell grep -qsE 'amx_tile|avx512_bf16' /proc/cpuinfo && echo cpu || echo cpu_fp32)
 WORKERS ?= 2
 POSES ?= 20
+# Evaluation settings beyond the paper's protocol: on a CPU, 2,048 inference samples per iteration
+# instead of 8,000 (a quarter of the time; docs/training.md, "Deviations"). EVAL= for the paper's.
+EVAL ?= infer.samples=2048
 ROOT ?= outputs
 DATA := $(ROOT)/datasets
 RUNS := $(ROOT)/train/$(EXP)
@@ -84,7 +87,7 @@ $(RUNS)/%/checkpoints/final.ckpt: $(DATA)/%/build_summary.json | $(STAMP)
 		trainer.checkpoint_every=5 $(if $(wildcard $(RUNS)/$*/checkpoints/last.ckpt),resume=last)
 
 $(RUNS)/%/eval/results.json: $(RUNS)/%/checkpoints/final.ckpt | $(STAMP)
-	$(BIN)/ngmodel eval checkpoint=$(RUNS)/$*
+	$(BIN)/ngmodel eval checkpoint=$(RUNS)/$* $(EVAL)
 
 $(RUNS)/%/eval/pose.json: $(RUNS)/%/eval/results.json | $(STAMP)
 	$(BIN)/ngmodel pose checkpoint=$(RUNS)/$* poses=$(POSES)

@@ -19,7 +19,7 @@ import torch
 from ngmodel.errors import NgModelError
 from ngmodel.infer import InferConf, infer_latents
 from ngmodel.metrics import chamfer_l1, chamfer_paper, retrieval
-from ngmodel.speed import autocast_bf16
+from ngmodel.speed import autocast_bf16, tune_allocator
 
 log = logging.getLogger(__name__)
 
@@ -244,6 +244,7 @@ def evaluate(conf: EvalConf) -> dict:
     from ngmodel.data import load_scenes
 
     t_start = time.time()
+    tune_allocator()  # the 1M-query forward passes allocate activation-sized buffers per chunk
     ckpt = resolve_checkpoint(conf.checkpoint)
     module = load_model(ckpt)
     hp = module.hparams

@@ -41,6 +41,7 @@ class InferConf:
     bf16: bool | None = None  # autocast the decoder to bf16 (None: where the device computes it natively,
     # ngmodel.speed.native_bf16: AMX or AVX512-BF16 CPUs, bf16 GPUs; fp32 elsewhere, where bf16 is emulated)
     seed: int = 0
+    progress: bool = True  # a progress bar over the iterations (stderr), where stderr is a terminal
 
 
 def _masked_clamped_l1(pred, target, delta, clamp="target_side"):
@@ -106,7 +107,14 @@ def infer_latents(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, co
     n = min(c.samples, N)
     history = []
     terms = {}
+    import sys
+
+    from tqdm import tqdm
+
+    bar = tqdm(total=c.iterations, desc=f"inference ({T} scenes)", unit="it", leave=False,
+               disable=not (c.progress and sys.stderr.isatty()))
     for it in range(c.iterations):
+        bar.update(1)
         if balanced and N % 2 == 0:
             half = N // 2
             k = n // 2
@@ -129,6 +137,7 @@ def infer_latents(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, co
         if it % 50 == 0 or it == c.iterations - 1:
             history.append({"iteration": it, "sdf_object": lo.item(), "sdf_hand": lh.item(), "total": loss.item()})
         terms = {"sdf_object": lo.item(), "sdf_hand": lh.item(), "prior": prior.item(), "total": loss.item()}
+    bar.close()
     for p in module.decoder.parameters():
         p.requires_grad_(True)
     return z.detach(), {"final": terms, "history": history}

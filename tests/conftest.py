@@ -26,14 +26,17 @@ def _checkout_state() -> tuple[set[str], str]:
 def checkout_stays_clean():
     """Tests write only to temporary folders: after the session, no new path in the checkout (ignored
     ones included, such as Hydra run folders under outputs/) and no tracked file changed."""
-    if not (_REPO / ".git").exists():
-        yield
+    import os
+
+    if not (_REPO / ".git").exists() or os.environ.get("NG_SKIP_CLEAN_CHECK") == "1":
+        yield  # not a checkout, or other jobs write into it while the tests run
         return
     before_paths, before_status = _checkout_state()
     yield
     after_paths, after_status = _checkout_state()
     new = sorted(after_paths - before_paths)
-    assert not new, f"the tests left new paths in the checkout: {new[:10]}"
+    assert not new, (f"the tests left new paths in the checkout: {new[:10]} (NG_SKIP_CLEAN_CHECK=1 skips this "
+                     "check where other jobs write into the checkout while the tests run)")
     assert after_status == before_status, f"the tests changed tracked files:\n{after_status}"
 
 
