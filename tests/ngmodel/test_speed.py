@@ -31,9 +31,10 @@ def test_fast_dropout_is_seeded_by_torch_and_bf16():
     assert abs(torch.corrcoef(m.T)[0, 1].item()) < 0.05
 
 
-def test_decoder_uses_fast_dropout_by_default_and_bad_impl_is_named():
-    assert isinstance(Decoder(decoder_conf("paper")).drop, FastDropout)
-    assert isinstance(Decoder(decoder_conf("paper", dropout_impl="torch")).drop, torch.nn.Dropout)
+def test_decoder_uses_torch_dropout_by_default_fast_by_name_and_bad_impl_is_named():
+    """The default is the paper's exact nn.Dropout; the CPU experiments name FastDropout."""
+    assert isinstance(Decoder(decoder_conf("paper")).drop, torch.nn.Dropout)
+    assert isinstance(Decoder(decoder_conf("paper", dropout_impl="fast")).drop, FastDropout)
     with pytest.raises(ValueError, match="dropout_impl='cuda'"):
         Decoder(decoder_conf("paper", dropout_impl="cuda"))
     with pytest.raises(ValueError, match="dropout p=1.5"):
