@@ -1,5 +1,5 @@
-"""Latent inference benchmark: all test grasps of one object at once (InferConf defaults: 800
-iterations, 512 samples per grasp per iteration), bf16 autocast where the CPU computes bf16 natively and
+"""Latent inference benchmark: all test grasps of one object at once (InferConf defaults, the
+paper's: a random start, 800 iterations, 8,000 samples per grasp per iteration), bf16 autocast where the CPU computes bf16 natively and
 fp32 elsewhere (``--precisions auto``, the default; ``fp32,bf16`` for both).
 Each setting also reports what the codes are worth: retrieval of the test grasps against the trained
 codes (Near Z / Near GT at K = 1, Spearman of latent vs contact-map distances) and the codes' mean
