@@ -235,7 +235,7 @@ def _layout_object(root, plan: BuildPlan, oname: str) -> dict:
                "hand_points_outside": points_outside_unit_sphere(all_hand, offset, scale)}
     pts_m, nrm = object_point_set(obj, plan.contact.points, seed=int(name_seed(plan.seed, oname, "points")[1] % 2**31))
     alpha_m = plan.contact.alpha if plan.contact.alpha_unit == "m" else plan.contact.alpha * scale
-    result = {"offset": offset, "scale": scale, "alpha_m": alpha_m, "points_m": pts_m, "outside": outside}
+    result = {"offset": offset, "scale": scale, "alpha_m": alpha_m, "points_m": pts_m}
     if oname in root:
         grp = root[oname]
         if grp.attrs.get("build_key") != plan.key():

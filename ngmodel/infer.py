@@ -125,9 +125,8 @@ def infer_latents(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, co
         y = torch.gather(sdf, 1, pick[..., None].expand(-1, -1, 2))
         with autocast_bf16(device_type=x.device.type, flag=c.bf16):
             pred = module(z, x).float()
-        clamp = getattr(lossc, "clamp", "target_side")  # checkpoints from before loss.clamp existed
-        lo = _masked_clamped_l1(pred[..., 0], y[..., 0], lossc.delta, clamp)
-        lh = _masked_clamped_l1(pred[..., 1], y[..., 1], lossc.delta, clamp)
+        lo = _masked_clamped_l1(pred[..., 0], y[..., 0], lossc.delta, lossc.clamp)
+        lh = _masked_clamped_l1(pred[..., 1], y[..., 1], lossc.delta, lossc.clamp)
         prior = z.pow(2).sum(1).mean() / sigma**2
         loss = lossc.weight_object * lo + lossc.weight_hand * lh + lossc.prior_weight * prior
         opt.zero_grad()
