@@ -19,14 +19,27 @@ def _train_app(argv: list[str]) -> int:
 
     register_configs()
 
+    overrides = rewrite_object_override(argv)
+    argv0 = sys.argv[0]
+    status = {"rc": 0}
+
     @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
     def main(cfg: DictConfig) -> None:
-        metrics = run_train(OmegaConf.to_object(cfg))
-        print(format_metrics(metrics))
+        # Lightning's DDP launcher starts the other processes by running sys.argv again (with
+        # `python -m` where this is a module run): make that this same `ngmodel train` command
+        sys.argv = [argv0, "train", *overrides]
+        try:  # bad input: one line, not Hydra's traceback
+            metrics = run_train(OmegaConf.to_object(cfg))
+        except NgDataError as exc:
+            print(f"ngmodel train: error: {exc}", file=sys.stderr)
+            status["rc"] = 2
+            return
+        if metrics.get("global_rank", 0) == 0:
+            print(format_metrics(metrics))
 
-    sys.argv = ["ngmodel train", *rewrite_object_override(argv)]
+    sys.argv = ["ngmodel train", *overrides]
     main()
-    return 0
+    return status["rc"]
 
 
 def _eval_app(argv: list[str]) -> int:

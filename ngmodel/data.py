@@ -1,9 +1,15 @@
 """Training data of one object, held in memory: every training scene of every hand in a store.
 
 Each epoch, every scene contributes a fresh random subsample of its SDF samples (``samples``
-points, half inside a surface, half outside, as the store orders them). The subsample and the
-scene order depend only on ``(seed, epoch)``, so a run resumed from a checkpoint draws the same
-batches as an uninterrupted one.
+points, half inside a surface, half outside, as the store orders them). The scene order depends
+only on ``(seed, epoch)`` and each batch's subsample only on ``(seed, epoch, batch)``, so a run
+resumed from a checkpoint draws the same batches as an uninterrupted one.
+
+Under DDP (``world`` processes) a batch is the batch of one optimiser step over all processes:
+each process takes a contiguous slice of every batch's scenes (:func:`shard`), draws the same
+points for them as a single process would, and the module weights its share of the SDF loss
+(``weight``) so that the averaged gradients are those of the whole batch. Every scene is in
+exactly one process's slice per epoch, so every latent code gets its gradient once per epoch.
 """
 
 from __future__ import annotations
@@ -25,7 +31,8 @@ class DataConf:
     """``data.*``: what one epoch and one step see."""
 
     samples: int = 20000  # SDF samples per scene per epoch (even)
-    scenes_per_batch: int = 16
+    scenes_per_batch: int = 16  # scenes per optimiser step, over all processes (DDP splits them)
+    on_device: bool = True  # hold the scenes on the training device and draw the batches there
     hands: list[str] | None = None  # None: every hand of the object in the store
     split: str = "train"
 
@@ -49,6 +56,13 @@ class SceneTable:
 
     def labels(self) -> list[str]:
         return [f"{self.hands[h]}/{i}" for h, i in zip(self.hand.tolist(), self.index.tolist(), strict=True)]
+
+    def to(self, device: torch.device | str) -> SceneTable:
+        """This table with its tensors on ``device`` (itself where they are there already)."""
+        if self.xyz.device == torch.device(device):
+            return self
+        move = {k: getattr(self, k).to(device) for k in ("xyz", "sdf", "contact", "hand", "index")}
+        return SceneTable(**move, hands=self.hands, object=self.object, scale_m=self.scale_m, offset_m=self.offset_m)
 
 
 def load_scenes(dataset, object_name: str, split: str = "train", hands: list[str] | None = None) -> SceneTable:
@@ -77,40 +91,98 @@ def load_scenes(dataset, object_name: str, split: str = "train", hands: list[str
                       hands, object_name, obj.scale_m, obj.offset_m)
 
 
-def subsample(table: SceneTable, scenes: torch.Tensor, samples: int, generator: torch.Generator):
-    """(B, samples, 3) points and (B, samples, 2) SDF of ``scenes``, half inside, half outside."""
+def subsample(table: SceneTable, scenes: torch.Tensor, samples: int, generator: torch.Generator,
+              rows: slice = slice(None)):
+    """(b, samples, 3) points and (b, samples, 2) SDF of ``scenes[rows]``, half inside, half outside.
+
+    The draw is made for all of ``scenes`` and then cut to ``rows``, so a process holding a slice
+    of a batch gets the points a single process would get for those scenes. Where ``samples`` is
+    all of a scene's samples, every one is taken in store order (no draw). ``generator`` and the
+    table share a device.
+    """
     N = table.xyz.shape[1]
     half, k = N // 2, min(samples // 2, N // 2)
     B = len(scenes)
-    pick_in = torch.argsort(torch.rand(B, half, generator=generator), dim=1)[:, :k]
-    pick_out = torch.argsort(torch.rand(B, half, generator=generator), dim=1)[:, :k] + half
-    pick = torch.cat([pick_in, pick_out], dim=1)  # (B, samples)
-    xyz = torch.gather(table.xyz[scenes], 1, pick[..., None].expand(-1, -1, 3))
-    sdf = torch.gather(table.sdf[scenes], 1, pick[..., None].expand(-1, -1, 2))
+    mine = scenes[rows]
+    if k == half:
+        return table.xyz[mine], table.sdf[mine]
+    dev = table.xyz.device
+    pick_in = torch.argsort(torch.rand(B, half, generator=generator, device=dev), dim=1)[rows, :k]
+    pick_out = torch.argsort(torch.rand(B, half, generator=generator, device=dev), dim=1)[rows, :k] + half
+    pick = torch.cat([pick_in, pick_out], dim=1)  # (b, samples)
+    xyz = torch.gather(table.xyz[mine], 1, pick[..., None].expand(-1, -1, 3))
+    sdf = torch.gather(table.sdf[mine], 1, pick[..., None].expand(-1, -1, 2))
     return xyz, sdf
 
 
-class EpochBatches(torch.utils.data.IterableDataset):
-    """Batches of one epoch: a seeded scene permutation cut into ``scenes_per_batch`` groups."""
+def mixed_seed(*parts: int) -> int:
+    """A 63-bit seed mixed from integers (numpy's SeedSequence)."""
+    return int(np.random.SeedSequence([int(p) for p in parts]).generate_state(1, np.uint64)[0] >> 1)
 
-    def __init__(self, table: SceneTable, conf: DataConf, seed: int):
+
+def epoch_order(num_scenes: int, scenes_per_batch: int, seed: int, epoch: int, world: int = 1) -> list[torch.Tensor]:
+    """The batches of one epoch: a permutation of the scenes (seeded by ``seed`` and ``epoch``) cut
+    into groups of ``scenes_per_batch``. A last group smaller than ``world`` joins the one before it,
+    so that every process has at least one scene of every batch."""
+    if num_scenes < world:
+        raise NgModelError(f"{world} training processes but only {num_scenes} training scenes: use fewer devices")
+    g = torch.Generator().manual_seed(seed * 1_000_003 + epoch)
+    order = torch.randperm(num_scenes, generator=g)
+    batches = list(torch.split(order, scenes_per_batch))
+    if len(batches) > 1 and len(batches[-1]) < world:
+        batches[-2:] = [torch.cat(batches[-2:])]
+    return batches
+
+
+def shard(batch_size: int, rank: int, world: int) -> slice:
+    """The contiguous rows of a batch of ``batch_size`` scenes that process ``rank`` of ``world`` takes
+    (sizes differ by at most one)."""
+    base, extra = divmod(batch_size, world)
+    start = rank * base + min(rank, extra)
+    return slice(start, start + base + (rank < extra))
+
+
+class EpochBatches(torch.utils.data.IterableDataset):
+    """Batches of one epoch (:func:`epoch_order`), this process's share of each (:func:`shard`).
+
+    Each batch: ``scene`` (B,) the whole batch's scene indices, ``contact`` (B, P) their contact
+    maps, ``local`` (b,) the positions in ``scene`` of this process's scenes, ``xyz`` (b, n, 3) and
+    ``sdf`` (b, n, 2) their samples, and ``weight`` = world * b / B, the factor on this process's
+    SDF loss that makes the average over processes the whole batch's mean. Tensors are on the
+    table's device.
+    """
+
+    def __init__(self, table: SceneTable, conf: DataConf, seed: int, rank: int = 0, world: int = 1):
         if conf.samples < 2 or conf.samples % 2:
             raise NgModelError(f"data.samples={conf.samples}: must be an even number >= 2")
+        if conf.scenes_per_batch < max(world, 1):
+            raise NgModelError(f"data.scenes_per_batch={conf.scenes_per_batch}: a batch is split over the {world} "
+                               "training processes, so it needs at least one scene for each")
+        if not 0 <= rank < world:
+            raise ValueError(f"rank {rank} of {world} processes")
         self.table, self.conf, self.seed, self.epoch = table, conf, seed, 0
+        self.rank, self.world = rank, world
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
 
+    def batches(self) -> list[torch.Tensor]:
+        """This epoch's batches of scene indices (every process's scenes)."""
+        return epoch_order(len(self.table), self.conf.scenes_per_batch, self.seed, self.epoch, self.world)
+
     def __len__(self) -> int:
-        return -(-len(self.table) // self.conf.scenes_per_batch)
+        return len(self.batches())
 
     def __iter__(self):
-        g = torch.Generator().manual_seed(self.seed * 1_000_003 + self.epoch)
-        order = torch.randperm(len(self.table), generator=g)
-        for start in range(0, len(order), self.conf.scenes_per_batch):
-            scenes = order[start:start + self.conf.scenes_per_batch]
-            xyz, sdf = subsample(self.table, scenes, self.conf.samples, g)
-            yield {"scene": scenes, "xyz": xyz, "sdf": sdf, "contact": self.table.contact[scenes]}
+        dev = self.table.xyz.device
+        for b, scenes in enumerate(self.batches()):
+            scenes = scenes.to(dev)
+            g = torch.Generator(device=dev).manual_seed(mixed_seed(self.seed, self.epoch, b))
+            rows = shard(len(scenes), self.rank, self.world)
+            xyz, sdf = subsample(self.table, scenes, self.conf.samples, g, rows)
+            local = torch.arange(len(scenes), device=dev)[rows]
+            yield {"scene": scenes, "contact": self.table.contact[scenes], "local": local, "xyz": xyz, "sdf": sdf,
+                   "weight": self.world * len(local) / len(scenes)}
 
 
 class GraspDataModule(L.LightningDataModule):
@@ -129,6 +201,11 @@ class GraspDataModule(L.LightningDataModule):
                      self.conf.split, len(self.table.hands), self.table.xyz.shape[1])
 
     def train_dataloader(self):
-        self._batches = EpochBatches(self.table, self.conf, self.seed)
+        rank, world, table = 0, 1, self.table
+        if self.trainer is not None:
+            rank, world = self.trainer.global_rank, self.trainer.world_size
+            if self.conf.on_device:  # batches drawn where the step runs: no copy per step
+                table = self.table = self.table.to(self.trainer.strategy.root_device)
+        self._batches = EpochBatches(table, self.conf, self.seed, rank, world)
         self._batches.set_epoch(self.trainer.current_epoch if self.trainer else 0)
         return torch.utils.data.DataLoader(self._batches, batch_size=None, num_workers=0)

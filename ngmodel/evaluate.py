@@ -56,6 +56,21 @@ class EvalConf:
     # checkpoint and split: reuse its inferred codes instead of inferring again
     figures: bool = True
     examples: int = 3  # test grasps shown in the reconstruction / contact / retrieval figures
+    device: str = "auto"  # where inference and the decoder's SDF queries run: auto (a CUDA GPU where
+    # there is one, else the CPU) | cpu | cuda | cuda:N
+
+
+def resolve_device(name: str) -> torch.device:
+    """``device`` resolved; a CUDA device where none is present is refused in one line."""
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    try:
+        dev = torch.device(name)
+    except RuntimeError:
+        raise NgModelError(f"device={name!r}: use auto, cpu or cuda[:N]") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise NgModelError(f"device={name}: this machine has no CUDA GPU (use device=cpu or auto)")
+    return dev
 
 
 def load_inferred_codes(path: str, labels: list[str]) -> tuple[torch.Tensor, dict, InferConf]:
@@ -111,13 +126,16 @@ def check_model_matches(module, ds, object_name: str, train_labels: list[str], p
 @torch.no_grad()
 def predict_sdf(module, z: torch.Tensor, xyz: np.ndarray | torch.Tensor, chunk: int = 65536,
                 bf16: bool | None = None) -> np.ndarray:
-    """(Q, 2) predicted object / hand SDF (normalised units) of code ``z`` (d,) at points (Q, 3)."""
-    x = torch.as_tensor(np.asarray(xyz, np.float32))
+    """(Q, 2) predicted object / hand SDF (normalised units) of code ``z`` (d,) at points (Q, 3),
+    computed on the module's device, returned on the host."""
+    dev = next((p.device for p in module.parameters()), torch.device("cpu"))
+    x = torch.as_tensor(np.asarray(xyz, np.float32)).to(dev)
+    z = z.to(dev)
     out = []
     for s in range(0, len(x), chunk):
-        with autocast_bf16(flag=bf16):
+        with autocast_bf16(flag=bf16, device_type=dev.type):
             out.append(module(z[None], x[None, s:s + chunk]).float()[0])
-    return torch.cat(out).numpy() if out else np.zeros((0, 2), np.float32)
+    return torch.cat(out).cpu().numpy() if out else np.zeros((0, 2), np.float32)
 
 
 def inside_recalls(module, codes: torch.Tensor, xyz: torch.Tensor, sdf: torch.Tensor, samples: int = 4096,
@@ -244,9 +262,11 @@ def evaluate(conf: EvalConf) -> dict:
     from ngmodel.data import load_scenes
 
     t_start = time.time()
-    tune_allocator()  # the 1M-query forward passes allocate activation-sized buffers per chunk
+    device = resolve_device(conf.device)
+    if device.type == "cpu":
+        tune_allocator()  # the 1M-query forward passes allocate activation-sized buffers per chunk
     ckpt = resolve_checkpoint(conf.checkpoint)
-    module = load_model(ckpt)
+    module = load_model(ckpt).to(device)
     hp = module.hparams
     dataset = conf.dataset or hp.get("dataset")
     if not dataset:
@@ -274,10 +294,11 @@ def evaluate(conf: EvalConf) -> dict:
         z_test, record, conf.infer = load_inferred_codes(conf.codes, test.labels())
     else:
         z_test, record = infer_latents(module, test.xyz, test.sdf, conf.infer)
+        z_test = z_test.cpu()
     t_infer = time.time() - t0
     torch.save({"codes": z_test, "labels": test.labels(), "infer": asdict(conf.infer), "record": record},
                out / "codes_test.pt")
-    z_train = module.codes.weight.detach().float()
+    z_train = module.codes.weight.detach().float().cpu()
 
     # 2. Chamfer, both protocols
     queries = uniform_ball(conf.chamfer.queries, conf.chamfer.seed)
@@ -349,7 +370,7 @@ def evaluate(conf: EvalConf) -> dict:
 
     results = {
         "object": object_name, "checkpoint": str(ckpt), "dataset": str(dataset), "split": conf.split,
-        "test_scenes": len(test), "train_scenes": len(train), "hands": hands, "scale_m": scale,
+        "test_scenes": len(test), "train_scenes": len(train), "hands": hands, "scale_m": scale, "device": str(device),
         "normalisation": obj.normalisation, "hand_cloud_outside_unit_sphere": outside_share,
         "test": table_row(per_scene, ret_all), "train": table_row(train_scene, ret_train),
         "oracle": ({k: v for k, v in table_row(oracle_scene, ret_all).items() if k.startswith("cd_") or k == "empty"}

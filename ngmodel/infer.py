@@ -10,6 +10,9 @@ ablation, not the paper: with it, retrieval measures nearest-neighbour search by
 the learned metric (docs/training.md). Targets may be NaN (unknown, e.g. the hand SDF of a sample
 made from an object point) and are then ignored.
 
+Inference runs on the module's device (the samples are moved there); the random draws come from a
+seeded CPU generator, so a GPU and a CPU see the same samples and the same start.
+
 :func:`sdf_samples_from_cloud`: SDF samples from a labelled point cloud with normals, DeepSDF's way
 (points stepped along the normal by +-eps have SDF +-eps to their own surface).
 """
@@ -21,6 +24,7 @@ from dataclasses import dataclass
 
 import torch
 
+from ngmodel.losses import masked_clamped_l1
 from ngmodel.module import NeuralGrasps
 from ngmodel.speed import autocast_bf16, tune_allocator
 
@@ -44,26 +48,19 @@ class InferConf:
     progress: bool = True  # a progress bar over the iterations (stderr), where stderr is a terminal
 
 
-def _masked_clamped_l1(pred, target, delta, clamp="target_side"):
-    from ngmodel.losses import clamped_l1
-
-    ok = ~torch.isnan(target)
-    if ok.all():
-        return clamped_l1(pred, target, delta, clamp)
-    return clamped_l1(pred[ok], target[ok], delta, clamp) if ok.any() else pred.sum() * 0
-
-
 @torch.no_grad()
 def best_training_codes(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, samples: int,
                         generator: torch.Generator, bf16: bool | None = None) -> torch.Tensor:
     """(T, d): for each scene, the training code whose decoded object and hand SDFs have the lowest
     clamped L1 on ``samples`` of the scene's SDF samples (the same samples for every code)."""
     codes = module.codes.weight.detach().float()
+    dev = codes.device
+    xyz, sdf = xyz.to(dev), sdf.to(dev)
     lossc = module.c.loss
     T, N, _ = xyz.shape
-    pick = torch.randint(N, (T, min(samples, N)), generator=generator)
-    out = torch.empty(T, codes.shape[1])
-    w = torch.tensor([lossc.weight_object, lossc.weight_hand])
+    pick = torch.randint(N, (T, min(samples, N)), generator=generator).to(dev)
+    best = []
+    w = torch.tensor([lossc.weight_object, lossc.weight_hand], device=dev)
     for t in range(T):
         x = xyz[t, pick[t]]  # (n, 3)
         y = sdf[t, pick[t]]  # (n, 2)
@@ -75,26 +72,35 @@ def best_training_codes(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tens
                 pred = module(zc, x[None].expand(len(zc), -1, -1)).float()  # (c, n, 2)
             err = (pred.clamp(-lossc.delta, lossc.delta) - torch.nan_to_num(y).clamp(-lossc.delta, lossc.delta)).abs()
             scores.append((err * ok * w).sum((1, 2)))
-        out[t] = codes[int(torch.cat(scores).argmin())]
-    return out
+        best.append(torch.cat(scores).argmin())
+    return codes[torch.stack(best)] if best else codes[:0]
+
+
+def _value(t: torch.Tensor) -> float:
+    """A scalar tensor as a float (NaN for a ``meta`` tensor, which has no value)."""
+    return float("nan") if t.device.type == "meta" else float(t.detach())
 
 
 def infer_latents(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, conf: InferConf | None = None,
                   balanced: bool = True) -> tuple[torch.Tensor, dict]:
-    """Codes (T, d) for scenes with SDF samples ``xyz`` (T, N, 3) and ``sdf`` (T, N, 2).
+    """Codes (T, d) for scenes with SDF samples ``xyz`` (T, N, 3) and ``sdf`` (T, N, 2), on the
+    module's device (the samples are moved there).
 
     Returns the codes and a record (final loss terms, losses every 50 iterations).
     """
     c = conf or InferConf()
-    tune_allocator()
+    dev = module.codes.weight.device
+    if dev.type == "cpu":
+        tune_allocator()
     module.eval()
     for p in module.decoder.parameters():
         p.requires_grad_(False)
+    xyz, sdf = xyz.to(dev), sdf.to(dev)
     T, N, _ = xyz.shape
     g = torch.Generator().manual_seed(c.seed)
     sigma = module.c.latent.sigma
     if c.init == "random":
-        z0 = torch.randn(T, module.c.latent.dim, generator=g) * sigma
+        z0 = (torch.randn(T, module.c.latent.dim, generator=g) * sigma).to(dev)
     elif c.init == "train":
         z0 = best_training_codes(module, xyz, sdf, c.init_samples, g, c.bf16)
     else:
@@ -121,21 +127,22 @@ def infer_latents(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, co
             pick = torch.cat([torch.randint(half, (T, k), generator=g), half + torch.randint(half, (T, k), generator=g)], 1)
         else:
             pick = torch.randint(N, (T, n), generator=g)
+        pick = pick.to(dev, non_blocking=True)
         x = torch.gather(xyz, 1, pick[..., None].expand(-1, -1, 3))
         y = torch.gather(sdf, 1, pick[..., None].expand(-1, -1, 2))
         with autocast_bf16(device_type=x.device.type, flag=c.bf16):
             pred = module(z, x).float()
-        lo = _masked_clamped_l1(pred[..., 0], y[..., 0], lossc.delta, lossc.clamp)
-        lh = _masked_clamped_l1(pred[..., 1], y[..., 1], lossc.delta, lossc.clamp)
+        lo = masked_clamped_l1(pred[..., 0], y[..., 0], lossc.delta, lossc.clamp)
+        lh = masked_clamped_l1(pred[..., 1], y[..., 1], lossc.delta, lossc.clamp)
         prior = z.pow(2).sum(1).mean() / sigma**2
         loss = lossc.weight_object * lo + lossc.weight_hand * lh + lossc.prior_weight * prior
         opt.zero_grad()
         loss.backward()
         opt.step()
         sched.step()
-        if it % 50 == 0 or it == c.iterations - 1:
-            history.append({"iteration": it, "sdf_object": lo.item(), "sdf_hand": lh.item(), "total": loss.item()})
-        terms = {"sdf_object": lo.item(), "sdf_hand": lh.item(), "prior": prior.item(), "total": loss.item()}
+        if it % 50 == 0 or it == c.iterations - 1:  # values read here only: no synchronisation per iteration
+            history.append({"iteration": it, "sdf_object": _value(lo), "sdf_hand": _value(lh), "total": _value(loss)})
+            terms = {"sdf_object": _value(lo), "sdf_hand": _value(lh), "prior": _value(prior), "total": _value(loss)}
     bar.close()
     for p in module.decoder.parameters():
         p.requires_grad_(True)

@@ -8,11 +8,27 @@
 - :func:`latent_prior`: the Gaussian prior ``||z||^2 / sigma^2`` on the codes.
 - :func:`inside_recall`: not a loss; the share of inside samples predicted inside, logged because a
   thin hand can be fitted to a small L1 by an output that never turns negative.
+
+Every function keeps its tensors on its inputs' device and has no Python branch on a tensor's
+value, so a training step needs no device-to-host synchronisation, runs on any device (the tests
+run it on ``meta``) and traces under ``torch.compile``.
 """
 
 from __future__ import annotations
 
 import torch
+
+
+def clamped_l1_elements(pred: torch.Tensor, target: torch.Tensor, delta: float = 0.05,
+                        clamp: str = "target_side") -> torch.Tensor:
+    """The per-element terms of :func:`clamped_l1` (same shape as the inputs)."""
+    t = target.clamp(-delta, delta)
+    if clamp == "both":
+        return (pred.clamp(-delta, delta) - t).abs()
+    if clamp != "target_side":
+        raise ValueError(f"loss.clamp={clamp!r}: use target_side or both")
+    p = torch.where(target >= delta, pred.clamp(max=delta), torch.where(target <= -delta, pred.clamp(min=-delta), pred))
+    return (p - t).abs()
 
 
 def clamped_l1(pred: torch.Tensor, target: torch.Tensor, delta: float = 0.05, clamp: str = "target_side") -> torch.Tensor:
@@ -27,21 +43,21 @@ def clamped_l1(pred: torch.Tensor, target: torch.Tensor, delta: float = 0.05, cl
     past ``delta`` for a near-surface target still gets a gradient back. With both sides clamped, an
     output that drifts to ``+delta`` everywhere (the median of mostly-far targets) stops learning.
     """
-    t = target.clamp(-delta, delta)
-    if clamp == "both":
-        return (pred.clamp(-delta, delta) - t).abs().mean()
-    if clamp != "target_side":
-        raise ValueError(f"loss.clamp={clamp!r}: use target_side or both")
-    p = torch.where(target >= delta, pred.clamp(max=delta), torch.where(target <= -delta, pred.clamp(min=-delta), pred))
-    return (p - t).abs().mean()
+    return clamped_l1_elements(pred, target, delta, clamp).mean()
+
+
+def masked_clamped_l1(pred: torch.Tensor, target: torch.Tensor, delta: float = 0.05,
+                      clamp: str = "target_side") -> torch.Tensor:
+    """:func:`clamped_l1` over the elements whose target is not NaN (unknown); 0 where none is known."""
+    known = ~torch.isnan(target)
+    err = clamped_l1_elements(pred, torch.nan_to_num(target), delta, clamp) * known
+    return err.sum() / known.sum().clamp(min=1)
 
 
 def inside_recall(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Share of the elements with ``target < 0`` whose ``pred < 0`` (NaN where none is inside)."""
     inside = target < 0
-    if not bool(inside.any()):
-        return torch.full((), float("nan"), device=pred.device)
-    return (pred[inside] < 0).float().mean()
+    return ((pred < 0) & inside).sum() / inside.sum()  # 0 / 0 = NaN
 
 
 def sample_triplets(n: int, k: int, generator: torch.Generator | None = None,
@@ -61,7 +77,7 @@ def sample_triplets(n: int, k: int, generator: torch.Generator | None = None,
 
 def variable_margin_triplet(z: torch.Tensor, phi: torch.Tensor, triplets: torch.Tensor,
                             margin_scale: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Triplet loss with the contact-map margin; returns (loss, margins used).
+    """Triplet loss with the contact-map margin; returns (loss, margins (k,), 0 for the dropped ties).
 
     ``z`` (B, d) latent codes, ``phi`` (B, P) contact maps, ``triplets`` (k, 3) indices (a, i, j).
     For each triplet, the positive ``p`` is whichever of i, j has the contact map closer to the
@@ -77,13 +93,11 @@ def variable_margin_triplet(z: torch.Tensor, phi: torch.Tensor, triplets: torch.
     p = torch.where(i_closer, i, j)
     n = torch.where(i_closer, j, i)
     margin = (torch.maximum(d_ai, d_aj) - torch.minimum(d_ai, d_aj)) * margin_scale
-    keep = margin > 0
-    if not keep.any():
-        return z.sum() * 0.0, margin[keep]
-    a, p, n, margin = a[keep], p[keep], n[keep], margin[keep]
+    keep = (margin > 0).float()
     zf = z.float()
     loss = torch.relu((zf[a] - zf[p]).norm(dim=1) - (zf[a] - zf[n]).norm(dim=1) + margin)
-    return loss.mean(), margin
+    # mean over the kept triplets; 0 (still differentiable) where every triplet is a tie
+    return (loss * keep).sum() / keep.sum().clamp(min=1.0), margin
 
 
 def latent_prior(z: torch.Tensor, sigma: float) -> torch.Tensor:

@@ -1,4 +1,10 @@
-"""The LightningModule: latent codes + decoder, the three loss terms, optimisers, logging."""
+"""The LightningModule: latent codes + decoder, the three loss terms, optimisers, logging.
+
+Device- and DDP-correct: a step creates its tensors on the batch's device, and under DDP each
+process decodes only its slice of the batch (``ngmodel.data.EpochBatches``) while the triplet and
+prior terms, which need the whole batch's codes and are cheap, are computed on every process from
+its replica of the code table. DDP averages the gradients, so the step is the whole batch's step.
+"""
 
 from __future__ import annotations
 
@@ -114,24 +120,30 @@ class NeuralGrasps(L.LightningModule):
         return self.decoder(torch.cat([z[:, None, :].expand(B, n, z.shape[1]), xyz], dim=-1))
 
     def loss_terms(self, batch: dict) -> dict[str, torch.Tensor]:
+        """The loss terms of one batch (``ngmodel.data.EpochBatches``' layout; ``local`` and ``weight``
+        may be absent: the whole batch is this process's). ``sdf_*`` are this process's means; ``total``
+        carries its DDP weight."""
         c = self.c.loss
-        z = self.codes(batch["scene"])
+        z_all = self.codes(batch["scene"])  # (B, d): every process's scenes
+        z = z_all[batch["local"]] if "local" in batch else z_all
+        weight = batch.get("weight", 1.0)
         pred = self(z, batch["xyz"]).float()
         sdf = batch["sdf"]
         terms = {"sdf_object": clamped_l1(pred[..., 0], sdf[..., 0], c.delta, c.clamp),
                  "sdf_hand": clamped_l1(pred[..., 1], sdf[..., 1], c.delta, c.clamp)}
-        if c.triplets > 0 and len(z) >= 3:
+        if c.triplets > 0 and len(z_all) >= 3:
+            # the same triplets on every process (seeded by the step), drawn on the CPU, used on the codes' device
             g = torch.Generator().manual_seed(self.seed * 7919 + self.global_step)
-            trip = sample_triplets(len(z), c.triplets, g).to(z.device)
+            trip = sample_triplets(len(z_all), c.triplets, g).to(z_all.device)
             scale = c.margin_scale if c.margin_scale is not None else batch["contact"].shape[1] ** -0.5
-            terms["triplet"], _ = variable_margin_triplet(z, batch["contact"], trip, scale)
+            terms["triplet"], _ = variable_margin_triplet(z_all, batch["contact"], trip, scale)
         else:
-            terms["triplet"] = torch.zeros((), device=z.device)
-        terms["prior"] = latent_prior(z, self.c.latent.sigma)
+            terms["triplet"] = torch.zeros((), device=z_all.device)
+        terms["prior"] = latent_prior(z_all, self.c.latent.sigma)
         with torch.no_grad():
             terms[INSIDE + "object"] = inside_recall(pred[..., 0], sdf[..., 0])
             terms[INSIDE + "hand"] = inside_recall(pred[..., 1], sdf[..., 1])
-        terms["total"] = (c.weight_object * terms["sdf_object"] + c.weight_hand * terms["sdf_hand"]
+        terms["total"] = (weight * (c.weight_object * terms["sdf_object"] + c.weight_hand * terms["sdf_hand"])
                           + c.triplet_weight * terms["triplet"] + c.prior_weight * terms["prior"])
         return terms
 
@@ -143,12 +155,24 @@ class NeuralGrasps(L.LightningModule):
             for k, v in items.items():
                 self.log(f"{group}/{k}", v.detach(), on_step=True, on_epoch=True, batch_size=B,
                          prog_bar=f"{group}/{k}" in ("loss/total", "loss/sdf_object", "loss/sdf_hand", "inside/hand"))
-        for k, v in terms.items():
-            self._epoch_terms.setdefault(k, []).append(float(v.detach()))
+        for k, v in terms.items():  # kept on the device: no host synchronisation per step
+            self._epoch_terms.setdefault(k, []).append(v.detach().float())
         return terms["total"]
 
+    def on_train_epoch_start(self) -> None:
+        # dropout's random stream from (seed, epoch, rank): a run resumed at an epoch boundary draws
+        # what the uninterrupted run drew, and the processes of a DDP run draw different masks
+        from ngmodel.data import mixed_seed
+
+        torch.manual_seed(mixed_seed(self.seed, self.current_epoch, self.global_rank, 0xD0))
+
     def on_train_epoch_end(self) -> None:
-        self.last_epoch_terms = {k: sum(v) / len(v) for k, v in self._epoch_terms.items() if v}
+        keys = [k for k, v in self._epoch_terms.items() if v]
+        if keys:  # NaN-aware means over the epoch's steps, then over the processes
+            means = torch.stack([torch.stack(self._epoch_terms[k]).nanmean() for k in keys])
+            if self.trainer.world_size > 1:
+                means = self.trainer.strategy.reduce(means, reduce_op="mean")
+            self.last_epoch_terms = dict(zip(keys, means.tolist(), strict=True))
         self._epoch_terms = {}
         for i, opt in enumerate(self.trainer.optimizers[0].param_groups):
             self.log(f"lr/{'decoder' if i == 0 else 'codes'}", opt["lr"], on_epoch=True)
@@ -160,16 +184,10 @@ class NeuralGrasps(L.LightningModule):
         sched = torch.optim.lr_scheduler.StepLR(opt, step_size=max(1, o.step_epochs), gamma=o.gamma)
         return {"optimizer": opt, "lr_scheduler": {"scheduler": sched, "interval": "epoch"}}
 
-    # the global RNG (dropout) travels with the checkpoint, so a resumed run takes the same next step
     def on_save_checkpoint(self, checkpoint: dict) -> None:
-        checkpoint["torch_rng_state"] = torch.get_rng_state()
-
         checkpoint["last_epoch_terms"] = self.last_epoch_terms
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
-        if "torch_rng_state" in checkpoint:
-            torch.set_rng_state(checkpoint["torch_rng_state"])
-
         self.last_epoch_terms = checkpoint.get("last_epoch_terms", {})
 
     def on_train_end(self) -> None:

@@ -104,6 +104,8 @@ class FastDropout(nn.Module):
 
     ``p`` is rounded to a multiple of 1/256 (0.2 -> 51/256 = 0.199); kept activations are scaled by
     ``256 / (256 - 256 p)``, so the expected activation is unchanged. Identity in eval mode.
+    The numpy masks are the faster path only for CPU tensors; on any other device (a GPU draws its
+    own masks in one fused kernel) it is ``torch.nn.functional.dropout`` with the same ``p``.
     """
 
     def __init__(self, p: float):
@@ -115,6 +117,8 @@ class FastDropout(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         if not self.training or round(self.p * 256) == 0:
             return x
+        if x.device.type != "cpu":
+            return nn.functional.dropout(x, self.p, training=True)
         return x * dropout_mask(x.shape, self.p, x.dtype)
 
     def extra_repr(self) -> str:

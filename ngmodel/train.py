@@ -29,6 +29,8 @@ from ngmodel.speed import resolve_precision, tune_allocator
 log = logging.getLogger(__name__)
 warnings.filterwarnings("ignore", message=r".*IterableDataset.*has `__len__` defined")
 warnings.filterwarnings("ignore", message=r".*LeafSpec.*is deprecated")
+# under DDP the TensorBoard curves are rank 0's slice; metrics.json has the means over the processes
+warnings.filterwarnings("ignore", message=r".*sync_dist=True.*when logging on epoch level in distributed")
 for _name in ("lightning.pytorch.utilities.rank_zero", "lightning.pytorch.trainer.connectors.checkpoint_connector"):
     logging.getLogger(_name).setLevel(logging.WARNING)
 
@@ -39,14 +41,16 @@ class TrainerConf:
 
     accelerator: str = "cpu"  # cpu | gpu | auto
     devices: Any = 1
-    strategy: str = "auto"  # auto | ddp
+    strategy: str = "auto"  # auto | ddp (each process takes a slice of every batch: ngmodel.data)
     num_nodes: int = 1
+    sync_batchnorm: bool = False  # under DDP: BatchNorm statistics over the whole batch (every process's
+    # slice), so the step is the single-process step; off: each process normalises by its own slice
     precision: str = "auto"  # auto (bf16-mixed where the device computes bf16 natively, else 32-true:
     # ngmodel.speed.resolve_precision) | bf16-mixed | 32-true | 16-mixed (GPU)
     max_epochs: int = 2000
     checkpoint_every: int = 50  # epochs between last.ckpt saves
     log_every_n_steps: int = 10
-    compile: bool = False  # torch.compile the decoder
+    compile: bool = False  # torch.compile the decoder (bench/gpu.py measures it)
     threads: int | None = None  # CPU threads (None: all cores)
     max_steps: int = -1  # stop after this many optimiser steps (-1: after max_epochs)
     progress: bool = True
@@ -119,19 +123,38 @@ def build_trainer(cfg: TrainConf, out: Path, callbacks=None):
         precision=resolve_precision(t.precision, t.accelerator), max_epochs=t.max_epochs, log_every_n_steps=t.log_every_n_steps,
         logger=TensorBoardLogger(str(out), name="tb", version=""), callbacks=[ckpt, *(callbacks or [])],
         enable_progress_bar=t.progress, reload_dataloaders_every_n_epochs=1,
-        max_steps=t.max_steps, default_root_dir=str(out),
+        max_steps=t.max_steps, default_root_dir=str(out), sync_batchnorm=t.sync_batchnorm,
+        use_distributed_sampler=False,  # ngmodel.data shards the batches itself
         deterministic=False, enable_model_summary=False, num_sanity_val_steps=0,
     )
+
+
+def processes_per_node(t: TrainerConf) -> int:
+    """How many training processes this node runs (``trainer.devices`` resolved)."""
+    d = t.devices
+    if isinstance(d, (list, tuple)):
+        return len(d)
+    if isinstance(d, str) and d != "auto":
+        d = int(d) if d.strip().lstrip("-").isdigit() else len(d.split(","))
+    if d in (-1, "auto"):
+        if t.accelerator in ("gpu", "cuda") or (t.accelerator == "auto" and torch.cuda.is_available()):
+            return max(torch.cuda.device_count(), 1)
+        return 1
+    return int(d)
 
 
 def run_train(cfg: TrainConf, callbacks=None) -> dict:
     """Train (or resume); returns the metrics (also ``<out>/metrics.json``)."""
     import lightning as L
 
+    if cfg.trainer.sync_batchnorm and cfg.trainer.accelerator == "cpu":
+        raise NgModelError("trainer.sync_batchnorm=true: torch's SyncBatchNorm runs on GPUs only; set it false "
+                           "(each process normalises by its own slice) or use model.norm=weight|none")
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
-    if cfg.trainer.threads or cfg.trainer.accelerator == "cpu":
-        torch.set_num_threads(cfg.trainer.threads or os.cpu_count() or 1)
+    if cfg.trainer.threads or cfg.trainer.accelerator == "cpu":  # the node's cores shared by its processes
+        share = max(1, (os.cpu_count() or 1) // processes_per_node(cfg.trainer))
+        torch.set_num_threads(cfg.trainer.threads or share)
     if cfg.trainer.accelerator == "cpu":
         tune_allocator()  # activation-sized buffers reused instead of page-faulted in per op
     L.seed_everything(cfg.seed, workers=True, verbose=False)
@@ -154,8 +177,9 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
     t0 = time.time()
     trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None)
     seconds = time.time() - t0
-    trainer.save_checkpoint(out / "checkpoints" / "final.ckpt")
-    points = len(table) * cfg.data.samples * max(trainer.current_epoch - start_epoch, 1)  # this call's epochs
+    trainer.save_checkpoint(out / "checkpoints" / "final.ckpt")  # every process calls it; rank 0 writes
+    samples = min(cfg.data.samples, table.xyz.shape[1])
+    points = len(table) * samples * max(trainer.current_epoch - start_epoch, 1)  # this call's epochs, all processes
     final_losses, final_inside = split_inside(module.last_epoch_terms)
     metrics = {
         "object": object_name, "dataset": str(cfg.dataset), "experiment": cfg.experiment, "scenes": len(table),
@@ -167,10 +191,18 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
                          "triplet": cfg.loss.triplet_weight, "prior": cfg.loss.prior_weight},
         "final_inside_recall": final_inside,  # share of the last epoch's inside samples predicted inside
         "precision": resolve_precision(cfg.trainer.precision, cfg.trainer.accelerator),
+        "processes": trainer.world_size, "device": str(trainer.strategy.root_device),
         "checkpoint": str(out / "checkpoints" / "final.ckpt"),
+        "global_rank": trainer.global_rank,
     }
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    if trainer.global_rank == 0:
+        (out / "metrics.json").write_text(json.dumps({k: v for k, v in metrics.items() if k != "global_rank"}, indent=2))
     return metrics
+
+
+def _where(m: dict) -> str:
+    n = m.get("processes", 1)
+    return f"{m.get('device', 'cpu')}" + (f", {n} processes" if n > 1 else "")
 
 
 def format_metrics(m: dict) -> str:
@@ -182,6 +214,6 @@ def format_metrics(m: dict) -> str:
     resumed = (f" ({m['epochs_this_run']} in this run, resumed at epoch {m['resumed_from_epoch']})"
                if m.get("resumed_from_epoch") else "")
     return (f"trained {m['object']} ({m['scenes']} scenes, {len(m['hands'])} hands) for {m['epochs']} epochs{resumed} "
-            f"in {m['seconds']:.0f} s ({m['points_per_second']:.0f} points/s, {m['precision']})\n"
+            f"in {m['seconds']:.0f} s ({m['points_per_second']:.0f} points/s, {m['precision']}, {_where(m)})\n"
             f"  final losses, weighted as summed into the total: {terms}\n"
             f"  inside samples predicted inside: {inside}\n  checkpoint: {m['checkpoint']}")

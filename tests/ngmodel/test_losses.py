@@ -49,7 +49,7 @@ def test_zero_loss_once_the_order_beats_the_margin():
 def test_ties_carry_no_order_and_are_dropped():
     phi = torch.tensor([[0.0], [1.0], [-1.0]])
     loss, margin = variable_margin_triplet(torch.randn(3, 4, requires_grad=True), phi, torch.tensor([[0, 1, 2]]))
-    assert len(margin) == 0 and loss == 0
+    assert (margin == 0).all() and loss == 0
     loss.backward()  # still differentiable (no crash when the triplet term is empty)
 
 
