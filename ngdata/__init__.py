@@ -11,14 +11,18 @@ The dataset: :mod:`ngdata.build` (``ngdata build``) writes one versioned Zarr st
 """
 
 from ngdata.errors import NgDataError
-from ngdata.objects import ObjectMesh, list_objects, load_object
 
 __all__ = ["NgDataError", "ObjectMesh", "list_objects", "load_object", "load_hand", "list_hands", "open_dataset"]
 __version__ = "0.1.0"
 
 
 def __getattr__(name: str):
-    # Hands import heavier modules (PyBullet data, anny); load them on first use only.
+    # The geometry modules import trimesh, manifold3d and PyBullet data; load them on first use only,
+    # so that `ngdata.errors` (which ngmodel's training core imports) needs none of them.
+    if name in ("ObjectMesh", "list_objects", "load_object"):
+        from ngdata import objects
+
+        return getattr(objects, name)
     if name in ("load_hand", "list_hands"):
         from ngdata import hands
 

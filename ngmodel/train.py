@@ -53,6 +53,7 @@ class TrainerConf:
     compile: bool = False  # torch.compile the decoder (bench/gpu.py measures it)
     threads: int | None = None  # CPU threads (None: all cores)
     max_steps: int = -1  # stop after this many optimiser steps (-1: after max_epochs)
+    max_time: str | None = None  # stop after this wall-clock time, "DD:HH:MM:SS" (checkpointed; resume=last goes on)
     progress: bool = True
 
 
@@ -123,7 +124,7 @@ def build_trainer(cfg: TrainConf, out: Path, callbacks=None):
         precision=resolve_precision(t.precision, t.accelerator), max_epochs=t.max_epochs, log_every_n_steps=t.log_every_n_steps,
         logger=TensorBoardLogger(str(out), name="tb", version=""), callbacks=[ckpt, *(callbacks or [])],
         enable_progress_bar=t.progress, reload_dataloaders_every_n_epochs=1,
-        max_steps=t.max_steps, default_root_dir=str(out), sync_batchnorm=t.sync_batchnorm,
+        max_steps=t.max_steps, max_time=t.max_time, default_root_dir=str(out), sync_batchnorm=t.sync_batchnorm,
         use_distributed_sampler=False,  # ngmodel.data shards the batches itself
         deterministic=False, enable_model_summary=False, num_sanity_val_steps=0,
     )
@@ -172,7 +173,7 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
     module = NeuralGrasps(conf, len(table), labels=labels, seed=cfg.seed, object=object_name, hands=table.hands,
                           dataset=str(cfg.dataset), dataset_build_key=ds.attrs.get("build_key"))
     if cfg.trainer.compile:
-        module.decoder = torch.compile(module.decoder)
+        module.decoder.compile()  # in place: the state_dict keys (and checkpoints) stay those of the plain decoder
     trainer = build_trainer(cfg, out, callbacks)
     t0 = time.time()
     trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None)
