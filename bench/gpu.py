@@ -122,14 +122,15 @@ def sync(device) -> None:
         torch.cuda.synchronize(device)
 
 
-def module_conf(layers: int, width: int) -> dict:
+def module_conf(layers: int, width: int, dropout_impl: str = "torch") -> dict:
     """The paper's settings (the ngmodel.module and ngmodel.model defaults), decoder size as given."""
     from dataclasses import asdict
 
     from ngmodel.model import decoder_conf
     from ngmodel.module import LatentConf, LossConf, OptimConf
 
-    return {"model": asdict(decoder_conf("paper", layers=layers, width=width, dropout_layers=layers)),
+    model = decoder_conf("paper", layers=layers, width=width, dropout_layers=layers, dropout_impl=dropout_impl)
+    return {"model": asdict(model),
             "latent": asdict(LatentConf()), "loss": asdict(LossConf()), "optim": asdict(OptimConf())}
 
 
@@ -241,7 +242,7 @@ def run(args) -> dict:
         rate = matmul_rate(device)
         result["gpu"]["matmul_bf16_flops_measured"] = rate
         log(f"{name}: bf16 matmul 8192^3 {rate / 1e12:.0f} TFLOP/s (spec {peak / 1e12 if peak else float('nan'):.0f})")
-    conf = module_conf(args.layers, args.width)
+    conf = module_conf(args.layers, args.width, args.dropout)
     variants = ["fp32", "bf16", "bf16+compile"] if not args.no_compile else ["fp32", "bf16"]
     if device.type != "cuda":
         variants = [v for v in variants if "bf16" not in v] + (["fp32+compile"] if not args.no_compile else [])
@@ -312,6 +313,8 @@ def main() -> None:
     r.add_argument("--samples", type=int, default=PAPER_SAMPLES)
     r.add_argument("--layers", type=int, default=12)
     r.add_argument("--width", type=int, default=512)
+    r.add_argument("--dropout", choices=["torch", "fast"], default="torch",
+                   help="model.dropout_impl (fast is torch's dropout off the CPU)")
     r.add_argument("--epochs", type=int, default=PAPER_EPOCHS)
     r.add_argument("--train-seconds", type=float, default=300.0)
     r.add_argument("--no-compile", action="store_true")

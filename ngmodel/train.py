@@ -55,6 +55,8 @@ class TrainerConf:
     max_steps: int = -1  # stop after this many optimiser steps (-1: after max_epochs)
     max_time: str | None = None  # stop after this wall-clock time, "DD:HH:MM:SS" (checkpointed; resume=last goes on)
     progress: bool = True
+    progress_every: int = 1  # steps between progress-bar refreshes (each reads the logged values: on a GPU
+    # a host synchronisation, so trainer=gpu and ddp refresh every 25)
 
 
 @dataclass
@@ -113,16 +115,17 @@ def check_checkpoint(path: Path, conf: dict, num_scenes: int, labels: list[str],
 
 def build_trainer(cfg: TrainConf, out: Path, callbacks=None):
     import lightning as L
-    from lightning.pytorch.callbacks import ModelCheckpoint
+    from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
     from lightning.pytorch.loggers import TensorBoardLogger
 
     t = cfg.trainer
+    bar = [TQDMProgressBar(refresh_rate=max(1, t.progress_every))] if t.progress else []
     ckpt = ModelCheckpoint(dirpath=out / "checkpoints", save_last=True, save_top_k=1,  # the latest epoch file + last.ckpt
                            every_n_epochs=max(1, t.checkpoint_every), save_on_train_epoch_end=True)
     return L.Trainer(
         accelerator=t.accelerator, devices=t.devices, strategy=t.strategy, num_nodes=t.num_nodes,
         precision=resolve_precision(t.precision, t.accelerator), max_epochs=t.max_epochs, log_every_n_steps=t.log_every_n_steps,
-        logger=TensorBoardLogger(str(out), name="tb", version=""), callbacks=[ckpt, *(callbacks or [])],
+        logger=TensorBoardLogger(str(out), name="tb", version=""), callbacks=[ckpt, *bar, *(callbacks or [])],
         enable_progress_bar=t.progress, reload_dataloaders_every_n_epochs=1,
         max_steps=t.max_steps, max_time=t.max_time, default_root_dir=str(out), sync_batchnorm=t.sync_batchnorm,
         use_distributed_sampler=False,  # ngmodel.data shards the batches itself

@@ -6,3 +6,4 @@ devices: -1
 strategy: ddp
 sync_batchnorm: true  # BatchNorm over the whole batch: the same step as on one GPU
 precision: auto  # bf16-mixed on GPUs that support it, else 32-true
+progress_every: 25  # each refresh reads the logged values back from the GPU
