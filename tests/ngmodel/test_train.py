@@ -125,7 +125,9 @@ def test_trainer_group_composes():
         assert cfg.trainer.accelerator == ("cpu" if t == "cpu" else "gpu")
         # every preset leaves bf16 to the device rule: forced bf16 is emulated, and slow, where not native
         assert cfg.trainer.precision == "auto", t
-    assert _cfg(["trainer=ddp"]).trainer.strategy == "ddp"
+    ddp = _cfg(["trainer=ddp"]).trainer
+    assert ddp.strategy == "ddp" and ddp.sync_batchnorm  # BatchNorm over the whole batch: the one-GPU step
+    assert _cfg(["trainer=gpu"]).trainer.progress_every == 25 and _cfg(["trainer=cpu"]).trainer.progress_every == 1
 
 
 def test_bad_inputs_fail_before_training(tiny_store, tmp_path):
