@@ -60,6 +60,31 @@ def inside_recall(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return ((pred < 0) & inside).sum() / inside.sum()  # 0 / 0 = NaN
 
 
+def inside_precision(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Share of the elements with ``pred < 0`` whose ``target < 0`` (NaN where none is predicted
+    inside): low where the output is inside in places the surface is not (a blob)."""
+    said = pred < 0
+    return ((target < 0) & said).sum() / said.sum()
+
+
+SKIN_BANDS = (("skin", 0.0, 0.0025), ("near", 0.0025, 0.025), ("far", 0.025, float("inf")))
+"""Distance-to-surface bands (normalised units) of :func:`l1_by_band`: within the store's small noise
+sigma of the surface, within its large one, and beyond."""
+
+
+def l1_by_band(pred: torch.Tensor, target: torch.Tensor, delta: float = 0.05, clamp: str = "target_side",
+               bands=SKIN_BANDS) -> dict[str, torch.Tensor]:
+    """The clamped L1 of :func:`clamped_l1` split by the target's distance to the surface ``|target|``:
+    ``{band name: mean over the elements in the band}`` (NaN for an empty band)."""
+    err = clamped_l1_elements(pred, target, delta, clamp)
+    d = target.abs()
+    out = {}
+    for name, lo, hi in bands:
+        m = (d >= lo) & (d < hi)
+        out[name] = (err * m).sum() / m.sum()
+    return out
+
+
 def sample_triplets(n: int, k: int, generator: torch.Generator | None = None,
                     device: torch.device | None = None) -> torch.Tensor:
     """(k, 3) random index triplets (anchor, i, j) of three distinct items among ``n`` (n >= 3)."""

@@ -17,7 +17,9 @@ from torch import nn
 
 from ngmodel.losses import (
     clamped_l1,
+    inside_precision,
     inside_recall,
+    l1_by_band,
     latent_prior,
     sample_triplets,
     variable_margin_triplet,
@@ -77,15 +79,31 @@ class ModuleConf:
     optim: OptimConf = field(default_factory=OptimConf)
 
 
-INSIDE = "inside_"  # prefix of the loss_terms entries that are diagnostics (inside_recall), not losses
+DIAGNOSTICS = {"inside_": "inside", "precision_": "precision", "handl1_": "hand_l1"}
+"""Prefixes of the ``loss_terms`` entries that are diagnostics, not losses, and their groups:
+``inside_*`` the share of inside samples predicted inside (recall), ``precision_*`` the share of
+samples predicted inside that are inside, ``handl1_*`` the hand's L1 by the sample's distance to the
+hand's skin (``ngmodel.losses.SKIN_BANDS``)."""
+INSIDE = "inside_"
+
+
+def split_terms(terms: dict) -> tuple[dict, dict]:
+    """``loss_terms``-style entries split into the losses and the diagnostics by group:
+    ``({"sdf_object": ..}, {"inside": {"object": .., "hand": ..}, "precision": {..}, "hand_l1": {..}})``."""
+    losses, diag = {}, {}
+    for k, v in terms.items():
+        prefix = next((p for p in DIAGNOSTICS if k.startswith(p)), None)
+        if prefix is None:
+            losses[k] = v
+        else:
+            diag.setdefault(DIAGNOSTICS[prefix], {})[k[len(prefix):]] = v
+    return losses, diag
 
 
 def split_inside(terms: dict) -> tuple[dict, dict]:
-    """``loss_terms``-style entries split into the losses and the inside recalls (keys without
-    the ``inside_`` prefix: ``object``, ``hand``)."""
-    losses = {k: v for k, v in terms.items() if not k.startswith(INSIDE)}
-    inside = {k[len(INSIDE):]: v for k, v in terms.items() if k.startswith(INSIDE)}
-    return losses, inside
+    """The losses and the inside recalls alone (keys ``object``, ``hand``) of ``loss_terms`` entries."""
+    losses, diag = split_terms(terms)
+    return losses, diag.get("inside", {})
 
 
 class NeuralGrasps(L.LightningModule):
@@ -141,8 +159,11 @@ class NeuralGrasps(L.LightningModule):
             terms["triplet"] = torch.zeros((), device=z_all.device)
         terms["prior"] = latent_prior(z_all, self.c.latent.sigma)
         with torch.no_grad():
-            terms[INSIDE + "object"] = inside_recall(pred[..., 0], sdf[..., 0])
-            terms[INSIDE + "hand"] = inside_recall(pred[..., 1], sdf[..., 1])
+            for ch, name in ((0, "object"), (1, "hand")):
+                terms["inside_" + name] = inside_recall(pred[..., ch], sdf[..., ch])
+                terms["precision_" + name] = inside_precision(pred[..., ch], sdf[..., ch])
+            for band, v in l1_by_band(pred[..., 1], sdf[..., 1], c.delta, c.clamp).items():
+                terms["handl1_" + band] = v
         terms["total"] = (weight * (c.weight_object * terms["sdf_object"] + c.weight_hand * terms["sdf_hand"])
                           + c.triplet_weight * terms["triplet"] + c.prior_weight * terms["prior"])
         return terms
@@ -150,8 +171,8 @@ class NeuralGrasps(L.LightningModule):
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         terms = self.loss_terms(batch)
         B = len(batch["scene"])
-        losses, inside = split_inside(terms)
-        for group, items in (("loss", losses), ("inside", inside)):
+        losses, diag = split_terms(terms)
+        for group, items in (("loss", losses), *diag.items()):
             for k, v in items.items():
                 self.log(f"{group}/{k}", v.detach(), on_step=True, on_epoch=True, batch_size=B,
                          prog_bar=f"{group}/{k}" in ("loss/total", "loss/sdf_object", "loss/sdf_hand", "inside/hand"))

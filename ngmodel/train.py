@@ -21,9 +21,10 @@ import torch
 
 from ngdata.config import ObjectConf, object_label
 from ngmodel.data import DataConf, GraspDataModule
+from ngmodel.diagnose import DiagnoseConf
 from ngmodel.errors import NgModelError
 from ngmodel.model import DecoderConf
-from ngmodel.module import LatentConf, LossConf, NeuralGrasps, OptimConf, split_inside
+from ngmodel.module import LatentConf, LossConf, NeuralGrasps, OptimConf, split_terms
 from ngmodel.speed import resolve_precision, tune_allocator
 
 log = logging.getLogger(__name__)
@@ -75,6 +76,7 @@ class TrainConf:
     loss: LossConf = field(default_factory=LossConf)
     optim: OptimConf = field(default_factory=OptimConf)
     trainer: TrainerConf = field(default_factory=TrainerConf)
+    diagnose: DiagnoseConf = field(default_factory=DiagnoseConf)
 
 
 def module_conf(cfg: TrainConf) -> dict:
@@ -175,6 +177,13 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
     ds = open_dataset(cfg.dataset)
     module = NeuralGrasps(conf, len(table), labels=labels, seed=cfg.seed, object=object_name, hands=table.hands,
                           dataset=str(cfg.dataset), dataset_build_key=ds.attrs.get("build_key"))
+    callbacks = list(callbacks or [])
+    chamfer = None
+    if cfg.diagnose.chamfer:
+        from ngmodel.diagnose import TrainChamfer, train_row_clouds
+
+        chamfer = TrainChamfer(cfg.diagnose, train_row_clouds(ds, object_name, table, cfg.diagnose.scenes_per_hand))
+        callbacks.append(chamfer)
     if cfg.trainer.compile:
         module.decoder.compile()  # in place: the state_dict keys (and checkpoints) stay those of the plain decoder
     trainer = build_trainer(cfg, out, callbacks)
@@ -184,7 +193,7 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
     trainer.save_checkpoint(out / "checkpoints" / "final.ckpt")  # every process calls it; rank 0 writes
     samples = min(cfg.data.samples, table.xyz.shape[1])
     points = len(table) * samples * max(trainer.current_epoch - start_epoch, 1)  # this call's epochs, all processes
-    final_losses, final_inside = split_inside(module.last_epoch_terms)
+    final_losses, final_diag = split_terms(module.last_epoch_terms)
     metrics = {
         "object": object_name, "dataset": str(cfg.dataset), "experiment": cfg.experiment, "scenes": len(table),
         "hands": table.hands, "epochs": trainer.current_epoch, "steps": trainer.global_step,
@@ -193,7 +202,12 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
         "final_losses": final_losses,  # raw terms of the last epoch (mean over its steps)
         "loss_weights": {"sdf_object": cfg.loss.weight_object, "sdf_hand": cfg.loss.weight_hand,
                          "triplet": cfg.loss.triplet_weight, "prior": cfg.loss.prior_weight},
-        "final_inside_recall": final_inside,  # share of the last epoch's inside samples predicted inside
+        "final_inside_recall": final_diag.get("inside", {}),  # share of the last epoch's inside samples predicted inside
+        "final_inside_precision": final_diag.get("precision", {}),  # share of those predicted inside that are
+        "final_hand_l1_by_skin_distance": final_diag.get("hand_l1", {}),  # bands: ngmodel.losses.SKIN_BANDS
+        "train_chamfer": chamfer.history[-1] if chamfer and chamfer.history else None,  # trained codes, x1e-3
+        "train_chamfer_history": chamfer.history if chamfer else [],
+        "train_chamfer_queries": cfg.diagnose.queries if chamfer else None,
         "precision": resolve_precision(cfg.trainer.precision, cfg.trainer.accelerator),
         "processes": trainer.world_size, "device": str(trainer.strategy.root_device),
         "checkpoint": str(out / "checkpoints" / "final.ckpt"),
@@ -214,10 +228,20 @@ def format_metrics(m: dict) -> str:
     # each term as it enters the total (weight x raw value); a raw value only where the weight is not 1
     terms = ", ".join(f"{k} {w.get(k, 1.0) * v:.3g}" + (f" (raw {v:.4g} x {w[k]:g})" if w.get(k, 1.0) != 1.0 else "")
                       for k, v in f.items())
-    inside = ", ".join(f"{k} {v:.0%}" for k, v in m.get("final_inside_recall", {}).items()) or "-"
+    def pct(v: float) -> str:
+        return "-" if v != v else f"{v:.0%}"  # NaN: nothing inside (or nothing predicted inside)
+
+    inside = ", ".join(f"{k} {pct(v)}" for k, v in m.get("final_inside_recall", {}).items()) or "-"
+    prec = ", ".join(f"{k} {pct(v)}" for k, v in m.get("final_inside_precision", {}).items())
+    bands = ", ".join(f"{k} {v:.4f}" for k, v in m.get("final_hand_l1_by_skin_distance", {}).items())
+    tc = m.get("train_chamfer")
+    extra = (f"; predicted inside that are inside: {prec}" if prec else "") + (f"\n  hand L1 by distance to the skin: {bands}" if bands else "")
+    if tc:
+        extra += (f"\n  train-row Chamfer (x1e-3, trained codes, {m.get('train_chamfer_queries')} queries): "
+                  + ", ".join(f"{k[3:]} {v:.2f}" for k, v in tc.items() if k != "epoch"))
     resumed = (f" ({m['epochs_this_run']} in this run, resumed at epoch {m['resumed_from_epoch']})"
                if m.get("resumed_from_epoch") else "")
     return (f"trained {m['object']} ({m['scenes']} scenes, {len(m['hands'])} hands) for {m['epochs']} epochs{resumed} "
             f"in {m['seconds']:.0f} s ({m['points_per_second']:.0f} points/s, {m['precision']}, {_where(m)})\n"
             f"  final losses, weighted as summed into the total: {terms}\n"
-            f"  inside samples predicted inside: {inside}\n  checkpoint: {m['checkpoint']}")
+            f"  inside samples predicted inside: {inside}{extra}\n  checkpoint: {m['checkpoint']}")

@@ -24,3 +24,5 @@ trainer:
   checkpoint_every: 1
   log_every_n_steps: 1
   progress: false
+diagnose:
+  queries: 5000
