@@ -33,6 +33,10 @@ class DataConf:
     samples: int = 20000  # SDF samples per scene per epoch (even)
     scenes_per_batch: int = 16  # scenes per optimiser step, over all processes (DDP splits them)
     on_device: bool = True  # hold the scenes on the training device and draw the batches there
+    far_share: float = 0.0  # share of each scene's samples drawn (with replacement) from its free-space
+    # samples, outside both surfaces by at least far_distance (the store's uniform ones, mostly); 0: the
+    # paper's draw (half inside, half outside, as the store orders them)
+    far_distance: float = 0.05  # normalised units (the loss's clamp delta)
     hands: list[str] | None = None  # None: every hand of the object in the store
     split: str = "train"
 
@@ -91,25 +95,44 @@ def load_scenes(dataset, object_name: str, split: str = "train", hands: list[str
                       hands, object_name, obj.scale_m, obj.offset_m)
 
 
+def far_samples(table: SceneTable, distance: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per scene, the indices of its samples outside both surfaces by at least ``distance``: (S, F),
+    each row's first ``counts[s]`` entries (the rest is padding), and the counts (S,)."""
+    far = (table.sdf >= distance).all(dim=2)  # (S, N)
+    counts = far.sum(dim=1)
+    width = max(int(counts.max()), 1)
+    order = torch.argsort((~far).to(torch.int8), dim=1, stable=True)[:, :width]  # far ones first, in store order
+    return order, counts
+
+
 def subsample(table: SceneTable, scenes: torch.Tensor, samples: int, generator: torch.Generator,
-              rows: slice = slice(None)):
+              rows: slice = slice(None), far: tuple[torch.Tensor, torch.Tensor] | None = None, far_count: int = 0):
     """(b, samples, 3) points and (b, samples, 2) SDF of ``scenes[rows]``, half inside, half outside.
 
-    The draw is made for all of ``scenes`` and then cut to ``rows``, so a process holding a slice
-    of a batch gets the points a single process would get for those scenes. Where ``samples`` is
-    all of a scene's samples, every one is taken in store order (no draw). ``generator`` and the
-    table share a device.
+    With ``far`` (:func:`far_samples`) and ``far_count`` > 0, ``far_count`` of the outside half are
+    drawn with replacement from the scene's free-space samples instead. The draw is made for all of
+    ``scenes`` and then cut to ``rows``, so a process holding a slice of a batch gets the points a
+    single process would get for those scenes. Where ``samples`` is all of a scene's samples and no
+    far quota is asked, every one is taken in store order (no draw). ``generator`` and the table
+    share a device.
     """
     N = table.xyz.shape[1]
     half, k = N // 2, min(samples // 2, N // 2)
     B = len(scenes)
     mine = scenes[rows]
-    if k == half:
+    far_count = min(far_count, k) if far is not None else 0
+    if k == half and far_count == 0:
         return table.xyz[mine], table.sdf[mine]
     dev = table.xyz.device
     pick_in = torch.argsort(torch.rand(B, half, generator=generator, device=dev), dim=1)[rows, :k]
-    pick_out = torch.argsort(torch.rand(B, half, generator=generator, device=dev), dim=1)[rows, :k] + half
-    pick = torch.cat([pick_in, pick_out], dim=1)  # (b, samples)
+    pick_out = torch.argsort(torch.rand(B, half, generator=generator, device=dev), dim=1)[rows, :k - far_count] + half
+    parts = [pick_in, pick_out]
+    if far_count:
+        index, counts = far[0][scenes], far[1][scenes]  # (B, F), (B,)
+        u = torch.rand(B, far_count, generator=generator, device=dev)
+        j = (u * counts[:, None]).long().clamp(max=index.shape[1] - 1)
+        parts.append(torch.gather(index, 1, j)[rows])
+    pick = torch.cat(parts, dim=1)  # (b, samples)
     xyz = torch.gather(table.xyz[mine], 1, pick[..., None].expand(-1, -1, 3))
     sdf = torch.gather(table.sdf[mine], 1, pick[..., None].expand(-1, -1, 2))
     return xyz, sdf
@@ -160,8 +183,16 @@ class EpochBatches(torch.utils.data.IterableDataset):
                                "training processes, so it needs at least one scene for each")
         if not 0 <= rank < world:
             raise ValueError(f"rank {rank} of {world} processes")
+        if not 0.0 <= conf.far_share <= 0.5:
+            raise NgModelError(f"data.far_share={conf.far_share}: must be in [0, 0.5] (a share of the outside half)")
         self.table, self.conf, self.seed, self.epoch = table, conf, seed, 0
         self.rank, self.world = rank, world
+        self.far = far_samples(table, conf.far_distance) if conf.far_share > 0 else None
+        if self.far is not None and bool((self.far[1] == 0).any()):
+            bad = table.labels()[int(torch.nonzero(self.far[1] == 0)[0])]
+            raise NgModelError(f"data.far_share={conf.far_share}: scene {bad} has no sample outside both surfaces by "
+                               f"data.far_distance={conf.far_distance}; lower it or set data.far_share=0")
+        self.far_count = round(conf.far_share * conf.samples)
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
@@ -179,7 +210,7 @@ class EpochBatches(torch.utils.data.IterableDataset):
             scenes = scenes.to(dev)
             g = torch.Generator(device=dev).manual_seed(mixed_seed(self.seed, self.epoch, b))
             rows = shard(len(scenes), self.rank, self.world)
-            xyz, sdf = subsample(self.table, scenes, self.conf.samples, g, rows)
+            xyz, sdf = subsample(self.table, scenes, self.conf.samples, g, rows, self.far, self.far_count)
             local = torch.arange(len(scenes), device=dev)[rows]
             yield {"scene": scenes, "contact": self.table.contact[scenes], "local": local, "xyz": xyz, "sdf": sdf,
                    "weight": self.world * len(local) / len(scenes)}
