@@ -21,7 +21,32 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
-def _row(run: Path, name: str, oracle: dict | None) -> dict:
+def blob_distances(run: Path, queries: int = 200_000) -> dict[str, dict]:
+    """Where the hand output is inside: for the first training scene of each hand (its trained code),
+    the uniform queries with predicted hand SDF < 1e-4, their count and their distances (mm) to the
+    scene's rendered hand cloud (median, 90th percentile). A fitted hand has them within millimetres."""
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    from ngmodel.data import load_scenes
+    from ngmodel.diagnose import train_row_clouds
+    from ngmodel.evaluate import load_model, predict_sdf, uniform_ball
+
+    module = load_model(run / "checkpoints" / "final.ckpt")
+    store, obj = module.hparams["dataset"], module.hparams["object"]
+    table = load_scenes(store, obj, "train", list(module.hparams["hands"]))
+    q = uniform_ball(queries, 0)
+    out = {}
+    for r in train_row_clouds(store, obj, table, 1):
+        f = predict_sdf(module, module.codes.weight[r["scene"]].detach(), q)
+        inside = q[f[:, 1] < 1e-4]
+        d = cKDTree(r["hand_cloud"]).query(inside)[0] * table.scale_m * 1e3 if len(inside) else np.array([np.nan])
+        out[r["hand"]] = {"inside_queries": int(len(inside)), "median_mm": float(np.median(d)),
+                          "p90_mm": float(np.percentile(d, 90))}
+    return out
+
+
+def _row(run: Path, name: str, oracle: dict | None, blob: bool = False) -> dict:
     m = json.loads((run / "metrics.json").read_text())
     ev = run / "eval" / "results.json"
     r = json.loads(ev.read_text()) if ev.exists() else None
@@ -30,6 +55,8 @@ def _row(run: Path, name: str, oracle: dict | None) -> dict:
            "inside_precision_hand": m.get("final_inside_precision", {}).get("hand"),
            "hand_l1_by_skin_distance": m.get("final_hand_l1_by_skin_distance"),
            "train_chamfer_training": m.get("train_chamfer"), "train_chamfer_queries": m.get("train_chamfer_queries")}
+    if blob:
+        out["blob"] = blob_distances(run)
     if r:
         out["test"] = {k: v for k, v in r["test"].items() if k != "empty"}
         out["train"] = {k: v for k, v in r["train"].items() if k != "empty"}
@@ -65,6 +92,15 @@ def markdown(rows: list[dict], oracle: dict | None) -> str:
         lines.append(f"| {r['name']} | {r['inside_recall_hand']:.2f} | {r['inside_precision_hand']:.2f} | "
                      f"{b.get('skin', float('nan')):.4f} / {b.get('near', float('nan')):.4f} / {b.get('far', float('nan')):.4f} | "
                      f"{hands} | {r['seconds']:.0f} |")
+    if any("blob" in r for r in rows):
+        hands = list(next(r["blob"] for r in rows if "blob" in r))
+        lines += ["", "| run | " + " | ".join(f"{h}: inside queries, median / p90 mm to the hand" for h in hands) + " |",
+                  "|---|" + "---|" * len(hands)]
+        for r in rows:
+            if "blob" in r:
+                b = r["blob"]
+                lines.append(f"| {r['name']} | " + " | ".join(
+                    f"{b[h]['inside_queries']}, {b[h]['median_mm']:.0f} / {b[h]['p90_mm']:.0f}" for h in hands) + " |")
     return "\n".join(lines)
 
 
@@ -74,10 +110,11 @@ def main() -> None:
     ap.add_argument("--names", nargs="*", default=None)
     ap.add_argument("--oracle", default=None, help="a results.json with the exact-SDF (oracle) row")
     ap.add_argument("--out", default=None, help="JSON to write (with the run metadata)")
+    ap.add_argument("--blob", action="store_true", help="also where the hand output is inside (blob_distances)")
     a = ap.parse_args()
     names = a.names or [Path(r).name for r in a.runs]
     oracle = json.loads(Path(a.oracle).read_text()).get("oracle") if a.oracle else None
-    rows = [_row(Path(r), n, oracle) for r, n in zip(a.runs, names, strict=True)]
+    rows = [_row(Path(r), n, oracle, a.blob) for r, n in zip(a.runs, names, strict=True)]
     md = markdown(rows, oracle)
     print(md)
     if a.out:

@@ -173,7 +173,9 @@ def test_experiment_paper_is_the_published_settings():
     assert (c.loss.weight_object, c.loss.weight_hand, c.loss.triplet_weight, c.loss.margin_scale) == (1, 1, 1, 1)
     assert (c.loss.delta, c.loss.clamp, c.loss.prior_weight) == (0.05, "both", 1 / 20000)
     assert (c.data.samples, c.data.scenes_per_batch, c.trainer.max_epochs) == (20000, 16, 2000)
+    assert c.data.far_share == 0  # the store's halves, nothing more
     assert (c.optim.lr_decoder, c.optim.lr_codes, c.optim.step_epochs, c.optim.gamma) == (5e-4, 1e-3, 500, 0.5)
     cpu = _cfg(["experiment=cpu_fp32"])  # the CPU experiments name their deviations
     assert (cpu.loss.triplet_weight, cpu.loss.margin_scale, cpu.loss.clamp, cpu.model.dropout_impl) == (
         0.1, None, "target_side", "fast")
+    assert cpu.data.far_share == 0.25 and _cfg(["experiment=cpu"]).data.far_share == 0.25
