@@ -14,8 +14,8 @@ trained from it evaluable by ``ngmodel eval`` against the same store::
 2. the training step of the ``paper`` decoder at the paper's batch (16 scenes x 20,000 samples:
    decoder forward and backward, triplet and prior terms, Adam on decoder and codes) for fp32,
    bf16 autocast and bf16 with ``torch.compile``: ms per step, points/s, peak GPU memory, and the
-   achieved FLOP/s (3 x the forward multiply-adds) as a share of the spec-sheet bf16 peak and of
-   the measured matmul rate;
+   achieved FLOP/s (3 x the forward FLOPs, 2 per multiply-add: forward, input and weight gradients)
+   as a share of the spec-sheet bf16 peak and of the measured matmul rate;
 3. the paper schedule projected from the fastest step: 2,000 epochs of 250 scenes (5 hands x 50
    grasps) in steps of 16, for one object and for the paper's seven;
 4. a real training of the exported object with the paper's settings (``ngmodel.module`` defaults,
@@ -64,8 +64,11 @@ def spec_peak(name: str) -> float | None:
 def meta(git_revision: str | None) -> dict:
     rev = git_revision
     if rev is None:
-        r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
-        rev = r.stdout.strip() or "unknown (no git here)"
+        try:
+            r = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True)
+            rev = r.stdout.strip() or "unknown (no git checkout here)"
+        except OSError:
+            rev = "unknown (no git here)"
     import torch
 
     machine = {"platform": platform.platform(), "python": platform.python_version(), "torch": torch.__version__}
@@ -210,10 +213,13 @@ def train_exported(doc: dict, device, conf: dict, seconds: float, out_dir: Path,
     clock = EpochClock()
     accel = "gpu" if device.type == "cuda" else "cpu"
     precision = "bf16-mixed" if device.type == "cuda" else "32-true"
+    from lightning.pytorch.callbacks import Timer
+
     trainer = L.Trainer(accelerator=accel, devices=1, precision=precision, max_epochs=epochs,
-                        max_time={"seconds": seconds}, logger=False, enable_checkpointing=False,
+                        callbacks=[clock, Timer(duration={"seconds": seconds}, interval="epoch")], logger=False,
+                        enable_checkpointing=False,
                         enable_progress_bar=False, enable_model_summary=False, num_sanity_val_steps=0,
-                        reload_dataloaders_every_n_epochs=1, use_distributed_sampler=False, callbacks=[clock])
+                        reload_dataloaders_every_n_epochs=1, use_distributed_sampler=False)
     t = time.perf_counter()
     trainer.fit(module, datamodule=dm)
     dt = time.perf_counter() - t
@@ -223,13 +229,15 @@ def train_exported(doc: dict, device, conf: dict, seconds: float, out_dir: Path,
     per_epoch = len(table) * min(samples, table.xyz.shape[1])
     ts = clock.times
     steady = (per_epoch * (len(ts) - 1) / (ts[-1] - ts[0])) if len(ts) > 1 else per_epoch * done / max(dt, 1e-9)
+    # (the Timer stops at an epoch end, so every interval is a whole epoch)
     return {"object": doc["object"], "scenes": len(table), "epochs_done": done, "epochs_planned": epochs,
             "steps": trainer.global_step, "seconds": dt, "points_per_second": steady,  # after the first epoch
             "final_losses": module.last_epoch_terms, "checkpoint": ckpt.name,
             "epochs_per_hour": 3600 * done / max(dt, 1e-9)}
 
 
-def run(args) -> dict:
+def run(args, save=lambda result: None) -> dict:
+    """The benchmark; ``save(result)`` is called after each phase (nothing is lost if a later one fails)."""
     import torch
 
     device = torch.device(args.device)
@@ -265,6 +273,7 @@ def run(args) -> dict:
         log(f"  {v:>13}: {r['ms_per_step']:.1f} ms/step, {r['points_per_second'] / 1e6:.2f} M points/s, "
             f"{r['flops_per_second'] / 1e12:.1f} TFLOP/s{share}{mem} (warm-up {r['warmup_seconds']:.0f} s)")
     result["steps"] = rows
+    save(result)
     ok = [r for r in rows if "error" not in r]
     if ok:
         best = min(ok, key=lambda r: r["ms_per_step"])
@@ -283,11 +292,18 @@ def run(args) -> dict:
         out_dir.mkdir(parents=True, exist_ok=True)
         log(f"training {doc['object']} ({len(doc['labels'])} scenes) with the paper's settings for up to "
             f"{args.train_seconds:.0f} s{' (compiled)' if use_compile else ''}")
-        tr = train_exported(doc, device, conf, args.train_seconds, out_dir, use_compile, args.samples,
-                            args.scenes, args.epochs)
+        save(result)
+        try:
+            tr = train_exported(doc, device, conf, args.train_seconds, out_dir, use_compile, args.samples,
+                                args.scenes, args.epochs)
+        except Exception as exc:  # keep the step figures
+            result["training"] = {"error": f"{type(exc).__name__}: {exc}"[:1000]}
+            log(f"training failed: {result['training']['error']}")
+            return result
         tr["data_version"] = doc.get("data_version")
         per_epoch_paper = PAPER_SCENES * PAPER_SAMPLES
-        tr["projected_seconds_paper_schedule"] = PAPER_EPOCHS * per_epoch_paper / tr["points_per_second"]
+        tr["projected_seconds_paper_schedule"] = (PAPER_EPOCHS * per_epoch_paper / tr["points_per_second"]
+                                                  if tr["points_per_second"] > 0 else float("nan"))
         result["training"] = tr
         result["data_version"] = doc.get("data_version")
         log(f"  {tr['epochs_done']} of {tr['epochs_planned']} epochs ({tr['steps']} steps) in {tr['seconds']:.0f} s, "
@@ -329,10 +345,13 @@ def main() -> None:
         print(f"bench/gpu.py: error: --device {args.device}: no CUDA GPU here (use --device cpu to check the script)",
               file=sys.stderr)
         sys.exit(2)
-    result = run(args)
     path = Path(args.json or Path(args.out_dir) / "gpu.json")
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(result, indent=2, default=float))
+
+    def save(result: dict) -> None:
+        path.write_text(json.dumps(result, indent=2, default=float))
+
+    save(run(args, save))
     log(f"wrote {path}")
 
 

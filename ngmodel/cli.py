@@ -28,6 +28,15 @@ def _train_app(argv: list[str]) -> int:
         # Lightning's DDP launcher starts the other processes by running sys.argv again (with
         # `python -m` where this is a module run): make that this same `ngmodel train` command
         sys.argv = [argv0, "train", *overrides]
+        from hydra.core.hydra_config import HydraConfig
+        from hydra.types import RunMode
+
+        if HydraConfig.get().mode == RunMode.MULTIRUN and str(cfg.trainer.strategy).startswith("ddp"):
+            # each DDP process re-runs the command: under -m every one would start the whole sweep
+            print("ngmodel train: error: -m (a sweep) with trainer.strategy=ddp: run one ngmodel train per object",
+                  file=sys.stderr)
+            status["rc"] = 2
+            return
         try:  # bad input: one line, not Hydra's traceback
             metrics = run_train(OmegaConf.to_object(cfg))
         except NgDataError as exc:

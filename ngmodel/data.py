@@ -175,7 +175,9 @@ class EpochBatches(torch.utils.data.IterableDataset):
     table's device.
     """
 
-    def __init__(self, table: SceneTable, conf: DataConf, seed: int, rank: int = 0, world: int = 1):
+    def __init__(self, table: SceneTable, conf: DataConf, seed: int, rank: int = 0, world: int = 1,
+                 far: tuple[torch.Tensor, torch.Tensor] | None = None):
+        """``far``: :func:`far_samples` of ``table`` computed earlier (else computed here where needed)."""
         if conf.samples < 2 or conf.samples % 2:
             raise NgModelError(f"data.samples={conf.samples}: must be an even number >= 2")
         if conf.scenes_per_batch < max(world, 1):
@@ -187,7 +189,7 @@ class EpochBatches(torch.utils.data.IterableDataset):
             raise NgModelError(f"data.far_share={conf.far_share}: must be in [0, 0.5] (a share of the outside half)")
         self.table, self.conf, self.seed, self.epoch = table, conf, seed, 0
         self.rank, self.world = rank, world
-        self.far = far_samples(table, conf.far_distance) if conf.far_share > 0 else None
+        self.far = (far if far is not None else far_samples(table, conf.far_distance)) if conf.far_share > 0 else None
         if self.far is not None and bool((self.far[1] == 0).any()):
             bad = table.labels()[int(torch.nonzero(self.far[1] == 0)[0])]
             raise NgModelError(f"data.far_share={conf.far_share}: scene {bad} has no sample outside both surfaces by "
@@ -205,9 +207,12 @@ class EpochBatches(torch.utils.data.IterableDataset):
         return len(self.batches())
 
     def __iter__(self):
+        from ngmodel.speed import to_device
+
         dev = self.table.xyz.device
-        for b, scenes in enumerate(self.batches()):
-            scenes = scenes.to(dev)
+        batches = self.batches()
+        order = to_device(torch.cat(batches), dev)  # one copy per epoch
+        for b, scenes in enumerate(torch.split(order, [len(x) for x in batches])):
             g = torch.Generator(device=dev).manual_seed(mixed_seed(self.seed, self.epoch, b))
             rows = shard(len(scenes), self.rank, self.world)
             xyz, sdf = subsample(self.table, scenes, self.conf.samples, g, rows, self.far, self.far_count)
@@ -224,6 +229,7 @@ class GraspDataModule(L.LightningDataModule):
         self.dataset, self.object, self.conf, self.seed = dataset, object_name, conf, seed
         self.table: SceneTable | None = None
         self._batches: EpochBatches | None = None
+        self._far = None  # far_samples of the table on its device, computed once
 
     def setup(self, stage: str | None = None) -> None:
         if self.table is None:
@@ -237,6 +243,8 @@ class GraspDataModule(L.LightningDataModule):
             rank, world = self.trainer.global_rank, self.trainer.world_size
             if self.conf.on_device:  # batches drawn where the step runs: no copy per step
                 table = self.table = self.table.to(self.trainer.strategy.root_device)
-        self._batches = EpochBatches(table, self.conf, self.seed, rank, world)
+        if self.conf.far_share > 0 and (self._far is None or self._far[0].device != table.xyz.device):
+            self._far = far_samples(table, self.conf.far_distance)
+        self._batches = EpochBatches(table, self.conf, self.seed, rank, world, self._far)
         self._batches.set_epoch(self.trainer.current_epoch if self.trainer else 0)
         return torch.utils.data.DataLoader(self._batches, batch_size=None, num_workers=0)

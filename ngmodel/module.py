@@ -25,6 +25,7 @@ from ngmodel.losses import (
     variable_margin_triplet,
 )
 from ngmodel.model import Decoder, DecoderConf
+from ngmodel.speed import to_device
 
 log = logging.getLogger(__name__)
 
@@ -152,7 +153,7 @@ class NeuralGrasps(L.LightningModule):
         if c.triplets > 0 and len(z_all) >= 3:
             # the same triplets on every process (seeded by the step), drawn on the CPU, used on the codes' device
             g = torch.Generator().manual_seed(self.seed * 7919 + self.global_step)
-            trip = sample_triplets(len(z_all), c.triplets, g).to(z_all.device)
+            trip = to_device(sample_triplets(len(z_all), c.triplets, g), z_all.device)
             scale = c.margin_scale if c.margin_scale is not None else batch["contact"].shape[1] ** -0.5
             terms["triplet"], _ = variable_margin_triplet(z_all, batch["contact"], trip, scale)
         else:
@@ -189,11 +190,14 @@ class NeuralGrasps(L.LightningModule):
 
     def on_train_epoch_end(self) -> None:
         keys = [k for k, v in self._epoch_terms.items() if v]
-        if keys:  # NaN-aware means over the epoch's steps, then over the processes
-            means = torch.stack([torch.stack(self._epoch_terms[k]).nanmean() for k in keys])
+        if keys:  # NaN-aware means over the epoch's steps of every process (NaN: no value anywhere)
+            vals = [torch.stack(self._epoch_terms[k]) for k in keys]
+            sums = torch.stack([v.nansum() for v in vals])
+            counts = torch.stack([(~v.isnan()).sum().float() for v in vals])
             if self.trainer.world_size > 1:
-                means = self.trainer.strategy.reduce(means, reduce_op="mean")
-            self.last_epoch_terms = dict(zip(keys, means.tolist(), strict=True))
+                sums = self.trainer.strategy.reduce(sums, reduce_op="sum")
+                counts = self.trainer.strategy.reduce(counts, reduce_op="sum")
+            self.last_epoch_terms = dict(zip(keys, (sums / counts).tolist(), strict=True))
         self._epoch_terms = {}
         for i, opt in enumerate(self.trainer.optimizers[0].param_groups):
             self.log(f"lr/{'decoder' if i == 0 else 'codes'}", opt["lr"], on_epoch=True)

@@ -62,6 +62,15 @@ def resolve_precision(precision: str, accelerator: str = "cpu") -> str:
     return "bf16-mixed" if native_bf16(device) else "32-true"
 
 
+def to_device(t: torch.Tensor, device: torch.device) -> torch.Tensor:
+    """``t`` (a small CPU tensor) on ``device`` without making the host wait: to a CUDA device through
+    pinned memory and a non-blocking copy (a plain copy from pageable memory waits for the GPU's
+    queued work to finish), elsewhere a plain ``.to``."""
+    if device.type == "cuda" and t.device.type == "cpu":
+        return t.pin_memory().to(device, non_blocking=True)
+    return t.to(device)
+
+
 def tune_allocator() -> bool:
     """Keep large freed buffers in the process heap (glibc ``mallopt``); True if applied.
 

@@ -54,7 +54,8 @@ class TrainerConf:
     compile: bool = False  # torch.compile the decoder (bench/gpu.py measures it)
     threads: int | None = None  # CPU threads (None: all cores)
     max_steps: int = -1  # stop after this many optimiser steps (-1: after max_epochs)
-    max_time: str | None = None  # stop after this wall-clock time, "DD:HH:MM:SS" (checkpointed; resume=last goes on)
+    max_time: str | None = None  # stop at the first epoch end after this wall-clock time, "DD:HH:MM:SS"
+    # (counted over resumed runs too); final.ckpt and last.ckpt then hold that epoch, resume=last goes on
     progress: bool = True
     progress_every: int = 1  # steps between progress-bar refreshes (each reads the logged values: on a GPU
     # a host synchronisation, so trainer=gpu and ddp refresh every 25)
@@ -117,19 +118,21 @@ def check_checkpoint(path: Path, conf: dict, num_scenes: int, labels: list[str],
 
 def build_trainer(cfg: TrainConf, out: Path, callbacks=None):
     import lightning as L
-    from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
+    from lightning.pytorch.callbacks import ModelCheckpoint, Timer, TQDMProgressBar
     from lightning.pytorch.loggers import TensorBoardLogger
 
     t = cfg.trainer
     bar = [TQDMProgressBar(refresh_rate=max(1, t.progress_every))] if t.progress else []
+    # checked at epoch ends (Lightning's max_time checks every step, under DDP a broadcast per step)
+    timer = [Timer(duration=t.max_time, interval="epoch")] if t.max_time else []
     ckpt = ModelCheckpoint(dirpath=out / "checkpoints", save_last=True, save_top_k=1,  # the latest epoch file + last.ckpt
                            every_n_epochs=max(1, t.checkpoint_every), save_on_train_epoch_end=True)
     return L.Trainer(
         accelerator=t.accelerator, devices=t.devices, strategy=t.strategy, num_nodes=t.num_nodes,
         precision=resolve_precision(t.precision, t.accelerator), max_epochs=t.max_epochs, log_every_n_steps=t.log_every_n_steps,
-        logger=TensorBoardLogger(str(out), name="tb", version=""), callbacks=[ckpt, *bar, *(callbacks or [])],
+        logger=TensorBoardLogger(str(out), name="tb", version=""), callbacks=[ckpt, *bar, *timer, *(callbacks or [])],
         enable_progress_bar=t.progress, reload_dataloaders_every_n_epochs=1,
-        max_steps=t.max_steps, max_time=t.max_time, default_root_dir=str(out), sync_batchnorm=t.sync_batchnorm,
+        max_steps=t.max_steps, default_root_dir=str(out), sync_batchnorm=t.sync_batchnorm,
         use_distributed_sampler=False,  # ngmodel.data shards the batches itself
         deterministic=False, enable_model_summary=False, num_sanity_val_steps=0,
     )
@@ -191,6 +194,11 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
     trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None)
     seconds = time.time() - t0
     trainer.save_checkpoint(out / "checkpoints" / "final.ckpt")  # every process calls it; rank 0 writes
+    if trainer.global_rank == 0 and cfg.trainer.max_time and trainer.current_epoch < cfg.trainer.max_epochs:
+        # stopped by max_time at an epoch end: resume=last goes on from here, not from the last periodic checkpoint
+        import shutil
+
+        shutil.copyfile(out / "checkpoints" / "final.ckpt", out / "checkpoints" / "last.ckpt")
     samples = min(cfg.data.samples, table.xyz.shape[1])
     points = len(table) * samples * max(trainer.current_epoch - start_epoch, 1)  # this call's epochs, all processes
     final_losses, final_diag = split_terms(module.last_epoch_terms)

@@ -13,7 +13,13 @@ from ngmodel.data import DataConf, EpochBatches, epoch_order, load_scenes, shard
 from ngmodel.errors import NgModelError
 from ngmodel.evaluate import resolve_device
 from ngmodel.infer import InferConf, infer_latents
-from ngmodel.losses import clamped_l1, inside_recall, latent_prior, sample_triplets, variable_margin_triplet
+from ngmodel.losses import (
+    clamped_l1,
+    inside_recall,
+    latent_prior,
+    sample_triplets,
+    variable_margin_triplet,
+)
 from ngmodel.model import Decoder, decoder_conf
 from ngmodel.module import NeuralGrasps
 from ngmodel.speed import FastDropout
@@ -170,3 +176,9 @@ def test_sync_batchnorm_on_cpu_is_refused_in_one_line(tiny_store, tmp_path):
     assert "trainer.sync_batchnorm=true: torch's SyncBatchNorm runs on GPUs only" in r.stderr
     assert "Traceback" not in r.stderr
 
+
+
+def test_a_sweep_with_ddp_is_refused_in_one_line(tiny_store, tmp_path):
+    r = run_script("ngmodel", "train", "-m", f"dataset={tiny_store}", "experiment=smoke", "trainer.strategy=ddp",
+                   f"hydra.sweep.dir={tmp_path}", cwd=tmp_path)
+    assert r.returncode == 2 and "-m (a sweep) with trainer.strategy=ddp" in r.stderr and "Traceback" not in r.stderr

@@ -179,3 +179,15 @@ def test_experiment_paper_is_the_published_settings():
     assert (cpu.loss.triplet_weight, cpu.loss.margin_scale, cpu.loss.clamp, cpu.model.dropout_impl) == (
         0.1, None, "target_side", "fast")
     assert cpu.data.far_share == 0.25 and _cfg(["experiment=cpu"]).data.far_share == 0.25
+
+
+def test_max_time_stops_at_an_epoch_end_and_resume_goes_on_from_there(tiny_store, tmp_path):
+    m = run_train(_smoke(tiny_store, tmp_path, "trainer.max_epochs=100000", "trainer.max_time=00:00:00:01",
+                         "diagnose.chamfer=false"))
+    assert 1 <= m["epochs"] < 100000
+    assert m["steps"] == 3 * m["epochs"]  # whole epochs (9 scenes in batches of 4): the timer is read at epoch ends
+    last = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=False)
+    assert last["global_step"] == m["steps"]  # last.ckpt is where it stopped, not the last periodic one
+    m2 = run_train(_smoke(tiny_store, tmp_path, f"trainer.max_epochs={m['epochs'] + 1}", "resume=last",
+                          "diagnose.chamfer=false"))
+    assert (m2["epochs"], m2["resumed_from_epoch"]) == (m["epochs"] + 1, m["epochs"])
