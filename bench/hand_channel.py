@@ -47,8 +47,11 @@ def blob_distances(run: Path, queries: int = 200_000) -> dict[str, dict]:
 
 
 def _row(run: Path, name: str, oracle: dict | None, blob: bool = False) -> dict:
+    """One run; ``run`` may name its evaluation folder after a colon (``RUN:EVAL``, default ``RUN/eval``)."""
+    run, _, eval_dir = str(run).partition(":")
+    run = Path(run)
     m = json.loads((run / "metrics.json").read_text())
-    ev = run / "eval" / "results.json"
+    ev = Path(eval_dir or run / "eval") / "results.json"
     r = json.loads(ev.read_text()) if ev.exists() else None
     out = {"name": name, "run": str(run), "seconds": m["seconds"], "epochs": m["epochs"],
            "inside_recall_hand": m["final_inside_recall"].get("hand"),
@@ -86,6 +89,8 @@ def markdown(rows: list[dict], oracle: dict | None) -> str:
                  "(hands) | seconds |")
     lines.append("|---|---|---|---|---|---|")
     for r in rows:
+        if r["inside_precision_hand"] is None:  # a run from before the diagnostics
+            continue
         b = r["hand_l1_by_skin_distance"] or {}
         tc = r["train_chamfer_training"] or {}
         hands = ", ".join(f"{v:.1f}" for k, v in tc.items() if k.startswith("cd_") and k != "cd_object")
@@ -112,9 +117,9 @@ def main() -> None:
     ap.add_argument("--out", default=None, help="JSON to write (with the run metadata)")
     ap.add_argument("--blob", action="store_true", help="also where the hand output is inside (blob_distances)")
     a = ap.parse_args()
-    names = a.names or [Path(r).name for r in a.runs]
+    names = a.names or [Path(r.partition(":")[0]).name for r in a.runs]
     oracle = json.loads(Path(a.oracle).read_text()).get("oracle") if a.oracle else None
-    rows = [_row(Path(r), n, oracle, a.blob) for r, n in zip(a.runs, names, strict=True)]
+    rows = [_row(r, n, oracle, a.blob) for r, n in zip(a.runs, names, strict=True)]
     md = markdown(rows, oracle)
     print(md)
     if a.out:
