@@ -85,7 +85,6 @@ DIAGNOSTICS = {"inside_": "inside", "precision_": "precision", "handl1_": "hand_
 ``inside_*`` the share of inside samples predicted inside (recall), ``precision_*`` the share of
 samples predicted inside that are inside, ``handl1_*`` the hand's L1 by the sample's distance to the
 hand's skin (``ngmodel.losses.SKIN_BANDS``)."""
-INSIDE = "inside_"
 
 
 def split_terms(terms: dict) -> tuple[dict, dict]:
@@ -99,12 +98,6 @@ def split_terms(terms: dict) -> tuple[dict, dict]:
         else:
             diag.setdefault(DIAGNOSTICS[prefix], {})[k[len(prefix):]] = v
     return losses, diag
-
-
-def split_inside(terms: dict) -> tuple[dict, dict]:
-    """The losses and the inside recalls alone (keys ``object``, ``hand``) of ``loss_terms`` entries."""
-    losses, diag = split_terms(terms)
-    return losses, diag.get("inside", {})
 
 
 class NeuralGrasps(L.LightningModule):
