@@ -6,7 +6,10 @@ Everything here is in **normalised units** (``x_n = (x_m - offset) / scale``, di
 Sampling (:func:`sample_scene_sdf`): ``near_fraction`` (95 %) of the queries are surface points
 perturbed by isotropic Gaussian noise, half seeded from the object's surface and half from the hand's,
 each with one of two standard deviations (``sigmas``) in equal shares; the rest are uniform in the
-unit sphere. The returned samples are balanced: the first half are *inside* (object SDF < 0 or hand
+unit sphere. ``shell_fraction`` > 0 (off by default, the paper's draw) takes that share of the
+queries out of the near ones and draws them from the hand's surface with the wider ``shell_sigma``:
+the free space a few centimetres around the fingers, which the two near scales rarely reach and
+where an under-sampled hand output bulges (docs/notes/2026-12-22-hand-channel.md). The returned samples are balanced: the first half are *inside* (object SDF < 0 or hand
 SDF < 0), the second half *outside* both, each half keeping the near / uniform shares.
 
 Two ways to get the signed distances (``method``):
@@ -30,6 +33,9 @@ class SDFSettings:
     num_samples: int = 40000  # per scene, even
     near_fraction: float = 0.95  # share perturbed from the surfaces; the rest uniform in the unit sphere
     sigmas: list[float] = field(default_factory=lambda: [0.025, 0.0025])  # normalised units, two shares
+    shell_fraction: float = 0.0  # share seeded from the hand's surface with shell_sigma (taken from the
+    # near share); 0: the paper's draw
+    shell_sigma: float = 0.06  # normalised units
     method: str = "mesh"  # mesh | pointcloud
     vote_k: int = 32  # pointcloud method: normals voting on the sign
 
@@ -73,15 +79,24 @@ def sample_scene_sdf(object_surface: np.ndarray, hand_surface: np.ndarray, sdf_o
         raise ValueError(f"sdf.num_samples={n}: must be an even number >= 2")
     if not 0 <= s.near_fraction <= 1:
         raise ValueError(f"sdf.near_fraction={s.near_fraction}: must be in [0, 1]")
+    if not 0 <= s.shell_fraction <= s.near_fraction:
+        raise ValueError(f"sdf.shell_fraction={s.shell_fraction}: must be in [0, sdf.near_fraction]")
+    if s.shell_fraction > 0 and not s.shell_sigma > 0:
+        raise ValueError(f"sdf.shell_sigma={s.shell_sigma}: must be > 0")
     half = n // 2
     want = {"near": int(round(half * s.near_fraction))}
     want["uniform"] = half - want["near"]
+    shell = int(round(half * s.shell_fraction))
+    if shell:  # only then: a store built without a shell draws exactly as before
+        want = {"near": want["near"] - shell, "shell": shell, "uniform": want["uniform"]}
     pools = {(kind, inside): [] for kind in want for inside in (True, False)}
     have = {key: 0 for key in pools}
 
     def draw(kind: str, m: int) -> np.ndarray:
         if kind == "uniform":
             return uniform_in_ball(m, rng)
+        if kind == "shell":
+            return hand_surface[rng.integers(len(hand_surface), size=m)] + rng.normal(size=(m, 3)) * s.shell_sigma
         src = np.concatenate([object_surface[rng.integers(len(object_surface), size=m - m // 2)],
                               hand_surface[rng.integers(len(hand_surface), size=m // 2)]])
         src = src[rng.permutation(m)]  # pools are cut in draw order: mix object- and hand-seeded points

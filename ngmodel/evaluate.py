@@ -18,7 +18,7 @@ import torch
 
 from ngmodel.errors import NgModelError
 from ngmodel.infer import InferConf, infer_latents
-from ngmodel.metrics import chamfer_l1, chamfer_paper, retrieval
+from ngmodel.metrics import chamfer_l1, chamfer_paper, latent_gap, retrieval
 from ngmodel.speed import autocast_bf16, tune_allocator
 
 log = logging.getLogger(__name__)
@@ -337,6 +337,7 @@ def evaluate(conf: EvalConf) -> dict:
         ret_hand[name] = retrieval(zt[q], zb, pt[q], pb, conf.ks)
     # the same on the training set (leave-one-out: a grasp never retrieves itself)
     ret_train = retrieval(zb, zb, pb, pb, conf.ks, mask=~np.eye(len(zb), dtype=bool))
+    gap = latent_gap(zt, zb)
 
     # 4. Chamfer on a few training scenes with their trained codes (the paper's appendix table)
     train_scene = []
@@ -381,6 +382,7 @@ def evaluate(conf: EvalConf) -> dict:
             **{name: finite_mean([s["surface_l1_mm_hand"] for s in per_scene if s["hand"] == name])
                for name in hands}},
         "retrieval": {"all": ret_all, "other_hands": ret_other, "per_hand": ret_hand, "train": ret_train},
+        "latent_gap": gap,
         "inside_recall": {"test": inside_recalls(module, z_test, test.xyz, test.sdf, bf16=conf.infer.bf16),
                           "train": inside_recalls(module, z_train, train.xyz, train.sdf, bf16=conf.infer.bf16)},
         "per_scene": per_scene, "inference": {**record["final"], "seconds": t_infer, "scenes": len(test),

@@ -4,6 +4,7 @@
   nearest-neighbour distance from A to B plus from B to A, in the clouds' units (normalised).
 - :func:`chamfer_l1`: mean nearest-neighbour distance, averaged over both directions, in the clouds'
   units (multiply by the scale for metres; the surface protocol reports millimetres).
+- :func:`latent_gap`: how far inferred codes land from the training codes.
 - :func:`retrieval`: Near Z / Near GT / Far Z / Far GT at K = 1, 3, 5, 10 and the rank
   correlation between latent and contact-map distances.
 """
@@ -42,6 +43,21 @@ def spearman(x: np.ndarray, y: np.ndarray) -> float:
 
     r = spearmanr(np.ravel(x), np.ravel(y)).statistic
     return float(r)
+
+
+def latent_gap(z_query: np.ndarray, z_bank: np.ndarray) -> dict:
+    """Where inferred codes land beside the training codes: the median L1 distance from a query to
+    its nearest bank code, the same for each bank code to its nearest other bank code (leave one
+    out), their ratio, and the median L2 norms. A ratio well above 1 means inference puts codes off
+    the training codes' manifold, where the triplet loss never shaped the latent space, so retrieval
+    from those codes falls below the training set's own leave-one-out retrieval."""
+    dq = l1_distances(z_query, z_bank).min(axis=1) if len(z_query) and len(z_bank) else np.array([np.nan])
+    db = l1_distances(z_bank, z_bank) + np.diag(np.full(len(z_bank), np.inf))
+    db = db.min(axis=1) if len(z_bank) > 1 else np.array([np.nan])
+    q, b = float(np.median(dq)), float(np.median(db))
+    return {"query_to_bank_l1": q, "bank_loo_l1": b, "ratio": q / b if b > 0 else float("nan"),
+            "query_norm": float(np.median(np.linalg.norm(z_query, axis=1))) if len(z_query) else float("nan"),
+            "bank_norm": float(np.median(np.linalg.norm(z_bank, axis=1))) if len(z_bank) else float("nan")}
 
 
 def retrieval(z_query: np.ndarray, z_bank: np.ndarray, phi_query: np.ndarray, phi_bank: np.ndarray,

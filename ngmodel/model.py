@@ -5,6 +5,12 @@
 - ``authors``: the variant the authors ran (DeepSDF's): nine layers of 512 with weight norm, ReLU
   and dropout 0.2 on the first eight, the input ``[z, xyz]`` concatenated again before layer 4 (the
   layer before it narrows so the width stays 512), then a linear layer to 2 outputs and tanh.
+
+``object_net=separate`` (a named option beside both presets, off by default) gives the object SDF
+its own small MLP of xyz alone (``object_layers`` x ``object_width``, ReLU, tanh) and leaves the
+conditioned MLP the hand SDF only. Within one object the object's SDF is the same in every scene,
+so the per-grasp code has nothing to say about it, and the paper's shared MLP spends capacity on it
+that the hands need.
 """
 
 from __future__ import annotations
@@ -36,6 +42,10 @@ class DecoderConf:
     latent_dim: int = 128
     dropout_impl: str = "torch"  # torch (nn.Dropout, the paper's) | fast (ngmodel.speed.FastDropout: CPU
     # masks ~50x cheaper there, p rounded to a multiple of 1/256; the CPU experiments use it)
+    object_net: str = "shared"  # shared (the paper's: one MLP, two outputs) | separate (the object SDF
+    # from its own MLP of xyz alone; the conditioned MLP predicts the hand only)
+    object_layers: int = 4  # object_net=separate: hidden layers of the object MLP
+    object_width: int = 128
 
 
 class Decoder(nn.Module):
@@ -59,12 +69,26 @@ class Decoder(nn.Module):
                 lin = nn.utils.parametrizations.weight_norm(lin)
             self.linears.append(lin)
             self.norms.append(nn.BatchNorm1d(out) if conf.norm == "batch" else nn.Identity())
-        self.head = nn.Linear(conf.width, 2)
-        # Start both outputs near 0, inside the clamp band of the L1 loss: an output that starts
+        if conf.object_net not in ("shared", "separate"):
+            raise ValueError(f"model.object_net={conf.object_net!r}: use shared or separate")
+        separate = conf.object_net == "separate"
+        self.head = nn.Linear(conf.width, 1 if separate else 2)
+        self.object_mlp = None
+        if separate:
+            if conf.object_layers < 1 or conf.object_width < 1:
+                raise ValueError(f"model.object_layers={conf.object_layers}, model.object_width="
+                                 f"{conf.object_width}: both must be >= 1 with model.object_net=separate")
+            dims = [3] + [conf.object_width] * conf.object_layers
+            mods = []
+            for a, b in zip(dims[:-1], dims[1:], strict=True):
+                mods += [nn.Linear(a, b), nn.ReLU()]
+            self.object_mlp = nn.Sequential(*mods, nn.Linear(conf.object_width, 1))
+        # Start the outputs near 0, inside the clamp band of the L1 loss: an output that starts
         # beyond +-delta for every point gets no gradient from the clamped loss and never learns.
         with torch.no_grad():
-            self.head.weight.mul_(0.01)
-            self.head.bias.zero_()
+            for last in [self.head] + ([self.object_mlp[-1]] if separate else []):
+                last.weight.mul_(0.01)
+                last.bias.zero_()
         if conf.dropout_impl not in ("fast", "torch"):
             raise ValueError(f"model.dropout_impl={conf.dropout_impl!r}: use fast or torch")
         if conf.dropout <= 0:
@@ -84,7 +108,10 @@ class Decoder(nn.Module):
             x = torch.relu(norm(lin(x)))
             if k < self.conf.dropout_layers:
                 x = self.drop(x)
-        return torch.tanh(self.head(x)).reshape(*shape, 2)
+        out = self.head(x)
+        if self.object_mlp is not None:  # [object SDF of xyz alone, hand SDF of (z, xyz)]
+            out = torch.cat([self.object_mlp(inp[:, -3:]), out], dim=1)
+        return torch.tanh(out).reshape(*shape, 2)
 
     def flops_per_point(self) -> int:
         """Multiply-add FLOPs (2 per MAC) of one forward pass for one point."""

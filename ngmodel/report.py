@@ -136,17 +136,30 @@ def markdown(results: dict) -> str:
         md.append(f"| {h} | {_fmt(v['near_z'])} | {_fmt(v['near_gt'])} | {_fmt(v['far_z'])} | {_fmt(v['far_gt'])} |")
     md += ["", f"Rank correlation (Spearman) of latent vs contact-map distances, test vs train: "
                f"{results['retrieval']['all']['spearman']:.3f}.", "",
+           *_gap_lines(results),
            *_inside_lines(results),
            _inference_line(results["inference"])]
     figs = results.get("figures", {})
     captions = {"tsne": "Latent codes (t-SNE)", "contact_maps": "Contact maps: ground truth vs predicted",
-                "reconstructions": "Ground truth (left of each pair) vs reconstruction from the inferred code",
+                "reconstructions": "One test grasp per hand: ground truth vs reconstruction from the inferred code",
+                "reconstructions_train": "One training grasp per hand: ground truth vs reconstruction from the "
+                                         "trained code",
                 "retrieval": "Retrieval: query, nearest and farthest training grasp in latent space"}
     if figs:
         md += ["", "## Figures", ""]
         for k, p in figs.items():
             md += [f"### {captions.get(k, k)}", "", f"![{k}]({p})", ""]
     return "\n".join(md) + "\n"
+
+
+def _gap_lines(results: dict) -> list[str]:
+    g = results.get("latent_gap")
+    if not g:
+        return []
+    return [f"Inferred codes lie a median L1 {g['query_to_bank_l1']:.2f} from their nearest training code; training "
+            f"codes lie {g['bank_loo_l1']:.2f} from each other ({g['ratio']:.1f}x; median norms {g['query_norm']:.2f} "
+            f"test, {g['bank_norm']:.2f} train). Well above 1x, inference lands off the training codes, where the "
+            "triplet loss did not shape the latent space.", ""]
 
 
 def _inference_line(inf: dict) -> str:

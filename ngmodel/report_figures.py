@@ -72,14 +72,30 @@ def contact_figure(path: Path, module, obj, test, z_test, picks, alpha_m: float)
     return path
 
 
-def reconstruction_figure(path: Path, module, obj, test, z_test, picks, grid: int, cache: dict) -> Path:
-    """Marching-cubes object + hand from the inferred codes beside the ground-truth meshes."""
+def one_per_hand(table, rng: np.random.Generator) -> list[int]:
+    """Scene indices into ``table``: one seeded pick per hand, in the table's hand order."""
+    hand = table.hand.numpy()
+    return [int(rng.choice(np.flatnonzero(hand == h))) for h in range(len(table.hands)) if (hand == h).any()]
+
+
+def reconstruction_figure(path: Path, module, obj, table, codes, picks, grid: int, cache: dict,
+                          source: str = "inferred code") -> Path:
+    """One row per scene: ground truth and the marching-cubes object + hand decoded from ``codes[k]``,
+    from two opposite cameras; each tile names the scene, so the hands can be told apart."""
+    from PIL import Image, ImageDraw
+
     from ngdata.render import PALETTE, render, save_png
     from ngmodel.evaluate import zero_level_meshes
 
+    def tile(meshes, azim, label):
+        im = render(meshes, azim, 25, 240) if meshes else np.full((240, 240, 3), 255, np.uint8)
+        im = Image.fromarray(np.ascontiguousarray(im))
+        ImageDraw.Draw(im).text((4, 4), label, fill=(0, 0, 0))
+        return np.asarray(im)
+
     rows = []
     for k in picks:
-        hname, i = test.hands[int(test.hand[k])], int(test.index[k])
+        hname, i = table.hands[int(table.hand[k])], int(table.index[k])
         hd = obj.hand(hname)
         mesh_obj = cache[("obj", obj.name)].mesh.copy()
         mesh_obj.apply_translation(-obj.offset_m)
@@ -87,11 +103,11 @@ def reconstruction_figure(path: Path, module, obj, test, z_test, picks, grid: in
         hm = cache[("hand", hname)].mesh(hd.array("T_base", i), hd.array("q", i))
         hm.apply_translation(-obj.offset_m)
         hm.apply_scale(1 / obj.scale_m)
-        rec = zero_level_meshes(module, z_test[k], grid)
+        rec = zero_level_meshes(module, codes[k], grid)
         pred = [(m, PALETTE["object"] if c == 0 else PALETTE["hand"]) for c, m in enumerate(rec) if m is not None]
         gt = [(mesh_obj, PALETTE["object"]), (hm, PALETTE["hand"])]
-        tiles = [render(gt, 45, 25, 240), render(pred, 45, 25, 240) if pred else np.full((240, 240, 3), 255, np.uint8),
-                 render(gt, 225, 25, 240), render(pred, 225, 25, 240) if pred else np.full((240, 240, 3), 255, np.uint8)]
+        tiles = [tile(gt, 45, f"{hname}/{i}: ground truth"), tile(pred, 45, f"{hname}/{i}: {source}"),
+                 tile(gt, 225, ""), tile(pred, 225, "")]
         rows.append(np.concatenate(tiles, axis=1))
     return save_png(np.concatenate(rows, axis=0), path)
 
@@ -132,8 +148,14 @@ def make_figures(folder: Path, module, ds, obj, train, test, z_train, z_test, re
     jobs = {
         "tsne": lambda: tsne_figure(folder / "tsne.png", z_train.numpy(), z_test.numpy(), train, test),
         "contact_maps": lambda: contact_figure(folder / "contact_maps.png", module, obj, test, z_test, picks, alpha_m),
+        # one test grasp of every hand from its inferred code, and one training grasp of every hand
+        # from its trained code (the fit the test row starts from)
         "reconstructions": lambda: reconstruction_figure(folder / "reconstructions.png", module, obj, test, z_test,
-                                                         picks, conf.chamfer.grid, cache),
+                                                         one_per_hand(test, np.random.default_rng(conf.chamfer.seed)),
+                                                         conf.chamfer.grid, cache),
+        "reconstructions_train": lambda: reconstruction_figure(
+            folder / "reconstructions_train.png", module, obj, train, z_train,
+            one_per_hand(train, np.random.default_rng(conf.chamfer.seed)), conf.chamfer.grid, cache, "trained code"),
         "retrieval": lambda: retrieval_figure(folder / "retrieval.png", obj, train, test, z_train, z_test, picks, cache),
     }
     out = {}

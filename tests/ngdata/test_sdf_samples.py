@@ -57,3 +57,38 @@ def test_pointcloud_sdf_signs_on_a_sphere():
     q = np.array([[0, 0, 0.5], [0, 0, 1.5], [0.2, 0.1, 0.0]])
     d = pointcloud_sdf(n, n, q, k=8)
     np.testing.assert_allclose(d, [-0.5, 0.5, -np.linalg.norm(n, axis=1).min() + np.linalg.norm(q[2])], atol=0.05)
+
+
+def test_hand_shell_reaches_the_free_space_around_the_hand():
+    """shell_fraction draws hand-seeded points at a wider scale: more samples 0.05-0.2 from the hand,
+    still balanced and exactly labelled; 0 (the default) draws exactly the paper's samples."""
+    box, ball = _scene()
+    sb, sh = SignedDistance(box.vertices, box.faces), SignedDistance(ball.vertices, ball.faces)
+    surf_obj, surf_hand = box.sample(3000), ball.sample(3000)
+    base = SDFSettings(num_samples=4000)
+    xyz0, val0 = sample_scene_sdf(surf_obj, surf_hand, sb, sh, np.random.default_rng(1), base)
+    xyz_z, _ = sample_scene_sdf(surf_obj, surf_hand, sb, sh, np.random.default_rng(1),
+                                SDFSettings(num_samples=4000, shell_fraction=0.0, shell_sigma=0.3))
+    np.testing.assert_array_equal(xyz0, xyz_z)  # a zero share changes nothing, byte for byte
+    xyz1, val1 = sample_scene_sdf(surf_obj, surf_hand, sb, sh, np.random.default_rng(1),
+                                  SDFSettings(num_samples=4000, shell_fraction=0.3, shell_sigma=0.08))
+    inside = (val1 < 0).any(axis=1)
+    assert inside[:2000].all() and not inside[2000:].any()
+    np.testing.assert_allclose(val1[:, 1], sh(xyz1), atol=1e-5)
+
+    def free(v):  # outside both surfaces, 0.05-0.2 from the hand
+        return ((v >= 0.05).all(axis=1) & (v[:, 1] < 0.2)).sum()
+
+    assert free(val1) > 3 * free(val0)
+
+
+def test_bad_shell_settings_are_refused():
+    import pytest
+
+    box, ball = _scene()
+    sb, sh = SignedDistance(box.vertices, box.faces), SignedDistance(ball.vertices, ball.faces)
+    args = (box.sample(100), ball.sample(100), sb, sh, np.random.default_rng(0))
+    with pytest.raises(ValueError, match=r"sdf.shell_fraction=0.99: must be in \[0, sdf.near_fraction\]"):
+        sample_scene_sdf(*args, SDFSettings(num_samples=100, shell_fraction=0.99))
+    with pytest.raises(ValueError, match=r"sdf.shell_sigma=0"):
+        sample_scene_sdf(*args, SDFSettings(num_samples=100, shell_fraction=0.2, shell_sigma=0))

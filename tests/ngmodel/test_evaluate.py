@@ -21,7 +21,7 @@ def test_report_from_smoke_outputs(smoke_run, tmp_path):
     r = evaluate(_conf(smoke_run, out=str(tmp_path)))
     for name in ("report.md", "index.html", "results.json", "table.csv", "table.tex", "codes_test.pt"):
         assert (tmp_path / name).exists(), name
-    assert set(r["figures"]) == {"tsne", "contact_maps", "reconstructions", "retrieval"}
+    assert set(r["figures"]) == {"tsne", "contact_maps", "reconstructions", "reconstructions_train", "retrieval"}
     saved = json.loads((tmp_path / "results.json").read_text())
     assert saved["test_scenes"] == 3 and saved["paper"]["cd_object"] == 1.33
     t = saved["test"]

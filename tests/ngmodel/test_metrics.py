@@ -65,3 +65,15 @@ def test_paper_protocol_floor_of_a_perfect_ball():
     out = inside_chamfers(q, sd, np.full(len(q), 1.0), sphere, sphere)
     assert out["cd_object"] == pytest.approx(1e3 * r**2 / 10, rel=0.05)
     assert out["cd_hand"] == float("inf")  # no query inside the "hand": undefined, not 0
+
+
+def test_latent_gap_is_one_for_queries_drawn_like_the_bank_and_large_off_it():
+    from ngmodel.metrics import latent_gap
+
+    rng = np.random.default_rng(0)
+    bank = rng.normal(size=(200, 8))
+    near = latent_gap(rng.normal(size=(50, 8)), bank)
+    assert 0.7 < near["ratio"] < 1.4
+    off = latent_gap(rng.normal(size=(50, 8)) + 5.0, bank)
+    assert off["ratio"] > 3 and off["query_norm"] > off["bank_norm"]
+    assert np.isnan(latent_gap(bank[:3], bank[:1])["ratio"])  # one bank code: no leave-one-out distance
