@@ -7,9 +7,10 @@ Sampling (:func:`sample_scene_sdf`): ``near_fraction`` (95 %) of the queries are
 perturbed by isotropic Gaussian noise, half seeded from the object's surface and half from the hand's,
 each with one of two standard deviations (``sigmas``) in equal shares; the rest are uniform in the
 unit sphere. ``shell_fraction`` > 0 (off by default, the paper's draw) takes that share of the
-queries out of the near ones and draws them from the hand's surface with the wider ``shell_sigma``:
-the free space a few centimetres around the fingers, which the two near scales rarely reach and
-where an under-sampled hand output bulges (docs/notes/2026-12-22-hand-channel.md). The returned samples are balanced: the first half are *inside* (object SDF < 0 or hand
+queries out of the near ones and draws them from the hand's surface (``shell_from=hand``) or from
+both surfaces in equal halves (``both``) with the wider ``shell_sigma``: the free space a few
+centimetres around the surfaces, which the two near scales rarely reach and where an under-sampled
+output bulges (docs/notes/2026-12-22-hand-channel.md). The returned samples are balanced: the first half are *inside* (object SDF < 0 or hand
 SDF < 0), the second half *outside* both, each half keeping the near / uniform shares.
 
 Two ways to get the signed distances (``method``):
@@ -36,6 +37,7 @@ class SDFSettings:
     shell_fraction: float = 0.0  # share seeded from the hand's surface with shell_sigma (taken from the
     # near share); 0: the paper's draw
     shell_sigma: float = 0.06  # normalised units
+    shell_from: str = "hand"  # hand: seeded from the hand's surface only; both: half from the object's
     method: str = "mesh"  # mesh | pointcloud
     vote_k: int = 32  # pointcloud method: normals voting on the sign
 
@@ -83,6 +85,8 @@ def sample_scene_sdf(object_surface: np.ndarray, hand_surface: np.ndarray, sdf_o
         raise ValueError(f"sdf.shell_fraction={s.shell_fraction}: must be in [0, sdf.near_fraction]")
     if s.shell_fraction > 0 and not s.shell_sigma > 0:
         raise ValueError(f"sdf.shell_sigma={s.shell_sigma}: must be > 0")
+    if s.shell_from not in ("hand", "both"):
+        raise ValueError(f"sdf.shell_from={s.shell_from!r}: use hand or both")
     half = n // 2
     want = {"near": int(round(half * s.near_fraction))}
     want["uniform"] = half - want["near"]
@@ -96,7 +100,13 @@ def sample_scene_sdf(object_surface: np.ndarray, hand_surface: np.ndarray, sdf_o
         if kind == "uniform":
             return uniform_in_ball(m, rng)
         if kind == "shell":
-            return hand_surface[rng.integers(len(hand_surface), size=m)] + rng.normal(size=(m, 3)) * s.shell_sigma
+            if s.shell_from == "hand":
+                src = hand_surface[rng.integers(len(hand_surface), size=m)]
+            else:
+                src = np.concatenate([object_surface[rng.integers(len(object_surface), size=m - m // 2)],
+                                      hand_surface[rng.integers(len(hand_surface), size=m // 2)]])
+                src = src[rng.permutation(m)]
+            return src + rng.normal(size=(m, 3)) * s.shell_sigma
         src = np.concatenate([object_surface[rng.integers(len(object_surface), size=m - m // 2)],
                               hand_surface[rng.integers(len(hand_surface), size=m // 2)]])
         src = src[rng.permutation(m)]  # pools are cut in draw order: mix object- and hand-seeded points

@@ -80,6 +80,13 @@ def test_hand_shell_reaches_the_free_space_around_the_hand():
         return ((v >= 0.05).all(axis=1) & (v[:, 1] < 0.2)).sum()
 
     assert free(val1) > 3 * free(val0)
+    xyz2, val2 = sample_scene_sdf(surf_obj, surf_hand, sb, sh, np.random.default_rng(1),
+                                  SDFSettings(num_samples=4000, shell_fraction=0.3, shell_sigma=0.08, shell_from="both"))
+
+    def free_obj(v):  # outside both, 0.05-0.2 from the object and beyond 0.2 of the hand
+        return ((v >= 0.05).all(axis=1) & (v[:, 0] < 0.2) & (v[:, 1] > 0.2)).sum()
+
+    assert free_obj(val2) > 2 * free_obj(val1)  # shell_from=both also reaches the object's free space
 
 
 def test_bad_shell_settings_are_refused():
@@ -90,5 +97,7 @@ def test_bad_shell_settings_are_refused():
     args = (box.sample(100), ball.sample(100), sb, sh, np.random.default_rng(0))
     with pytest.raises(ValueError, match=r"sdf.shell_fraction=0.99: must be in \[0, sdf.near_fraction\]"):
         sample_scene_sdf(*args, SDFSettings(num_samples=100, shell_fraction=0.99))
+    with pytest.raises(ValueError, match=r"sdf.shell_from='arm': use hand or both"):
+        sample_scene_sdf(*args, SDFSettings(num_samples=100, shell_fraction=0.2, shell_from="arm"))
     with pytest.raises(ValueError, match=r"sdf.shell_sigma=0"):
         sample_scene_sdf(*args, SDFSettings(num_samples=100, shell_fraction=0.2, shell_sigma=0))
