@@ -53,7 +53,8 @@ def _row(run: Path, name: str, oracle: dict | None, blob: bool = False) -> dict:
     m = json.loads((run / "metrics.json").read_text())
     ev = Path(eval_dir or run / "eval") / "results.json"
     r = json.loads(ev.read_text()) if ev.exists() else None
-    out = {"name": name, "run": str(run), "seconds": m["seconds"], "epochs": m["epochs"],
+    out = {"name": name, "run": str(run), "store": Path(m.get("dataset", "?")).parent.name,
+           "seconds": m["seconds"], "epochs": m["epochs"],
            "inside_recall_hand": m["final_inside_recall"].get("hand"),
            "inside_precision_hand": m.get("final_inside_precision", {}).get("hand"),
            "hand_l1_by_skin_distance": m.get("final_hand_l1_by_skin_distance"),
@@ -85,16 +86,17 @@ def markdown(rows: list[dict], oracle: dict | None) -> str:
             cells = [f"{t[c]:.2f}" + (f" ({ratio[c]:.1f}x)" if c in ratio else "") for c in cols]
             lines.append(f"| {r['name']} | {split} | " + " | ".join(cells) + f" | {t['near_z']:.2f} | {t['near_gt']:.2f} |")
     lines.append("")
-    lines.append("| run | hand inside recall | hand inside precision | hand L1 skin / near / far | train-row CD in training "
-                 "(hands) | seconds |")
-    lines.append("|---|---|---|---|---|---|")
+    lines.append("| run | store | hand inside recall | hand inside precision | hand L1 skin / near / far | train-row CD "
+                 "in training (object; hands) | seconds |")
+    lines.append("|---|---|---|---|---|---|---|")
     for r in rows:
         if r["inside_precision_hand"] is None:  # a run from before the diagnostics
             continue
         b = r["hand_l1_by_skin_distance"] or {}
         tc = r["train_chamfer_training"] or {}
         hands = ", ".join(f"{v:.1f}" for k, v in tc.items() if k.startswith("cd_") and k != "cd_object")
-        lines.append(f"| {r['name']} | {r['inside_recall_hand']:.2f} | {r['inside_precision_hand']:.2f} | "
+        hands = f"{tc['cd_object']:.1f}; {hands}" if "cd_object" in tc else hands
+        lines.append(f"| {r['name']} | {r['store']} | {r['inside_recall_hand']:.2f} | {r['inside_precision_hand']:.2f} | "
                      f"{b.get('skin', float('nan')):.4f} / {b.get('near', float('nan')):.4f} / {b.get('far', float('nan')):.4f} | "
                      f"{hands} | {r['seconds']:.0f} |")
     if any("blob" in r for r in rows):

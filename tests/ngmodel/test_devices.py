@@ -39,10 +39,11 @@ def test_mixing_devices_is_what_meta_catches():
         torch.ones(3, device=META) * torch.ones(3)
 
 
+@pytest.mark.parametrize("object_net", ["shared", "separate"])
 @pytest.mark.parametrize("impl", ["torch", "fast"])
 @pytest.mark.parametrize("preset", ["paper", "authors"])
-def test_decoder_trains_on_meta(preset, impl):
-    dec = Decoder(decoder_conf(preset, latent_dim=16, dropout_impl=impl)).to(META).train()
+def test_decoder_trains_on_meta(preset, impl, object_net):
+    dec = Decoder(decoder_conf(preset, latent_dim=16, dropout_impl=impl, object_net=object_net)).to(META).train()
     x = torch.randn(2, 50, 19, device=META, requires_grad=True)
     y = dec(x)
     assert y.shape == (2, 50, 2) and y.device == META

@@ -191,3 +191,20 @@ def test_max_time_stops_at_an_epoch_end_and_resume_goes_on_from_there(tiny_store
     m2 = run_train(_smoke(tiny_store, tmp_path, f"trainer.max_epochs={m['epochs'] + 1}", "resume=last",
                           "diagnose.chamfer=false"))
     assert (m2["epochs"], m2["resumed_from_epoch"]) == (m["epochs"] + 1, m["epochs"])
+
+
+def test_separate_object_net_trains_and_loads(tiny_store, tmp_path):
+    """model.object_net=separate through a run and back from its checkpoint: the object output is the
+    same for every trained code, the hand output is not."""
+    from ngmodel.evaluate import load_model
+
+    m = run_train(_smoke(tiny_store, tmp_path, "model.object_net=separate", "trainer.max_epochs=2"))
+    assert m["steps"] > 0
+    module = load_model(tmp_path / "checkpoints" / "final.ckpt").eval()
+    assert module.decoder.object_mlp is not None
+    xyz = torch.rand(1, 30, 3) - 0.5
+    codes = module.codes.weight.detach()[:2]
+    with torch.no_grad():
+        out = module(codes, xyz.expand(2, -1, -1))
+    torch.testing.assert_close(out[0, :, 0], out[1, :, 0])
+    assert (out[0, :, 1] - out[1, :, 1]).abs().max() > 0
