@@ -66,6 +66,9 @@ POSES ?= 20
 # Evaluation settings beyond the paper's protocol: on a CPU, 2,048 inference samples per iteration
 # instead of 8,000 (a quarter of the time; docs/training.md, "Deviations"). EVAL= for the paper's.
 EVAL ?= infer.samples=2048
+# Build settings beyond the paper preset for the CPU experiments: a quarter of the SDF samples in a
+# shell around the hand (sdf.shell_fraction; docs/training.md, "Deviations"). BUILD= for the paper's.
+BUILD ?= $(if $(filter cpu cpu_fp32,$(EXP)),sdf.shell_fraction=0.25)
 ROOT ?= outputs
 DATA := $(ROOT)/datasets
 RUNS := $(ROOT)/train/$(EXP)
@@ -80,7 +83,7 @@ paper-tables: $(foreach o,$(OBJECTS),$(RUNS)/$(o)/eval/pose.json $(RUNS)/$(o)/ev
 .SECONDARY:
 
 $(DATA)/%/build_summary.json: | $(STAMP)
-	$(BIN)/ngdata build preset=paper 'objects=[$*]' out=$(DATA)/$* build.workers=$(WORKERS)
+	$(BIN)/ngdata build preset=paper 'objects=[$*]' out=$(DATA)/$* build.workers=$(WORKERS) $(BUILD)
 
 $(RUNS)/%/checkpoints/final.ckpt: $(DATA)/%/build_summary.json | $(STAMP)
 	$(BIN)/ngmodel train experiment=$(EXP) object=$* dataset=$(DATA)/$*/dataset.zarr out=$(RUNS)/$* \

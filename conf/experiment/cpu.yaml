@@ -6,6 +6,7 @@ experiment: cpu
 dataset: outputs/datasets/paper/dataset.zarr
 model:
   dropout_impl: fast  # CPU masks ~50x cheaper than nn.Dropout's; p 0.2 -> 0.199
+  object_net: separate  # the object SDF from its own MLP of xyz (docs/training.md, "Deviations")
 data:
   samples: 2048
   scenes_per_batch: 16

@@ -6,9 +6,11 @@ model:
   layers: 8
   width: 256
   dropout_impl: fast
+  object_net: separate  # the object SDF from its own MLP of xyz (docs/training.md, "Deviations")
 data:
   samples: 2048
   scenes_per_batch: 8
+  far_share: 0.25
 loss:
   # deviations from the paper (docs/training.md, "Deviations"):
   triplet_weight: 0.1

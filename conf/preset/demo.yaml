@@ -1,6 +1,6 @@
 # @package _global_
 # The demo dataset (`make demo`): the cracker box, five hands, 10 grasps each (8 train, 2 test),
-# 48 views per scene and 20,000 SDF samples; builds in a few minutes on two cores.
+# 48 views per scene and 20,000 SDF samples (a quarter of them in a shell around the hand); builds in a few minutes on two cores.
 out: outputs/demo/dataset
 objects: [cracker_box]
 hands: [fetch, panda, barrett, allegro, human]
@@ -15,3 +15,4 @@ render:
   cloud_points: 12000
 sdf:
   num_samples: 20000
+  shell_fraction: 0.25  # a quarter from the hand's surface at sigma 0.06 (docs/training.md, "Deviations")
