@@ -10,8 +10,9 @@ unit sphere. ``shell_fraction`` > 0 (off by default, the paper's draw) takes tha
 queries out of the near ones and draws them from the hand's surface (``shell_from=hand``) or from
 both surfaces in equal halves (``both``) with the wider ``shell_sigma``: the free space a few
 centimetres around the surfaces, which the two near scales rarely reach and where an under-sampled
-output bulges (docs/notes/2026-12-22-hand-channel.md). The returned samples are balanced: the first half are *inside* (object SDF < 0 or hand
-SDF < 0), the second half *outside* both, each half keeping the near / uniform shares.
+output bulges (docs/notes/2026-12-22-hand-channel.md). The returned samples are balanced: the
+first half are *inside* (object SDF < 0 or hand SDF < 0), the second half *outside* both, each half
+keeping the near / shell / uniform shares.
 
 Two ways to get the signed distances (``method``):
 
@@ -96,20 +97,20 @@ def sample_scene_sdf(object_surface: np.ndarray, hand_surface: np.ndarray, sdf_o
     pools = {(kind, inside): [] for kind in want for inside in (True, False)}
     have = {key: 0 for key in pools}
 
+    def seeds(m: int) -> np.ndarray:
+        """(m, 3) surface points, half the object's and half the hand's, mixed: pools are cut in draw
+        order, so object- and hand-seeded points must not come in blocks."""
+        src = np.concatenate([object_surface[rng.integers(len(object_surface), size=m - m // 2)],
+                              hand_surface[rng.integers(len(hand_surface), size=m // 2)]])
+        return src[rng.permutation(m)]
+
     def draw(kind: str, m: int) -> np.ndarray:
         if kind == "uniform":
             return uniform_in_ball(m, rng)
         if kind == "shell":
-            if s.shell_from == "hand":
-                src = hand_surface[rng.integers(len(hand_surface), size=m)]
-            else:
-                src = np.concatenate([object_surface[rng.integers(len(object_surface), size=m - m // 2)],
-                                      hand_surface[rng.integers(len(hand_surface), size=m // 2)]])
-                src = src[rng.permutation(m)]
+            src = hand_surface[rng.integers(len(hand_surface), size=m)] if s.shell_from == "hand" else seeds(m)
             return src + rng.normal(size=(m, 3)) * s.shell_sigma
-        src = np.concatenate([object_surface[rng.integers(len(object_surface), size=m - m // 2)],
-                              hand_surface[rng.integers(len(hand_surface), size=m // 2)]])
-        src = src[rng.permutation(m)]  # pools are cut in draw order: mix object- and hand-seeded points
+        src = seeds(m)
         sig = np.where(rng.random(m) < 0.5, s.sigmas[0], s.sigmas[1])[:, None]
         return src + rng.normal(size=(m, 3)) * sig
 
