@@ -84,6 +84,39 @@ def check_controller(name: str, setting: str) -> None:
         raise NgDataError(f"{setting}={name!r}: not a finger controller; use one of {', '.join(CONTROLLERS)}")
 
 
+ENGINES = ("mujoco", "pybullet")
+TESTS = ("gravity", "force")
+
+
+def check_engine(settings, group: str) -> None:
+    """Clear errors for an engine or a test that does not exist, or MuJoCo settings that cannot work."""
+    if settings.engine not in ENGINES:
+        raise NgDataError(f"{group}.engine={settings.engine!r}: not a physics engine; use one of {', '.join(ENGINES)}")
+    test = getattr(settings, "test", "gravity")
+    if test not in TESTS:
+        raise NgDataError(f"{group}.test={test!r}: not a physics test; use one of {', '.join(TESTS)}")
+    if test == "force" and settings.engine != "mujoco":
+        raise NgDataError(f"{group}.test=force: the external-force test runs on physics.engine=mujoco only")
+    if not (np.isfinite(getattr(settings, "force_n", 0.0)) and getattr(settings, "force_n", 0.0) >= 0):
+        raise NgDataError(f"{group}.force_n={settings.force_n}: must be a force >= 0 in newtons (0: the weight)")
+    if settings.engine == "mujoco":
+        from ngdata.mujoco_sim import check_mujoco_settings
+
+        check_mujoco_settings(settings, group)
+
+
+def grasp_simulator(obj, hand, settings: PhysicsSettings | None = None):
+    """The physics check's simulator for ``settings.engine``: :class:`GraspSimulator` (PyBullet) or
+    :class:`ngdata.mujoco_sim.MujocoGraspSimulator`; both have ``seat``, ``check``,
+    ``seat_and_check``, ``held_grasp`` and ``squeezed``."""
+    settings = settings or PhysicsSettings()
+    if settings.engine == "mujoco":
+        from ngdata.mujoco_sim import MujocoGraspSimulator
+
+        return MujocoGraspSimulator(obj, hand, settings)
+    return GraspSimulator(obj, hand, settings)
+
+
 def check_breaking(value: float, setting: str) -> None:
     """A clear error unless ``value`` is a contact breaking threshold Bullet can use (metres > 0)."""
     if not (np.isfinite(value) and value > 0):
@@ -100,6 +133,16 @@ def check_object_pieces(settings, group: str) -> None:
         raise NgDataError(f"{group}.object_max_pieces={settings.object_max_pieces!r}: must be a whole number >= 1")
 
 
+def import_pybullet():
+    """The pybullet module, or a clear error naming the extra that installs it."""
+    try:
+        import pybullet
+    except ImportError as exc:
+        raise NgDataError("physics.engine=pybullet: PyBullet is not installed; "
+                          "pip install 'neuralgrasps[pybullet]', or use physics.engine=mujoco") from exc
+    return pybullet
+
+
 def set_contact_breaking(pb, cid: int, value_m: float) -> None:
     """Bullet's contact breaking threshold for the worlds of this process. It is one global value
     in Bullet, read as contact manifolds form, so every simulator sets its own before it steps."""
@@ -108,9 +151,23 @@ def set_contact_breaking(pb, cid: int, value_m: float) -> None:
 
 @dataclass
 class PhysicsSettings:
-    """Settings of the physics check (``physics.*`` in the sample and build apps)."""
+    """Settings of the physics check (``physics.*`` in the sample and build apps).
+
+    ``engine`` picks the simulator (:func:`grasp_simulator`); the ``mujoco_*`` settings are MuJoCo's
+    alone, and ``solver_*``, ``collision_margin_m``, ``friction_anchor`` and ``contact_breaking_m``
+    Bullet's alone.
+    """
 
     enabled: bool = True
+    engine: str = "pybullet"  # mujoco | pybullet (ngdata.mujoco_sim, or this module)
+    test: str = "gravity"  # gravity: gravity from six directions; force: an external force on the
+    # object from six directions with gravity off (DexGraspBench's test; MuJoCo only)
+    force_n: float = 0.0  # test=force: the force's magnitude in newtons (0: the object's weight)
+    mujoco_timestep_s: float = 0.002  # MuJoCo's default step
+    mujoco_solref_s: float = 0.005  # MuJoCo contact (and coupling) time constant, >= 2 steps
+    mujoco_impratio: float = 10.0  # frictional to normal constraint impedance (elliptic cones)
+    mujoco_slide_kp_n_per_m: float = 1e4  # prismatic finger servo stiffness (capped at max_force_n)
+    mujoco_slide_armature_kg: float = 0.05  # prismatic finger armature (servo stability)
     duration_s: float = 1.0  # per gravity direction
     settle_s: float = 0.5
     ramp_fraction: float = 0.6  # share of the settle over which the squeeze ramps up
@@ -158,6 +215,7 @@ class PhysicsSettings:
             raise NgDataError(f"physics.solver_residual={self.solver_residual}: must be a number > 0")
         check_breaking(self.contact_breaking_m, "physics.contact_breaking_m")
         check_object_pieces(self, "physics")
+        check_engine(self, "physics")
         for name in ("rest_speed_m_s", "rest_spin_rad_s"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
@@ -410,7 +468,7 @@ class GraspSimulator:
     """One PyBullet world for one (object, hand) pair; ``check`` tests one grasp at a time."""
 
     def __init__(self, obj, hand, settings: PhysicsSettings | None = None):
-        import pybullet as pb
+        pb = import_pybullet()
 
         self.pb, self.obj, self.hand = pb, obj, hand
         self.s = settings or PhysicsSettings()
