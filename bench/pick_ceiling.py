@@ -47,7 +47,7 @@ def ceiling(object_name: str, grasps_root: Path, poses: int, seed: int, pick_ove
     from ngdata.hands import load_hand
     from ngdata.objects import load_object
     from ngdata.physics import object_mass
-    from ngdata.pick import PickSettings, PickSimulator
+    from ngdata.pick import PickSettings, pick_simulator
     from ngdata.sample_app import read_grasps
     from ngmodel.downstream import PoseRunConf, _scene_poses, choose_grasp
 
@@ -65,7 +65,7 @@ def ceiling(object_name: str, grasps_root: Path, poses: int, seed: int, pick_ove
     scenes = _scene_poses(obj.mesh, conf, rng, graspable=lambda T: choose(T) is not None)
     trials = []
     t0 = time.time()
-    with PickSimulator(obj.mesh, object_mass(obj), hand, pick) as sim:
+    with pick_simulator(obj.mesh, object_mass(obj), hand, pick) as sim:
         for k, T_true in enumerate(scenes):
             gi = choose(T_true)
             if gi is None:

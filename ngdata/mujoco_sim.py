@@ -409,3 +409,137 @@ class MujocoGraspSimulator:
                 break
         d.xfrc_applied[:] = 0.0
         return bool((disp < s.max_displacement_m).all()), disp
+
+
+class MujocoPickSimulator:
+    """The pick test (:class:`ngdata.pick.PickSimulator`'s protocol and interface) in MuJoCo.
+
+    World frame: table top at z = 0, +z up, metres. The table is a static box whose friction is
+    ``table_friction`` on its contacts (geom priority); the object is a free body; the hand's root
+    has a free joint and is carried by a weld to a mocap body that follows the approach and lift
+    waypoints (a weld has no force cap, unlike PyBullet's ``base_force_n`` constraint). One compiled
+    model per (object, hand); each pick starts from ``mj_resetData``.
+    """
+
+    def __init__(self, mesh, mass_kg: float, hand, settings=None):
+        from ngdata.pick import PickSettings
+
+        mujoco = _mujoco()
+        if mass_kg <= 0:
+            raise ValueError(f"mass_kg must be > 0, got {mass_kg}")
+        self.hand, self.s = hand, settings or PickSettings()
+        check_mujoco_settings(self.s, "pick")
+        spec = mujoco.MjSpec()
+        spec.compiler.degree = False
+        carrier = spec.worldbody.add_body(name="carrier", mocap=True)
+        spec, root, names = hand_spec(hand, self.s, spec)
+        root.add_freejoint(name="hand_free")
+        configure(spec, self.s)
+        spec.add_equality(type=mujoco.mjtEq.mjEQ_WELD, name1=carrier.name, name2=root.name,
+                          objtype=mujoco.mjtObj.mjOBJ_BODY, data=[0.0] * 3 + [0.0] * 3 + [1, 0, 0, 0] + [1.0, 0.0])
+        spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[1.0, 1.0, 0.02],
+                                pos=[0, 0, -0.02], contype=TABLE_BITS[0], conaffinity=TABLE_BITS[1], condim=4,
+                                priority=1, friction=[self.s.table_friction, self.s.spinning_friction, 1e-4])
+        object_body_spec(spec, mesh, mass_kg, self.s)
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.control = MujocoHand(self.model, self.data, hand, names)
+        m = self.model
+        self._oq = int(m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object_free")])
+        self._hq = int(m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "hand_free")])
+        self._mocap = int(m.body_mocapid[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "carrier")])
+        self._object_body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "object")
+        self._table_geom = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "table")
+        self._hand_bodies = {b for b in range(m.nbody) if (mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_BODY, b) or "")
+                             .startswith("hand_")}
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def _steps(self, seconds: float) -> int:
+        return max(1, int(round(seconds / self.model.opt.timestep)))
+
+    def _step(self, n: int = 1) -> None:
+        mujoco = _mujoco()
+        for _ in range(n):
+            mujoco.mj_step(self.model, self.data)
+
+    def _move_base(self, T: np.ndarray) -> None:
+        self.data.mocap_pos[self._mocap] = T[:3, 3]
+        self.data.mocap_quat[self._mocap] = quat_wxyz(T[:3, :3])
+
+    def _touching(self) -> tuple[bool, bool]:
+        """(object touches the hand, object touches the table)."""
+        m, d = self.model, self.data
+        hand = table = False
+        for c in d.contact[:d.ncon]:
+            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
+            if self._object_body not in (b1, b2):
+                continue
+            other_geom = c.geom2 if b1 == self._object_body else c.geom1
+            other_body = b2 if b1 == self._object_body else b1
+            table |= other_geom == self._table_geom
+            hand |= other_body in self._hand_bodies
+        return bool(hand), bool(table)
+
+    def pick(self, T_world_object: np.ndarray, T_world_base: np.ndarray, q_grasp: np.ndarray):
+        """Execute one grasp, as :meth:`ngdata.pick.PickSimulator.pick`; returns a ``PickResult``."""
+        from ngdata.pick import PickResult, standoff_pose
+
+        mujoco = _mujoco()
+        m, d, s, hand = self.model, self.data, self.s, self.hand
+        q_grasp = np.asarray(q_grasp, float)
+        if q_grasp.shape != (hand.dof,):
+            raise ValueError(f"q_grasp has shape {q_grasp.shape}; {hand.name} has {hand.dof} joints")
+        mujoco.mj_resetData(m, d)
+        m.opt.gravity[:] = [0.0, 0.0, -s.gravity]
+        T_obj = np.asarray(T_world_object, float)
+        d.qpos[self._oq:self._oq + 3] = T_obj[:3, 3]
+        d.qpos[self._oq + 3:self._oq + 7] = quat_wxyz(T_obj[:3, :3])
+        rate = np.sign(hand.synergy_vector())
+        opening = np.array([s.open_m if j.kind == "prismatic" else s.open_rad for j in hand.tree.dof_joints])
+        q_open = np.clip(q_grasp - rate * opening, hand.lower, hand.upper)
+        q_close = np.clip(q_grasp + squeeze_offsets(hand, s), hand.lower, hand.upper)
+        T_grasp = np.asarray(T_world_base, float)
+        T_stand = standoff_pose(T_grasp, hand.approach_axis_base, s.standoff_m)
+        d.qpos[self._hq:self._hq + 3] = T_stand[:3, 3]
+        d.qpos[self._hq + 3:self._hq + 7] = quat_wxyz(T_stand[:3, :3])
+        self._move_base(T_stand)
+        self.control.reset(q_open)
+        mujoco.mj_forward(m, d)
+        self._step(self._steps(s.settle_s))
+        rest = np.array(d.qpos[self._oq:self._oq + 3])
+        for k in range(1, s.waypoints + 1):
+            T = T_grasp.copy()
+            T[:3, 3] = T_stand[:3, 3] + (k / s.waypoints) * (T_grasp[:3, 3] - T_stand[:3, 3])
+            self._move_base(T)
+            self._step(self._steps(s.waypoint_s))
+        n = self._steps(s.close_s)
+        for step in range(n):
+            a = min(1.0, (step + 1) / (0.7 * n))
+            self.control.set((1 - a) * q_open + a * q_close)
+            self._step()
+        n = self._steps(s.lift_s)
+        for step in range(n):
+            T = T_grasp.copy()
+            T[2, 3] += s.lift_m * (step + 1) / n
+            self._move_base(T)
+            self._step()
+        self._step(self._steps(s.hold_s))
+        now = np.array(d.qpos[self._oq:self._oq + 3])
+        lift = float(now[2] - rest[2])
+        hand_c, table_c = self._touching()
+        ok = lift >= s.success_lift_fraction * s.lift_m and hand_c and not table_c
+        if ok:
+            reason = "held"
+        elif not hand_c and lift < s.success_lift_fraction * s.lift_m:
+            reason = "not lifted" if np.linalg.norm((now - rest)[:2]) < 0.02 else "pushed off"
+        else:
+            reason = "slipped"
+        return PickResult(bool(ok), lift, hand_c, table_c, reason)

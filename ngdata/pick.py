@@ -32,8 +32,10 @@ from ngdata.physics import (
     cached_hand_urdf,
     check_breaking,
     check_controller,
+    check_engine,
     check_object_pieces,
     hand_body,
+    import_pybullet,
     object_body,
     set_contact_breaking,
     squeeze_offsets,
@@ -80,11 +82,18 @@ class PickSettings:
     # test executes): without them a held object creeps out of the Fetch's fingers during the hold. At the true
     # pose, seven objects x 20 scenes: 0.77 picked without, 0.98 with (bench/pick_ceiling.py; docs/results.md)
     contact_breaking_m: float = 0.02  # Bullet's contact breaking threshold (its default)
+    engine: str = "pybullet"  # mujoco | pybullet, as ngdata.physics.PhysicsSettings.engine
+    mujoco_timestep_s: float = 0.002  # the MuJoCo settings of ngdata.physics.PhysicsSettings
+    mujoco_solref_s: float = 0.005
+    mujoco_impratio: float = 10.0
+    mujoco_slide_kp_n_per_m: float = 1e4
+    mujoco_slide_armature_kg: float = 0.05
 
     def __post_init__(self):
         check_controller(self.controller, "pick.controller")
         check_breaking(self.contact_breaking_m, "pick.contact_breaking_m")
         check_object_pieces(self, "pick")
+        check_engine(self, "pick")
 
 
 @dataclass
@@ -110,7 +119,7 @@ class PickSimulator:
     """
 
     def __init__(self, mesh, mass_kg: float, hand, settings: PickSettings | None = None):
-        import pybullet as pb
+        pb = import_pybullet()
 
         if mass_kg <= 0:
             raise ValueError(f"mass_kg must be > 0, got {mass_kg}")
@@ -225,6 +234,17 @@ class PickSimulator:
         else:
             reason = "slipped"
         return PickResult(bool(ok), lift, hand_c, table_c, reason)
+
+
+def pick_simulator(mesh, mass_kg: float, hand, settings: PickSettings | None = None):
+    """The pick test's simulator for ``settings.engine``: :class:`PickSimulator` (PyBullet) or
+    :class:`ngdata.mujoco_sim.MujocoPickSimulator`; both have ``pick``."""
+    settings = settings or PickSettings()
+    if settings.engine == "mujoco":
+        from ngdata.mujoco_sim import MujocoPickSimulator
+
+        return MujocoPickSimulator(mesh, mass_kg, hand, settings)
+    return PickSimulator(mesh, mass_kg, hand, settings)
 
 
 def stable_poses(mesh, n: int = 4, seed: int = 0) -> np.ndarray:

@@ -251,7 +251,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     from ngdata.fps import farthest_point_selection
     from ngdata.hands import load_hand
     from ngdata.objects import load_object
-    from ngdata.physics import GraspSimulator
+    from ngdata.physics import grasp_simulator
     from ngdata.sampler import (
         exact_check_hand,
         fill_quality,
@@ -382,7 +382,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     grid = object_grid(obj, settings)
     fine = exact_check_hand(hand_name, settings) if repose_max is not None else None
     with contextlib.ExitStack() as stack:
-        seat_sim = stack.enter_context(GraspSimulator(obj, hand, physics)) if want_seated else None
+        seat_sim = stack.enter_context(grasp_simulator(obj, hand, physics)) if want_seated else None
         result = sample_grasps(obj, hand_name, n, rng, settings, grid=grid, progress=progress,
                                enough=enough if (want_balanced or want_seated) else None)
         if want_seated and result.accepted:  # the budget may end before the accept target
@@ -427,7 +427,7 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
     t_phys = time.time()
     unchecked = [g for g in selected if g.sim_success is None]  # the seated ones were checked as they seated
     if physics.enabled and unchecked:
-        with GraspSimulator(obj, hand, physics) as sim:
+        with grasp_simulator(obj, hand, physics) as sim:
             for g in tqdm(unchecked, desc=f"{obj.name}/{hand.name} physics", unit="grasp", disable=not show_progress,
                           leave=False):
                 g.sim_success, g.sim_displacement_m = sim.check(g.T_base, g.q)

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ngdata.pick import PickSettings, PickSimulator, place_on_table, stable_poses
+from ngdata.pick import PickSettings, pick_simulator, place_on_table, stable_poses
 from ngmodel.errors import NgModelError
 from ngmodel.infer import InferConf, infer_latents, sdf_samples_from_cloud
 from ngmodel.metrics import l1_distances
@@ -219,7 +219,7 @@ def run_transfer(conf: TransferConf) -> dict:
         tdata = obj.hand(tname)
         cand = _candidates(train, t, tdata, conf.held_only)
         hand = load_hand(tname) if conf.execute else None
-        sim_ctx = PickSimulator(mesh_obj.mesh, mass, hand, conf.pick) if conf.execute else None
+        sim_ctx = pick_simulator(mesh_obj.mesh, mass, hand, conf.pick) if conf.execute else None
         try:
             for q in range(len(test)):
                 top = cand[np.argmin(dz[q, cand])]
@@ -706,7 +706,7 @@ def run_pose(conf: PoseRunConf) -> dict:
     trials, drawn = [], []  # drawn: per trial (k, observed cloud, T_true, T_baseline, T_contact or None)
     # table clearance does not depend on yaw or position: one check per resting pose
     graspable = (lambda T: ctx.choose(T) is not None) if conf.graspable_poses else None
-    sim = PickSimulator(mesh, object_mass(ctx.om), ctx.hand, conf.pick)
+    sim = pick_simulator(mesh, object_mass(ctx.om), ctx.hand, conf.pick)
     try:
         for k, T_true in enumerate(tqdm(_scene_poses(mesh, conf, rng, graspable), desc="pose", disable=None)):
             cloud = render_partial(mesh, T_true, conf.camera_distance_m, conf.camera_elevation_deg, 0.0,
