@@ -25,7 +25,7 @@ endif
 # tests. Commit requirements.lock only when they pass.
 lock:
 	test -x $(LOCKVENV)/bin/pip-compile || ($(PY) -m venv $(LOCKVENV) && $(LOCKVENV)/bin/python -m pip install --quiet pip-tools==7.7.0)
-	CUSTOM_COMPILE_COMMAND="make lock" $(LOCKVENV)/bin/pip-compile --quiet --upgrade --extra dev --generate-hashes --strip-extras --allow-unsafe \
+	CUSTOM_COMPILE_COMMAND="make lock" $(LOCKVENV)/bin/pip-compile --quiet --upgrade --extra dev --extra pybullet --generate-hashes --strip-extras --allow-unsafe \
 		--no-emit-find-links --no-emit-index-url --no-emit-trusted-host --output-file requirements.lock pyproject.toml
 	rm -rf $(VENV)
 	$(MAKE) test

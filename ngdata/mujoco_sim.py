@@ -114,8 +114,8 @@ def _set_inertia(body, mass_kg: float, mesh) -> None:
     body.explicitinertial = True
     body.mass = float(mass_kg)
     body.ipos = np.asarray(mesh.center_mass, float)
-    I = np.asarray(mesh.moment_inertia, float) * (mass_kg / max(float(mesh.volume), 1e-12))
-    body.fullinertia = [I[0, 0], I[1, 1], I[2, 2], I[0, 1], I[0, 2], I[1, 2]]
+    inertia = np.asarray(mesh.moment_inertia, float) * (mass_kg / max(float(mesh.volume), 1e-12))
+    body.fullinertia = [inertia[i, j] for i, j in ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))]
 
 
 def coupling_weights(hand) -> tuple[dict[str, float], dict[str, float]]:

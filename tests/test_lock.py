@@ -29,7 +29,8 @@ def _lock() -> dict[str, tuple[Version, list[str]]]:
 def test_lock_pins_every_dependency_within_its_range_with_hashes():
     lock = _lock()
     project = tomllib.loads((REPO / "pyproject.toml").read_text())["project"]
-    for spec in project["dependencies"] + project["optional-dependencies"]["dev"]:
+    extras = project["optional-dependencies"]
+    for spec in project["dependencies"] + extras["dev"] + extras["pybullet"]:
         req = Requirement(spec)
         name = re.sub(r"[-_.]+", "-", req.name).lower()
         assert name in lock, f"{name} is in pyproject.toml but not in requirements.lock: run make lock"
@@ -44,7 +45,7 @@ def test_lock_pins_every_dependency_within_its_range_with_hashes():
 def test_fast_moving_dependencies_have_upper_bounds():
     deps = {Requirement(d).name: Requirement(d).specifier
             for d in tomllib.loads((REPO / "pyproject.toml").read_text())["project"]["dependencies"]}
-    for name in ("warp-lang", "zarr", "lightning", "hydra-core", "manifold3d", "pybullet", "numpy", "torch"):
+    for name in ("warp-lang", "zarr", "lightning", "hydra-core", "manifold3d", "mujoco-core", "numpy", "torch"):
         assert any(s.operator in ("<", "<=", "==") for s in deps[name]), f"{name} has no upper bound"
 
 

@@ -1,3 +1,5 @@
+import importlib.util
+
 import numpy as np
 import pytest
 import trimesh
@@ -7,6 +9,9 @@ from ngdata.objects import ObjectMesh
 from ngdata.physics import GraspSimulator, PhysicsSettings, object_mass
 from ngdata.sampler import SamplerSettings, auto_grasp, combine_fingers
 from ngdata.sdfgrid import SDFGrid
+
+needs_pybullet = pytest.mark.skipif(importlib.util.find_spec("pybullet") is None,
+                                    reason="PyBullet is an optional extra (neuralgrasps[pybullet])")
 
 
 def _box(extents):
@@ -34,6 +39,7 @@ def _panda_box_grasp():
     return (hand, obj, *_centred_grasp(hand, obj))
 
 
+@needs_pybullet
 def test_a_good_grasp_holds_and_an_open_gripper_drops():
     hand, obj, T, q = _panda_box_grasp()
     with GraspSimulator(obj, hand, PhysicsSettings()) as sim:
@@ -51,6 +57,7 @@ def test_a_good_grasp_holds_and_an_open_gripper_drops():
     assert np.allclose(full, disp, atol=1e-3)  # a held grasp rests where the full second leaves it
 
 
+@needs_pybullet
 def test_a_test_ends_once_the_object_is_at_rest_with_the_verdict_of_the_full_second():
     hand, obj, T, q = _panda_box_grasp()
     with GraspSimulator(obj, hand, PhysicsSettings()) as sim:
@@ -73,6 +80,7 @@ def test_a_test_ends_once_the_object_is_at_rest_with_the_verdict_of_the_full_sec
     assert np.abs(full - disp).max() < 1e-3  # where it rested is where the full second leaves it
 
 
+@needs_pybullet
 def test_a_verdict_does_not_depend_on_the_grasps_checked_before_it():
     hand, obj, T, q = _panda_box_grasp()
     shifted = T.copy()
@@ -106,6 +114,7 @@ def test_physics_settings_are_checked():
         PickSettings(contact_breaking_m=float("inf"))
 
 
+@needs_pybullet
 def test_the_contact_breaking_threshold_decides_which_near_pairs_keep_contact_points():
     """Two convex boxes touch, then 1 mm apart: at Bullet's default threshold (2 cm) the pair keeps
     contact points at a positive distance; at 5 mm it keeps none; each simulator sets its own value
@@ -150,6 +159,7 @@ def test_object_masses():
     assert abs(object_mass(_box([0.1, 0.1, 0.1])) - 0.4) < 1e-9  # 400 kg/m^3 by default
 
 
+@needs_pybullet
 def test_impedance_fingers_hold_a_barrett_grasp_and_settle_at_their_reference():
     hand = load_hand("barrett")
     obj = _box([0.06, 0.04, 0.1])
@@ -171,6 +181,7 @@ def test_impedance_fingers_hold_a_barrett_grasp_and_settle_at_their_reference():
     assert np.abs(now - ref).max() < 0.01  # the spring's rest point, not a motor pushing past it
 
 
+@needs_pybullet
 def test_friction_anchors_stop_a_held_object_creeping():
     hand = load_hand("barrett")
     obj = _box([0.05, 0.03, 0.06])
@@ -247,6 +258,7 @@ def test_an_object_collides_as_pieces_fitted_to_its_surface_and_they_are_cached(
         PickSettings(object_max_pieces=0)
 
 
+@needs_pybullet
 def test_seat_is_the_checks_gravity_free_first_phase():
     hand = load_hand("barrett")
     obj = _box([0.06, 0.04, 0.1])
@@ -263,6 +275,7 @@ def test_seat_is_the_checks_gravity_free_first_phase():
     assert held and 0 < seat < 0.015  # the squeeze seats the box about 1 cm into the grip, and it holds
 
 
+@needs_pybullet
 def test_a_seated_grasp_goes_on_to_the_checks_verdict_from_the_seat_tests_world():
     hand = load_hand("barrett")
     obj = _box([0.06, 0.04, 0.1])
@@ -279,6 +292,7 @@ def test_a_seated_grasp_goes_on_to_the_checks_verdict_from_the_seat_tests_world(
         assert verdict is None and seat >= 0.002 and sim.last_gravity_s == 0
 
 
+@needs_pybullet
 def test_held_grasp_is_the_hand_in_the_frame_of_the_object_where_it_now_is():
     from scipy.spatial.transform import Rotation
 

@@ -1,9 +1,14 @@
+import importlib.util
+
 import numpy as np
 import pytest
 import trimesh
 
 from ngdata.hands import load_hand
 from ngdata.pick import PickSimulator, standoff_pose, table_pose
+
+needs_pybullet = pytest.mark.skipif(importlib.util.find_spec("pybullet") is None,
+                                    reason="PyBullet is an optional extra (neuralgrasps[pybullet])")
 
 
 @pytest.fixture(scope="module")
@@ -20,6 +25,7 @@ def side_grasp(hand, dy=0.0, z=0.05):
     return T_palm @ np.linalg.inv(hand.T_base_palm)
 
 
+@needs_pybullet
 def test_pick_lifts_a_box_with_a_good_grasp_and_not_with_a_bad_one(fetch):
     box = trimesh.creation.box([0.05, 0.05, 0.10])
     T_obj = np.eye(4)
@@ -38,6 +44,7 @@ def test_standoff_backs_off_along_the_approach_axis(fetch):
     assert np.allclose(palm(S) - palm(T), [-0.1, 0, 0], atol=1e-9)  # approach is +x here
 
 
+@needs_pybullet
 def test_table_pose_rests_on_the_table():
     box = trimesh.creation.box([0.05, 0.05, 0.10])
     T = table_pose(box, yaw_rad=0.3, xy_m=(0.1, 0.0))
@@ -48,6 +55,7 @@ def test_table_pose_rests_on_the_table():
         PickSimulator(box, 0.0, load_hand("fetch"))
 
 
+@needs_pybullet
 def test_a_pick_does_not_depend_on_the_picks_before_it(fetch):
     """Each pick gets a fresh world, so one arm of an experiment (baseline, with contact, true
     pose) cannot change another's verdict through the simulator's leftovers (in one world,
@@ -68,6 +76,7 @@ def test_a_pick_does_not_depend_on_the_picks_before_it(fetch):
     assert fresh.success and fresh == after  # to the last bit of the lift
 
 
+@needs_pybullet
 def test_friction_anchors_keep_a_tilted_grip_of_a_flat_box_whatever_its_yaw(fetch):
     """The one held Fetch grasp that clears the table under the lying gelatin box (tilted 42 degrees
     down across its top, from the sampler benchmark): without friction anchors the box creeps out of
