@@ -1,4 +1,4 @@
-# Franka Panda gripper (pybullet_data, Apache-2.0)
+# Franka Panda gripper (example-robot-data 6.0.0 panda_description, Apache-2.0)
 defaults:
   - schema
   - _self_

@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from ngdata.errors import NgDataError
 from ngdata.hands.kinematics import Geom, Joint, Link, quat_matrix, rpy_matrix, transform
 
 
@@ -21,7 +22,13 @@ def _floats(text: str | None, default) -> np.ndarray:
 
 
 def _load_mesh(path: Path, scale=None) -> trimesh.Trimesh:
-    mesh = trimesh.load(path, force="mesh", process=False)
+    """One mesh from a mesh file (a Collada scene's geometries are placed by its node transforms
+    and concatenated), vertices merged."""
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except ImportError as exc:  # trimesh reads Collada (.dae) through pycollada
+        raise NgDataError(f"reading {path.name} needs a package that is not installed ({exc}); "
+                          "reinstall the project") from exc
     mesh = trimesh.Trimesh(mesh.vertices, mesh.faces, process=True)
     if scale is not None:
         mesh.apply_scale(scale)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from ngdata.assets import asset_dir, atomic_savez, cache_root, package_dir, package_version
+from ngdata.assets import WHEELS, asset_dir, atomic_savez, cache_root, package_version
 from ngdata.errors import NgDataError, UnknownNameError
 from ngdata.hands.description import parse_mjcf, parse_urdf
 from ngdata.hands.hand import Finger, Hand, HandSpec, link_solid
@@ -112,10 +112,21 @@ def _fetch_spec(tree, meshes) -> HandSpec:
 
 # --- Franka Panda ------------------------------------------------------------------------------
 
+#: The Franka hand in example-robot-data 6.0.0 (franka_ros's franka_description, Apache-2.0): the
+#: URDF's links ``panda_hand``, ``panda_leftfinger`` and ``panda_rightfinger`` with their visual
+#: Collada meshes (read by trimesh through pycollada). Its massless ``panda_hand_tcp`` frame is left
+#: out, so the tree's links are the three with geometry, in the order the hand had before.
+PANDA_LINKS = ("panda_hand", "panda_leftfinger", "panda_rightfinger")
+
+
 def _panda_load():
-    urdf = package_dir("pybullet_data") / "franka_panda" / "panda.urdf"
-    links, joints = parse_urdf(urdf, "panda_hand", geometry="visual")
-    return links, joints, f"pybullet-{package_version('pybullet')}"
+    wheel = WHEELS["example-robot-data"]
+    d = asset_dir("example-robot-data") / "cmeel.prefix" / "share" / "example-robot-data" / "robots"
+    links, joints = parse_urdf(d / "panda_description" / "urdf" / "panda.urdf", "panda_hand", geometry="visual")
+    links = {k: v for k, v in links.items() if k in PANDA_LINKS}
+    joints = [j for j in joints if j.child in PANDA_LINKS]
+    # the Collada reader is part of the asset: a pycollada release could change the meshes read
+    return links, joints, f"{wheel.key}-pycollada{package_version('pycollada')}"
 
 
 def _panda_spec(tree, meshes) -> HandSpec:
@@ -130,13 +141,15 @@ def _panda_spec(tree, meshes) -> HandSpec:
         ),
         q_open={"panda_finger_joint1": 0.04},
         T_base_palm=palm_frame([0, 0, 1], [0, 1, 0], origin),
-        source={"package": "pybullet", "version": package_version("pybullet"),
-                "file": "pybullet_data/franka_panda/panda.urdf (link panda_hand)"},
-        license="Apache-2.0 (pybullet_data, Franka Emika description)",
+        source={"package": "example-robot-data", "version": "6.0.0",
+                "file": "share/example-robot-data/robots/panda_description/urdf/panda.urdf (link panda_hand; "
+                        "meshes/visual/{hand,finger}.dae)"},
+        license="Apache-2.0 (Franka Emika franka_description, via example-robot-data panda_description)",
         preshape={"aperture": "panda_finger_joint1"},
         preshape_range={"panda_finger_joint1": (0.03, 0.04)},
         parallel_jaw=True,
-        notes="panda_finger_joint2 mimics joint1 (one DoF, the half-aperture).",
+        notes=("panda_finger_joint2 mimics joint1 (one DoF, the half-aperture). The TCP frame "
+               "(panda_hand_tcp, 0.1034 m along +z) is not part of the tree."),
     )
 
 
@@ -309,8 +322,6 @@ def _build(name: str, surface_points: int, seed: int, hull_vertices: bool = Fals
 
 def _provenance(spec: HandSpec, key: str, methods: dict[str, list[str]]) -> dict:
     """Where a hand's files came from, under which licence, and how each link was made watertight."""
-    from ngdata.assets import WHEELS
-
     wheel = WHEELS.get(spec.source["package"])
     return {
         "hand": spec.name,

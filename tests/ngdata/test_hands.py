@@ -152,3 +152,110 @@ def test_the_hand_cache_is_keyed_by_the_geometry_libraries(monkeypatch):
     monkeypatch.setattr(specs, "package_version", lambda d: "99.0" if d == "manifold3d" else real(d))
     after = specs._cache_file("fetch", "asset")
     assert after != before and "manifold3d99.0" in after.name
+
+
+# --- the Franka Panda from example-robot-data (not pybullet_data) ------------------------------
+
+#: The processed links of the previous source (pybullet_data's panda.urdf, pybullet 3.2.7), from
+#: bench/panda_source.py: volume (m^3) and bounds (m) in each link's frame. The new source matches
+#: them to under a micrometre (Hausdorff 0.7 um); the tolerances below leave room for a release.
+PANDA_REFERENCE = {
+    "panda_hand": (7.139374e-4, [[-0.03152, -0.103946, -0.025946], [0.031525, 0.10057, 0.066]]),
+    "panda_leftfinger": (1.1221015e-5, [[-0.010501, -8.4e-05, 0.000133], [0.010502, 0.026345, 0.0539]]),
+    "panda_rightfinger": (1.1221015e-5, [[-0.010502, -0.026345, 0.000133], [0.010501, 8.4e-05, 0.0539]]),
+}
+PANDA_TOL_M = 1e-5
+
+
+def test_panda_loads_with_pybullet_blocked(tmp_path, monkeypatch):
+    """The Panda comes from the example-robot-data wheel: it loads and processes with neither
+    pybullet nor pybullet_data importable or findable."""
+    import json
+    import sys
+
+    from ngdata import assets
+    from ngdata.errors import AssetError
+    from ngdata.hands import specs
+
+    monkeypatch.setitem(sys.modules, "pybullet", None)
+    monkeypatch.setitem(sys.modules, "pybullet_data", None)
+    real = assets.package_dir
+
+    def no_pybullet(module):
+        if module.startswith("pybullet"):
+            raise AssetError(f"package {module!r} is not installed")
+        return real(module)
+
+    monkeypatch.setattr(assets, "package_dir", no_pybullet)
+    monkeypatch.setattr(specs, "_cache_file", lambda name, key: tmp_path / f"{name}-{key}.npz")  # process anew
+    specs._build.cache_clear()
+    try:
+        h = load_hand("panda")
+    finally:
+        specs._build.cache_clear()
+    assert h.provenance["asset"].startswith("example-robot-data-6.0.0")
+    assert h.spec.source["package"] == "example-robot-data" and "Apache-2.0" in h.spec.license
+    assert "pybullet" not in json.dumps(h.provenance, default=str)
+    assert h.tree.link_names == ["panda_hand", "panda_leftfinger", "panda_rightfinger"]
+    for name, (volume, bounds) in PANDA_REFERENCE.items():
+        m = h.link_meshes[name]
+        assert m.is_watertight and m.is_winding_consistent
+        assert m.volume == pytest.approx(volume, rel=1e-3)
+        np.testing.assert_allclose(m.bounds, bounds, atol=PANDA_TOL_M)
+
+
+def test_hands_package_never_names_pybullet():
+    from pathlib import Path
+
+    import ngdata.hands
+
+    for path in Path(ngdata.hands.__file__).parent.glob("*.py"):
+        text = path.read_text()
+        assert "pybullet_data" not in text and "import pybullet" not in text, path.name
+
+
+def test_panda_joints_are_the_frankas():
+    h = load_hand("panda")
+    assert h.joint_names == ["panda_finger_joint1"]
+    assert h.lower.tolist() == [0.0] and h.upper.tolist() == [0.04]  # 0..4 cm per finger
+    joints = {j.name: j for j in h.tree.joints}
+    j1, j2 = joints["panda_finger_joint1"], joints["panda_finger_joint2"]
+    assert j1.kind == j2.kind == "prismatic" and j2.mimic == ("panda_finger_joint1", 1.0, 0.0)
+    np.testing.assert_allclose(j1.axis, [0, 1, 0])
+    np.testing.assert_allclose(j2.axis, [0, -1, 0])
+    for j in (j1, j2):
+        np.testing.assert_allclose(j.origin, np.array([[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0.0584], [0, 0, 0, 1.0]]))
+    np.testing.assert_allclose(h.T_base_palm[:3, 3], [0, 0, 0.066], atol=1e-6)  # the hand's front face
+
+
+def test_panda_posed_links_match_the_reference():
+    """Posed at three apertures, each link's bounds are the previous source's, moved by the joints."""
+    h = load_hand("panda")
+    for q in (0.0, 0.02, 0.04):
+        posed = h.link_meshes_posed(np.eye(4), [q])
+        for name, (_volume, bounds) in PANDA_REFERENCE.items():
+            shift = {"panda_hand": 0.0, "panda_leftfinger": q, "panda_rightfinger": -q}[name]
+            z = 0.0 if name == "panda_hand" else 0.0584
+            expected = np.asarray(bounds) + [0.0, shift, z]
+            np.testing.assert_allclose(posed[name].bounds, expected, atol=PANDA_TOL_M)
+
+
+def test_panda_surface_matches_pybullet_data_where_installed():
+    """Where pybullet_data is still installed: the processed links against its panda.urdf's, as
+    bench/panda_source.py measures them (there: symmetric Hausdorff 0.7 um)."""
+    import trimesh
+
+    pytest.importorskip("pybullet_data")
+    from ngdata.assets import package_dir
+    from ngdata.hands.description import parse_urdf
+    from ngdata.hands.hand import link_solid
+
+    links, _ = parse_urdf(package_dir("pybullet_data") / "franka_panda" / "panda.urdf", "panda_hand")
+    h = load_hand("panda")
+    for name in PANDA_REFERENCE:
+        old, _ = link_solid([g.mesh for g in links[name].geoms], name)
+        new = h.link_meshes[name]
+        for a, b in ((old, new), (new, old)):
+            pts = np.concatenate([trimesh.sample.sample_surface(a, 2000, seed=0)[0], a.vertices])
+            _, d, _ = trimesh.proximity.closest_point(b, pts)
+            assert d.max() < PANDA_TOL_M, name
