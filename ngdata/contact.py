@@ -28,10 +28,10 @@ HAND_SIGN = "winding"
 def object_point_set(obj, n: int = 2048, seed: int = 0, oversample: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """(n, 3) points on the object's surface (metres, object frame) and their outward normals,
     chosen by farthest-point sampling from ``oversample x n`` seeded area-uniform samples."""
-    import fpsample
+    from ngdata.fps import farthest_point_sampling
 
     pts, nrm = obj.sample_surface(n * oversample, seed=seed)
-    idx = np.asarray(fpsample.fps_sampling(np.ascontiguousarray(pts, np.float32), n, start_idx=0), np.int64)
+    idx = farthest_point_sampling(pts, n, start=0)  # float32 squared distances, as fpsample's
     return pts[idx], nrm[idx]
 
 

@@ -58,3 +58,15 @@ def test_object_normalisation_is_the_authors_rule_and_ignores_hands():
     assert points_outside_unit_sphere(np.array([[1.0, 2.0, 3.0 + 1.01 * scale]]), offset, scale) == 1
     with pytest.raises(ValueError, match="radius_factor"):
         object_normalisation(box.vertices, 0.5)
+
+
+def test_point_set_is_the_fpsample_one():
+    """object_point_set's farthest-point samples are those fpsample gave (stored point sets stay)."""
+    fpsample = pytest.importorskip("fpsample")
+    obj = _obj(trimesh.creation.box(extents=[0.1, 0.06, 0.03]))
+    for n, seed in ((256, 1), (2048, 5)):
+        pts, nrm = obj.sample_surface(n * 8, seed=seed)
+        idx = fpsample.fps_sampling(np.ascontiguousarray(pts, np.float32), n, start_idx=0)
+        a, na = object_point_set(obj, n, seed=seed)
+        np.testing.assert_array_equal(a, pts[idx])
+        np.testing.assert_array_equal(na, nrm[idx])
