@@ -1,7 +1,15 @@
-"""Offscreen pictures of meshes with PyBullet's TinyRenderer (no display needed).
+"""Offscreen pictures of meshes (no display needed).
 
-``render_views`` lays out several views of a scene in one image; ``save_png`` writes it.
-This module is an edge of the system: it owns a PyBullet client for the duration of a call.
+``render`` makes one view, ``render_views`` lays out several views of a scene in one image;
+``save_png`` writes it. Renderers (``renderer=``):
+
+- ``raycast`` (the default): one ray per pixel centre (:mod:`ngdata.raycast`, Warp, CPU); each pixel
+  takes the colour of the mesh it sees, shaded ``AMBIENT + DIFFUSE * max(0, n . l)`` with ``n`` the
+  geometric normal of the face hit (turned to the camera: flat shading, two-sided) and ``l`` the unit
+  vector from the scene's centre to the eye (a light at the camera); a colour's alpha blends it over
+  the white background. No PyBullet needed.
+- ``tiny``: PyBullet's TinyRenderer (smooth vertex normals, its own lighting), which owns a PyBullet
+  client for the duration of a call; PyBullet is imported only then.
 """
 
 from __future__ import annotations
@@ -14,6 +22,11 @@ import numpy as np
 import trimesh
 
 log = logging.getLogger(__name__)
+
+#: ``renderer=`` names of :func:`render` (the first is the default).
+RENDERERS = ("raycast", "tiny")
+#: Lambert shading of the ray-cast pictures: ambient share and diffuse share (they sum to 1).
+AMBIENT, DIFFUSE = 0.35, 0.65
 
 PALETTE = {
     "object": (0.85, 0.62, 0.35, 1.0),
@@ -51,12 +64,17 @@ def look_at_view(centre, radius: float, azimuth_deg: float, elevation_deg: float
 
 
 def render(meshes: list[tuple[trimesh.Trimesh, tuple]], azimuth_deg: float = 45.0, elevation_deg: float = 25.0,
-           size: int = 320, fov_deg: float = 40.0, direction=None) -> np.ndarray:
+           size: int = 320, fov_deg: float = 40.0, direction=None, renderer: str = "raycast") -> np.ndarray:
     """One view (size, size, 3) uint8 of coloured meshes, camera aimed at their common centre.
 
-    The camera sits at ``azimuth_deg``/``elevation_deg`` about the centre, or along the unit
-    vector ``direction`` (centre -> camera) when given.
+    ``meshes``: (mesh, RGBA in [0, 1]) pairs, one frame, any unit. The camera sits at
+    ``azimuth_deg``/``elevation_deg`` about the centre, or along the unit vector ``direction``
+    (centre -> camera) when given. ``renderer``: ``raycast`` (default) or ``tiny`` (module docstring).
     """
+    if renderer not in RENDERERS:
+        from ngdata.errors import NgDataError
+
+        raise NgDataError(f"renderer={renderer!r}: use raycast or tiny")
     allv = np.concatenate([m.vertices for m, _ in meshes])
     lo, hi = allv.min(axis=0), allv.max(axis=0)
     centre = 0.5 * (lo + hi)
@@ -67,6 +85,10 @@ def render(meshes: list[tuple[trimesh.Trimesh, tuple]], azimuth_deg: float = 45.
         azimuth_deg = float(np.degrees(np.arctan2(d[1], d[0])))
     eye = look_at_view(centre, radius, azimuth_deg, elevation_deg, fov_deg)
     up = [0, 0, 1] if abs(elevation_deg) < 80 else [0, 1, 0]
+    dist = float(np.linalg.norm(eye - centre))
+    near, far = max(dist - 2 * radius, 1e-3), dist + 2 * radius
+    if renderer == "raycast":
+        return _raycast_picture(meshes, eye, centre, up, size, fov_deg, near, far)
     with _client() as (pb, cid):
         for mesh, rgba in meshes:
             vis = pb.createVisualShape(
@@ -79,9 +101,7 @@ def render(meshes: list[tuple[trimesh.Trimesh, tuple]], azimuth_deg: float = 45.
             )
             pb.createMultiBody(baseVisualShapeIndex=vis, physicsClientId=cid)
         view = pb.computeViewMatrix(eye.tolist(), centre.tolist(), up, physicsClientId=cid)
-        dist = float(np.linalg.norm(eye - centre))
-        proj = pb.computeProjectionMatrixFOV(fov_deg, 1.0, max(dist - 2 * radius, 1e-3), dist + 2 * radius,
-                                             physicsClientId=cid)
+        proj = pb.computeProjectionMatrixFOV(fov_deg, 1.0, near, far, physicsClientId=cid)
         _, _, rgb, _, _ = pb.getCameraImage(
             size, size, view, proj, renderer=pb.ER_TINY_RENDERER, lightDirection=(eye - centre).tolist(),
             shadow=0, physicsClientId=cid,
@@ -89,10 +109,25 @@ def render(meshes: list[tuple[trimesh.Trimesh, tuple]], azimuth_deg: float = 45.
     return np.asarray(rgb, np.uint8).reshape(size, size, 4)[..., :3]
 
 
+def _raycast_picture(meshes, eye, centre, up, size: int, fov_deg: float, near: float, far: float) -> np.ndarray:
+    """The ``raycast`` picture (size, size, 3) uint8: flat Lambert shading, white background."""
+    from ngdata.raycast import RayCaster, camera_hits, look_at
+
+    hits = camera_hits(RayCaster([m for m, _ in meshes]), look_at(eye, centre, up), size, fov_deg, near, far)
+    light = (eye - centre) / np.linalg.norm(eye - centre)
+    shade = AMBIENT + DIFFUSE * np.clip(hits.normals @ light, 0.0, None)
+    rgba = np.array([tuple(c) + (1.0,) * (4 - len(c)) for _, c in meshes], float)[hits.label]
+    alpha = rgba[:, 3:4]
+    colour = alpha * rgba[:, :3] * shade[:, None] + (1.0 - alpha)  # over white
+    image = np.full((size * size, 3), 255, np.uint8)
+    image[hits.pixel] = np.clip(np.rint(colour * 255), 0, 255).astype(np.uint8)
+    return image.reshape(size, size, 3)
+
+
 def render_views(meshes, views=((45, 25), (135, 25), (-90, 80), (0, 0)), size: int = 320,
-                 title: str | None = None) -> np.ndarray:
+                 title: str | None = None, renderer: str = "raycast") -> np.ndarray:
     """Views side by side (size, len(views) * size, 3) uint8, optional title strip on top."""
-    tiles = [render(meshes, az, el, size) for az, el in views]
+    tiles = [render(meshes, az, el, size, renderer=renderer) for az, el in views]
     image = np.concatenate(tiles, axis=1)
     if title:
         from PIL import Image, ImageDraw

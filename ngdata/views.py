@@ -1,18 +1,31 @@
-"""Rendering grasp scenes into labelled point clouds (PyBullet, offscreen).
+"""Rendering grasp scenes into labelled point clouds (offscreen, no display).
 
 Two entry points:
 
 - :func:`render_views`: the dataset's multi-view clouds. Cameras sit on a Fibonacci sphere around
   the scene's centre (the centre of the bounding box of all meshes, never a hand's base link), all
-  looking at it. Each view gives depth and a segmentation mask; depth is back-projected into world
-  points (the object frame, metres) labelled by the mesh they belong to, with normals from the depth
-  image, then all views are fused and voxel-downsampled.
+  looking at it. Each view gives world points (the object frame, metres) labelled by the mesh they
+  belong to, with normals facing the camera; all views are fused and voxel-downsampled.
 - :func:`render_partial`: one camera's partial cloud of an object standing on a table, with optional
   Gaussian depth noise (the pose-estimation task's observation).
 
-Camera conventions: OpenGL-style view matrices as PyBullet builds them; ``intrinsics`` are the
-pinhole (fx, fy, cx, cy) in pixels of an image ``width x height``; ``extrinsics`` (V, 4, 4) map
-world to camera coordinates (x right, y up, z backwards, so visible points have z < 0).
+Renderers (``renderer=``):
+
+- ``raycast`` (the default): one ray per pixel centre, cast against all meshes at once with
+  :class:`ngdata.raycast.RayCaster` (NVIDIA Warp BVH, CPU). Points are exact ray-triangle hits
+  (on the surface to float32 precision) and normals are the geometric normals of the faces hit,
+  turned to face the camera. Silhouette pixels are kept: their points and normals are as exact as
+  any other. PyBullet is not needed.
+- ``tiny`` (PyBullet's TinyRenderer, CPU), ``egl`` (PyBullet's hardware renderer, an error where its
+  plugin does not load) and ``auto`` (EGL where it loads, else TinyRenderer): a depth buffer and a
+  segmentation mask per view, back-projected (:func:`depth_to_world`), normals from central
+  differences of the depth image (:func:`image_normals`), silhouette pixels dropped. PyBullet is
+  imported only on these paths.
+
+Camera conventions: OpenGL-style view matrices as PyBullet builds them (``ngdata.raycast.look_at``
+builds the same); ``intrinsics`` are the pinhole (fx, fy, cx, cy) in pixels of an image ``width x
+height``; ``extrinsics`` (V, 4, 4) map world to camera coordinates (x right, y up, z backwards, so
+visible points have z < 0).
 """
 
 from __future__ import annotations
@@ -24,6 +37,17 @@ from dataclasses import dataclass
 import numpy as np
 
 log = logging.getLogger(__name__)
+
+#: The ``renderer=`` names :func:`render_views` and :func:`render_partial` accept (the first is the default).
+RENDERERS = ("raycast", "tiny", "egl", "auto")
+
+
+def check_renderer(renderer: str) -> None:
+    """An :class:`ngdata.errors.NgDataError` naming the choices unless ``renderer`` is one of :data:`RENDERERS`."""
+    if renderer not in RENDERERS:
+        from ngdata.errors import NgDataError
+
+        raise NgDataError(f"render.renderer={renderer!r}: use raycast, tiny, egl or auto")
 
 
 @dataclass
@@ -48,17 +72,25 @@ def fibonacci_directions(n: int) -> np.ndarray:
 
 
 def voxel_downsample(points: np.ndarray, spacing: float) -> np.ndarray:
-    """Indices of one point per occupied voxel of size ``spacing`` (the first in input order)."""
-    if len(points) == 0:
+    """Indices (sorted) of one point per occupied voxel of size ``spacing``: the first in input order."""
+    n = len(points)
+    if n == 0:
         return np.zeros(0, np.int64)
-    keys = np.floor(points / spacing).astype(np.int64)
-    keys -= keys.min(axis=0)
-    span = keys.max(axis=0) + 1
-    if np.prod(span.astype(float)) < 2**62:  # one integer per voxel: a 1-D unique (much faster)
-        flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]
-        _, first = np.unique(flat, return_index=True)
-    else:
-        _, first = np.unique(keys, axis=0, return_index=True)
+    cols = np.floor(np.ascontiguousarray(np.asarray(points, np.float64).T) / spacing)  # (3, N): fast reductions
+    lo = cols.min(axis=1)
+    span = (cols.max(axis=1) - lo + 1).astype(np.int64)
+    keys = (cols - lo[:, None]).astype(np.int64)
+    bits = max(1, (n - 1).bit_length())
+    if float(np.prod(span.astype(float))) < 2.0 ** (62 - bits):
+        # one integer per voxel, shifted up, with the point's index in the low bits: after one sort,
+        # the first entry of each voxel's run holds its first point
+        flat = (keys[0] * span[1] + keys[1]) * span[2] + keys[2]
+        s = np.sort((flat << bits) | np.arange(n))
+        first = np.empty(n, bool)
+        first[0] = True
+        np.not_equal(s[1:] >> bits, s[:-1] >> bits, out=first[1:])
+        return np.sort(s[first] & ((1 << bits) - 1))
+    _, first = np.unique(keys.T, axis=0, return_index=True)
     return np.sort(first)
 
 
@@ -155,13 +187,36 @@ def _label_lookup(seg: np.ndarray, body_label: dict[int, int]) -> np.ndarray:
     return out
 
 
+def _fibonacci_cameras(centre: np.ndarray, distance: float, n_views: int):
+    """Eyes (V, 3) on a Fibonacci sphere of ``distance`` about ``centre`` and their up vectors (V, 3)."""
+    dirs = fibonacci_directions(n_views)
+    eyes = centre + distance * dirs
+    ups = np.where(np.abs(dirs[:, 2:3]) < 0.99, [0.0, 0.0, 1.0], [0.0, 1.0, 0.0])
+    return eyes, ups
+
+
+def _raycast(meshes, extrinsics: np.ndarray, size: int, fov_deg: float, near: float, far: float):
+    """What the cameras see, flattened view by view, pixel by pixel (row-major).
+
+    Returns (points (H, 3) world, normals (H, 3) facing the camera, labels (H,), camera (H,)) for
+    the H pixels whose ray hits a surface between the near and the far plane.
+    """
+    from ngdata.raycast import RayCaster, camera_hits
+
+    hits = camera_hits(RayCaster(meshes), extrinsics, size, fov_deg, near, far)
+    return hits.points, hits.normals, hits.label, hits.view
+
+
 def render_views(meshes, n_views: int = 128, size: int = 128, fov_deg: float = 45.0,
-                 voxel_m: float | None = 0.002, renderer: str = "tiny") -> Views:
+                 voxel_m: float | None = 0.002, renderer: str = "raycast") -> Views:
     """Render ``meshes`` (list of trimesh, object frame, metres) from ``n_views`` cameras; fuse.
 
-    ``renderer``: ``tiny`` (TinyRenderer, CPU, default), ``egl`` (hardware, error when missing) or
-    ``auto`` (EGL where its plugin loads).
+    ``renderer``: ``raycast`` (exact ray-triangle hits, Warp, CPU, the default; silhouette pixels
+    kept), ``tiny`` (PyBullet's TinyRenderer, CPU), ``egl`` (hardware, error when missing) or
+    ``auto`` (EGL where its plugin loads, else TinyRenderer). Points are ordered by view, then pixel
+    (row-major), before the voxel fusion keeps the first point of each ``voxel_m`` voxel.
     """
+    check_renderer(renderer)
     if n_views < 1 or size < 8:
         raise ValueError(f"render_views: n_views={n_views} must be >= 1 and size={size} >= 8")
     allv = np.concatenate([m.vertices for m in meshes])
@@ -171,14 +226,29 @@ def render_views(meshes, n_views: int = 128, size: int = 128, fov_deg: float = 4
     near, far = max(distance - 1.5 * radius, 1e-3), distance + 1.5 * radius
     f = 0.5 * size / np.tan(np.radians(fov_deg) / 2)
     intrinsics = np.array([f, f, size / 2, size / 2])
+    eyes, ups = _fibonacci_cameras(centre, distance, n_views)
+    if renderer == "raycast":
+        from ngdata.raycast import look_at
+
+        extr = np.stack([look_at(e, centre, u) for e, u in zip(eyes, ups, strict=True)])
+        points, normals, labels, cams = _raycast(meshes, extr, size, fov_deg, near, far)
+    else:
+        points, normals, labels, cams, extr = _render_views_pybullet(meshes, eyes, ups, centre, size, fov_deg,
+                                                                     near, far, renderer)
+    if voxel_m and len(points):
+        keep = voxel_downsample(points, voxel_m)
+        points, normals, labels, cams = points[keep], normals[keep], labels[keep], cams[keep]
+    return Views(points, normals, labels, cams, intrinsics, np.asarray(extr).reshape(-1, 4, 4))
+
+
+def _render_views_pybullet(meshes, eyes, ups, centre, size, fov_deg, near, far, renderer):
+    """The depth-buffer path of :func:`render_views` (TinyRenderer or EGL through PyBullet)."""
     pts, nrm, labels, cams, extr = [], [], [], [], []
     with _scene(meshes, renderer) as (pb, cid, body_label, flag):
         proj = pb.computeProjectionMatrixFOV(fov_deg, 1.0, near, far, physicsClientId=cid)
         P = np.asarray(proj).reshape(4, 4).T
-        for v, d in enumerate(fibonacci_directions(n_views)):
-            eye = centre + distance * d
-            up = [0, 0, 1] if abs(d[2]) < 0.99 else [0, 1, 0]
-            view = pb.computeViewMatrix(eye.tolist(), centre.tolist(), up, physicsClientId=cid)
+        for v, (eye, up) in enumerate(zip(eyes, ups, strict=True)):
+            view = pb.computeViewMatrix(eye.tolist(), centre.tolist(), up.tolist(), physicsClientId=cid)
             V = np.asarray(view).reshape(4, 4).T  # world -> camera
             extr.append(V)
             _, _, _, depth, seg = pb.getCameraImage(size, size, view, proj, renderer=flag, physicsClientId=cid)
@@ -196,10 +266,7 @@ def render_views(meshes, n_views: int = 128, size: int = 128, fov_deg: float = 4
     normals = np.concatenate(nrm) if nrm else np.zeros((0, 3))
     labels = np.concatenate(labels) if labels else np.zeros(0, int)
     cams = np.concatenate(cams) if cams else np.zeros(0, int)
-    if voxel_m and len(points):
-        keep = voxel_downsample(points, voxel_m)
-        points, normals, labels, cams = points[keep], normals[keep], labels[keep], cams[keep]
-    return Views(points, normals, labels, cams, intrinsics, np.array(extr).reshape(-1, 4, 4))
+    return points, normals, labels, cams, extr
 
 
 @dataclass
@@ -215,15 +282,18 @@ class PartialCloud:
 def render_partial(object_mesh, T_world_object: np.ndarray, camera_distance_m: float = 0.6,
                    elevation_deg: float = 45.0, azimuth_deg: float = 0.0, size: int = 160,
                    fov_deg: float = 45.0, depth_noise_m: float = 0.001, rng: np.random.Generator | None = None,
-                   table_size_m: float = 1.0) -> PartialCloud:
+                   table_size_m: float = 1.0, renderer: str = "raycast") -> PartialCloud:
     """Single-view partial cloud of ``object_mesh`` (object frame) placed at ``T_world_object``.
 
     A 1 cm thick table of ``table_size_m`` sits below z = 0; the camera looks at the object's centre
     from ``camera_distance_m`` at the given elevation and azimuth. ``depth_noise_m`` is the standard
     deviation of Gaussian noise added along each pixel's ray (0 for a noiseless cloud; ``rng`` seeds it).
+    ``renderer`` as in :func:`render_views` (``raycast`` by default; points ordered row-major by
+    pixel); table points are removed by their label either way.
     """
     import trimesh
 
+    check_renderer(renderer)
     if depth_noise_m < 0:
         raise ValueError(f"depth_noise_m must be >= 0, got {depth_noise_m}")
     placed = object_mesh.copy()
@@ -235,14 +305,22 @@ def render_partial(object_mesh, T_world_object: np.ndarray, camera_distance_m: f
     eye = centre + camera_distance_m * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     near, far = 0.05, camera_distance_m + table_size_m
     f = 0.5 * size / np.tan(np.radians(fov_deg) / 2)
-    with _scene([placed, table], "tiny") as (pb, cid, body_label, flag):
-        view = pb.computeViewMatrix(eye.tolist(), centre.tolist(), [0, 0, 1], physicsClientId=cid)
-        proj = pb.computeProjectionMatrixFOV(fov_deg, 1.0, near, far, physicsClientId=cid)
-        V, P = np.asarray(view).reshape(4, 4).T, np.asarray(proj).reshape(4, 4).T
-        _, _, _, depth, seg = pb.getCameraImage(size, size, view, proj, renderer=flag, physicsClientId=cid)
-    seg = _label_lookup(np.asarray(seg).reshape(size, size), body_label)
-    world = depth_to_world(np.asarray(depth, np.float64).reshape(size, size), P, V, "tiny")
-    pts = world[seg == 0]
+    if renderer == "raycast":
+        from ngdata.raycast import look_at
+
+        V = look_at(eye, centre, [0, 0, 1])
+        world, _, labels, _ = _raycast([placed, table], V[None], size, fov_deg, near, far)
+        pts = world[labels == 0]
+    else:
+        with _scene([placed, table], renderer) as (pb, cid, body_label, flag):
+            view = pb.computeViewMatrix(eye.tolist(), centre.tolist(), [0, 0, 1], physicsClientId=cid)
+            proj = pb.computeProjectionMatrixFOV(fov_deg, 1.0, near, far, physicsClientId=cid)
+            V, P = np.asarray(view).reshape(4, 4).T, np.asarray(proj).reshape(4, 4).T
+            _, _, _, depth, seg = pb.getCameraImage(size, size, view, proj, renderer=flag, physicsClientId=cid)
+            hardware = flag == pb.ER_BULLET_HARDWARE_OPENGL
+        seg = _label_lookup(np.asarray(seg).reshape(size, size), body_label)
+        world = depth_to_world(np.asarray(depth, np.float64).reshape(size, size), P, V, "egl" if hardware else "tiny")
+        pts = world[seg == 0]
     if depth_noise_m > 0 and len(pts):
         rng = rng if rng is not None else np.random.default_rng(0)
         ray = pts - eye
