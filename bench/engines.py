@@ -9,12 +9,18 @@ For every (object, hand) pair, in one run on one machine:
    known on the same grasps: the verdicts' agreement, and each engine's agreement with the static
    squeeze test (``squeeze_balanced``, an analytic opinion neither engine computes);
 3. up to ``--pictures`` grasps on which the engines disagree are drawn, each with the displacement
-   per gravity direction in both engines (``<out>/disagreements.png``).
+   per gravity direction in both engines (``<out>/disagreements.png``);
+4. with ``--jitter-m`` > 0, how firm each engine's verdicts are: every selected grasp (of both
+   engines' selections) is checked again by both engines with the hand moved ``--jitter-m`` in a
+   seeded random direction, and the share of verdicts that change is counted per hand and engine. A
+   verdict that a sub-millimetre nudge flips says little about the grasp (``--stability-only``
+   reads the grasps of an earlier run in ``--out`` instead of sampling again).
 
 Writes ``<out>/engines.json`` (per pair and per hand; git revision, data version, command, machine).
 
     python bench/engines.py --out bench/results/engines                  # 7 objects x 5 hands
     python bench/engines.py --objects cracker_box --hands fetch,human --grasps 4 --out /tmp/engines
+    python bench/engines.py --out bench/results/engines --stability-only --jitter-m 0.0005
 """
 
 from __future__ import annotations
@@ -136,6 +142,40 @@ def per_hand(rows: list[dict]) -> dict:
     return table
 
 
+def stability(rows: list[dict], out: Path, jitter_m: float) -> dict:
+    """Per hand and engine: the share of verdicts that change when the hand moves ``jitter_m``
+    (one seeded random direction per grasp, the same for both engines)."""
+    from ngdata.hands import load_hand
+    from ngdata.objects import load_object
+    from ngdata.sample_app import read_grasps
+
+    flips: dict[str, dict[str, list[bool]]] = {}
+    for r in rows:
+        obj, hand = load_object(r["object"]), load_hand(r["hand"])
+        seen = set()
+        for selected_by in ENGINES:
+            path = out / selected_by / r["object"] / r["hand"] / "grasps.zarr"
+            if not path.exists():
+                continue
+            g = read_grasps(path)
+            keep = [k for k in range(len(g["q"])) if g["T_base"][k].tobytes() not in seen]  # each grasp once
+            seen.update(g["T_base"][k].tobytes() for k in keep)
+            if not keep:
+                continue
+            rng = np.random.default_rng([pair_seed(r["object"], r["hand"]), ENGINES.index(selected_by)])
+            steps = rng.normal(size=(len(keep), 3))
+            moved = np.array(g["T_base"][keep], float)
+            moved[:, :3, 3] += jitter_m * steps / np.linalg.norm(steps, axis=1, keepdims=True)
+            for engine in ENGINES:
+                base, _, _ = recheck(obj, hand, {"T_base": g["T_base"][keep], "q": g["q"][keep]}, engine)
+                nudged, _, _ = recheck(obj, hand, {"T_base": moved, "q": g["q"][keep]}, engine)
+                flips.setdefault(r["hand"], {}).setdefault(engine, []).extend((base != nudged).tolist())
+        print(f"stability {r['object']}/{r['hand']}: " + ", ".join(
+            f"{e} {np.mean(v):.3f}" for e, v in flips.get(r["hand"], {}).items()), flush=True)
+    return {hand: {e: {"grasps": len(v), "changed": float(np.mean(v))} for e, v in per.items()}
+            for hand, per in flips.items()}
+
+
 def draw_disagreements(rows: list[dict], out: Path, limit: int) -> Path | None:
     """Up to ``limit`` grasps the engines judge differently, drawn with both engines' displacements."""
     from ngdata.hands import load_hand
@@ -143,7 +183,7 @@ def draw_disagreements(rows: list[dict], out: Path, limit: int) -> Path | None:
     from ngdata.render import hand_scene, render_views, save_png
     from ngdata.sample_app import read_grasps
 
-    tiles = []
+    tiles, drawn = [], set()
     for r in rows:
         for engine, c in r.get("cross", {}).items():
             other = ENGINES[1 - ENGINES.index(engine)]
@@ -151,6 +191,9 @@ def draw_disagreements(rows: list[dict], out: Path, limit: int) -> Path | None:
                 if len(tiles) >= limit:
                     break
                 g = read_grasps(out / engine / r["object"] / r["hand"] / "grasps.zarr")
+                if g["T_base"][k].tobytes() in drawn:  # both engines selected it: draw it once
+                    continue
+                drawn.add(g["T_base"][k].tobytes())
                 hand, obj = load_hand(r["hand"]), load_object(r["object"])
                 mm = {e: np.round(1e3 * np.array(c["displacement_m"][e][k]), 0).astype(int).tolist() for e in ENGINES}
                 title = (f"{r['object']}/{r['hand']} #{k} ({engine}'s): " + "; ".join(
@@ -170,10 +213,20 @@ def main() -> None:
     ap.add_argument("--grasps", type=int, default=10, help="grasps per pair and engine")
     ap.add_argument("--pictures", type=int, default=8, help="disagreements to draw")
     ap.add_argument("--out", default="bench/results/engines")
+    ap.add_argument("--jitter-m", type=float, default=0.0, help="> 0: the verdicts' stability under this nudge")
+    ap.add_argument("--stability-only", action="store_true", help="only the stability test, on --out's grasps")
     a = ap.parse_args()
     logging.basicConfig(level=logging.WARNING)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
+    if a.stability_only:
+        report = json.loads((out / "engines.json").read_text())
+        report["stability"] = {"jitter_m": a.jitter_m, "stability_meta": run_meta(),
+                               "per_hand": stability(report["pairs"], out, a.jitter_m)}
+        (out / "engines.json").write_text(json.dumps(report, indent=1))
+        for hand, per in report["stability"]["per_hand"].items():
+            print(f"{hand:9s} " + "  ".join(f"{e}: {v['changed']:.3f} of {v['grasps']}" for e, v in per.items()))
+        return
     rows = []
     for obj in a.objects.split(","):
         for hand in a.hands.split(","):
@@ -195,8 +248,11 @@ def main() -> None:
                   f"         {v['agree'] or 0:.2f}   {v['agree_with_squeeze'] or 0:.2f}/{v[f'{other}_agree_with_squeeze'] or 0:.2f}"
                   f"                 {v['seconds_physics_per_grasp']:.2f}")
     pic = draw_disagreements(rows, out, a.pictures)
-    (out / "engines.json").write_text(json.dumps({**run_meta(), "grasps_per_pair": a.grasps, "per_hand": table,
-                                                  "pairs": rows, "pictures": str(pic) if pic else None}, indent=1))
+    report = {**run_meta(), "grasps_per_pair": a.grasps, "per_hand": table, "pairs": rows,
+              "pictures": str(pic) if pic else None}
+    if a.jitter_m > 0:
+        report["stability"] = {"jitter_m": a.jitter_m, "per_hand": stability(rows, out, a.jitter_m)}
+    (out / "engines.json").write_text(json.dumps(report, indent=1))
     print(f"wrote {out / 'engines.json'}" + (f" and {pic}" if pic else ""))
 
 

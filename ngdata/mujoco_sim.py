@@ -92,6 +92,9 @@ def check_mujoco_settings(settings, group: str) -> None:
     if not (np.isfinite(settings.mujoco_solref_s) and settings.mujoco_solref_s >= 2 * dt):
         raise NgDataError(f"{group}.mujoco_solref_s={settings.mujoco_solref_s}: the contact time constant must "
                           f"be at least twice mujoco_timestep_s ({2 * dt:g} s), or MuJoCo's contacts go unstable")
+    noslip = settings.mujoco_noslip_iterations
+    if not (isinstance(noslip, int) and not isinstance(noslip, bool) and noslip >= 0):
+        raise NgDataError(f"{group}.mujoco_noslip_iterations={noslip!r}: must be a whole number >= 0")
     for name in ("mujoco_impratio", "mujoco_slide_kp_n_per_m", "mujoco_slide_armature_kg"):
         value = getattr(settings, name)
         if not (np.isfinite(value) and value > 0):
@@ -214,6 +217,7 @@ def configure(spec, settings) -> None:
     spec.option.timestep = settings.mujoco_timestep_s
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
     spec.option.impratio = settings.mujoco_impratio
+    spec.option.noslip_iterations = int(settings.mujoco_noslip_iterations)
     spec.option.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
     spec.option.o_solref = [settings.mujoco_solref_s, 1.0]
     spec.option.enableflags |= mujoco.mjtEnableBit.mjENBL_OVERRIDE  # every contact gets that solref

@@ -159,13 +159,14 @@ class PhysicsSettings:
     """
 
     enabled: bool = True
-    engine: str = "pybullet"  # mujoco | pybullet (ngdata.mujoco_sim, or this module)
+    engine: str = "mujoco"  # mujoco | pybullet (ngdata.mujoco_sim, or this module; docs/grasps.md "Engines")
     test: str = "gravity"  # gravity: gravity from six directions; force: an external force on the
     # object from six directions with gravity off (DexGraspBench's test; MuJoCo only)
     force_n: float = 0.0  # test=force: the force's magnitude in newtons (0: the object's weight)
     mujoco_timestep_s: float = 0.002  # MuJoCo's default step
     mujoco_solref_s: float = 0.005  # MuJoCo contact (and coupling) time constant, >= 2 steps
     mujoco_impratio: float = 10.0  # frictional to normal constraint impedance (elliptic cones)
+    mujoco_noslip_iterations: int = 10  # MuJoCo's no-slip post-solver: static friction without the creep of soft contacts (as Bullet's friction anchors)
     mujoco_slide_kp_n_per_m: float = 1e4  # prismatic finger servo stiffness (capped at max_force_n)
     mujoco_slide_armature_kg: float = 0.05  # prismatic finger armature (servo stability)
     duration_s: float = 1.0  # per gravity direction

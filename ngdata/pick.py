@@ -82,10 +82,11 @@ class PickSettings:
     # test executes): without them a held object creeps out of the Fetch's fingers during the hold. At the true
     # pose, seven objects x 20 scenes: 0.77 picked without, 0.98 with (bench/pick_ceiling.py; docs/results.md)
     contact_breaking_m: float = 0.02  # Bullet's contact breaking threshold (its default)
-    engine: str = "pybullet"  # mujoco | pybullet, as ngdata.physics.PhysicsSettings.engine
+    engine: str = "mujoco"  # mujoco | pybullet, as ngdata.physics.PhysicsSettings.engine
     mujoco_timestep_s: float = 0.002  # the MuJoCo settings of ngdata.physics.PhysicsSettings
     mujoco_solref_s: float = 0.005
     mujoco_impratio: float = 10.0
+    mujoco_noslip_iterations: int = 10
     mujoco_slide_kp_n_per_m: float = 1e4
     mujoco_slide_armature_kg: float = 0.05
 
