@@ -7,7 +7,7 @@ from ngdata.cli import main
 from ngdata.errors import NgDataError
 from ngdata.hands import load_hand
 from ngdata.objects import load_object
-from ngdata.physics import GraspSimulator, PhysicsSettings
+from ngdata.physics import PhysicsSettings, grasp_simulator
 from ngdata.sample_app import format_summary, read_grasps, run_sample
 from ngdata.sampler import SamplerSettings, evaluate, exact_check_hand
 
@@ -174,7 +174,7 @@ def test_the_seat_test_selects_seated_grasps_first(tmp_path):
     assert s["checked_as_seated"] == min(s["seated"], 2)
     assert f"({s['checked_as_seated']} checked as they seated)" in format_summary(s)
     stored = read_grasps(tmp_path / "seat" / "grasps.zarr")
-    with GraspSimulator(load_object("cracker_box"), load_hand("human"), PhysicsSettings(duration_s=0.2)) as sim:
+    with grasp_simulator(load_object("cracker_box"), load_hand("human"), PhysicsSettings(duration_s=0.2)) as sim:
         for T, q, ok, disp in zip(stored["T_base"], stored["q"], stored["sim_success"], stored["sim_displacement_m"],
                                   strict=True):
             held, d = sim.check(T, q)
@@ -186,7 +186,7 @@ def test_the_seat_test_selects_seated_grasps_first(tmp_path):
     obj, human = load_object("cracker_box"), load_hand("human")
     checks = evaluate(obj, exact_check_hand("human", settings), stored["T_base"], stored["q"], settings)
     assert [reason for reason, _ in checks] == [None, None]
-    with GraspSimulator(obj, human, PhysicsSettings(duration_s=0.2)) as sim:
+    with grasp_simulator(obj, human, PhysicsSettings(duration_s=0.2)) as sim:
         assert all(sim.seat(T, q) < 0.01 for T, q in zip(stored["T_base"], stored["q"], strict=True))
     # without re-posing, the same seed seats only grasps as sampled
     plain = SamplerSettings(max_candidates=1024, batch=128, accept_factor=3, seat_max_m={"human": 0.01},
@@ -226,7 +226,7 @@ def test_the_allegro_seat_tests_its_grasps_by_default_in_farthest_point_order(tm
     seated = stored["sim_settle_m"] < 0.01
     assert seated[: min(s["seated"], 3)].all()  # the seated grasps are selected first
     # the seated grasps' verdicts are those of a check of their own
-    with GraspSimulator(load_object("cracker_box"), load_hand("allegro"), PhysicsSettings(duration_s=0.2)) as sim:
+    with grasp_simulator(load_object("cracker_box"), load_hand("allegro"), PhysicsSettings(duration_s=0.2)) as sim:
         for T, q, ok in zip(stored["T_base"][seated], stored["q"][seated], stored["sim_success"][seated], strict=True):
             assert sim.check(T, q)[0] == ok
 
