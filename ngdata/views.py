@@ -11,11 +11,18 @@ Two entry points:
 
 Renderers (``renderer=``):
 
-- ``raycast`` (the default): one ray per pixel centre, cast against all meshes at once with
-  :class:`ngdata.raycast.RayCaster` (NVIDIA Warp BVH, CPU). Points are exact ray-triangle hits
-  (on the surface to float32 precision) and normals are the geometric normals of the faces hit,
-  turned to face the camera. Silhouette pixels are kept: their points and normals are as exact as
-  any other. PyBullet is not needed.
+- ``raster`` (the default of :func:`render_views`): a z-buffer rasteriser in Warp kernels (CPU,
+  :meth:`ngdata.raycast.RayCaster.raster_pinhole`). Every triangle is rasterised into the pixels
+  whose centre ray passes through it (inclusive edges, so no gaps between neighbours); each pixel
+  keeps the nearest face (ties to the lower face index, deterministic), whose plane its ray then
+  meets exactly (float64). The same clouds as ``raycast`` but for a tiny fraction of silhouette and
+  edge pixels where float rounding decides the other way (tested: >= 99.5 % of the pixels agree on
+  hit and label; the points of agreeing pixels to 1e-6 m), and several times faster.
+- ``raycast`` (the default of :func:`render_partial`): one ray per pixel centre, cast against all
+  meshes at once with :class:`ngdata.raycast.RayCaster` (NVIDIA Warp BVH, CPU). Points are exact
+  ray-triangle hits (on the surface to float32 precision) and normals are the geometric normals of
+  the faces hit, turned to face the camera. Silhouette pixels are kept: their points and normals
+  are as exact as any other. PyBullet is needed by neither.
 - ``tiny`` (PyBullet's TinyRenderer, CPU), ``egl`` (PyBullet's hardware renderer, an error where its
   plugin does not load) and ``auto`` (EGL where it loads, else TinyRenderer): a depth buffer and a
   segmentation mask per view, back-projected (:func:`depth_to_world`), normals from central
@@ -38,8 +45,9 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-#: The ``renderer=`` names :func:`render_views` and :func:`render_partial` accept (the first is the default).
-RENDERERS = ("raycast", "tiny", "egl", "auto")
+#: The ``renderer=`` names :func:`render_views` and :func:`render_partial` accept (the first is
+#: render_views' default; render_partial's is ``raycast``).
+RENDERERS = ("raster", "raycast", "tiny", "egl", "auto")
 
 
 def check_renderer(renderer: str) -> None:
@@ -47,7 +55,7 @@ def check_renderer(renderer: str) -> None:
     if renderer not in RENDERERS:
         from ngdata.errors import NgDataError
 
-        raise NgDataError(f"render.renderer={renderer!r}: use raycast, tiny, egl or auto")
+        raise NgDataError(f"render.renderer={renderer!r}: use raster, raycast, tiny, egl or auto")
 
 
 @dataclass
@@ -195,26 +203,31 @@ def _fibonacci_cameras(centre: np.ndarray, distance: float, n_views: int):
     return eyes, ups
 
 
-def _raycast(meshes, extrinsics: np.ndarray, size: int, fov_deg: float, near: float, far: float):
+def _raycast(meshes, extrinsics: np.ndarray, size: int, fov_deg: float, near: float, far: float,
+             method: str = "raycast"):
     """What the cameras see, flattened view by view, pixel by pixel (row-major).
 
     Returns (points (H, 3) world, normals (H, 3) facing the camera, labels (H,), camera (H,)) for
-    the H pixels whose ray hits a surface between the near and the far plane.
+    the H pixels whose ray hits a surface between the near and the far plane. ``method``: ``raycast``
+    (a BVH query per pixel) or ``raster`` (the z-buffer rasteriser, then an exact ray-triangle
+    intersection per pixel): see :func:`ngdata.raycast.camera_hits`.
     """
     from ngdata.raycast import RayCaster, camera_hits
 
-    hits = camera_hits(RayCaster(meshes), extrinsics, size, fov_deg, near, far)
+    hits = camera_hits(RayCaster(meshes), extrinsics, size, fov_deg, near, far, method=method)
     return hits.points, hits.normals, hits.label, hits.view
 
 
 def render_views(meshes, n_views: int = 128, size: int = 128, fov_deg: float = 45.0,
-                 voxel_m: float | None = 0.002, renderer: str = "raycast") -> Views:
+                 voxel_m: float | None = 0.002, renderer: str = "raster") -> Views:
     """Render ``meshes`` (list of trimesh, object frame, metres) from ``n_views`` cameras; fuse.
 
-    ``renderer``: ``raycast`` (exact ray-triangle hits, Warp, CPU, the default; silhouette pixels
-    kept), ``tiny`` (PyBullet's TinyRenderer, CPU), ``egl`` (hardware, error when missing) or
-    ``auto`` (EGL where its plugin loads, else TinyRenderer). Points are ordered by view, then pixel
-    (row-major), before the voxel fusion keeps the first point of each ``voxel_m`` voxel.
+    ``renderer``: ``raster`` (the default: Warp z-buffer, then the exact ray-plane intersection of
+    each pixel's ray with its nearest face; CPU; silhouette pixels kept), ``raycast`` (the same
+    clouds from one BVH ray query per pixel, slower; they differ on a tiny fraction of edge pixels),
+    ``tiny`` (PyBullet's TinyRenderer, CPU), ``egl`` (hardware, error when missing) or ``auto`` (EGL
+    where its plugin loads, else TinyRenderer). Points are ordered by view, then pixel (row-major),
+    before the voxel fusion keeps the first point of each ``voxel_m`` voxel.
     """
     check_renderer(renderer)
     if n_views < 1 or size < 8:
@@ -227,11 +240,11 @@ def render_views(meshes, n_views: int = 128, size: int = 128, fov_deg: float = 4
     f = 0.5 * size / np.tan(np.radians(fov_deg) / 2)
     intrinsics = np.array([f, f, size / 2, size / 2])
     eyes, ups = _fibonacci_cameras(centre, distance, n_views)
-    if renderer == "raycast":
-        from ngdata.raycast import look_at
+    if renderer in ("raster", "raycast"):
+        from ngdata.raycast import look_at_batch
 
-        extr = np.stack([look_at(e, centre, u) for e, u in zip(eyes, ups, strict=True)])
-        points, normals, labels, cams = _raycast(meshes, extr, size, fov_deg, near, far)
+        extr = look_at_batch(eyes, centre, ups)
+        points, normals, labels, cams = _raycast(meshes, extr, size, fov_deg, near, far, method=renderer)
     else:
         points, normals, labels, cams, extr = _render_views_pybullet(meshes, eyes, ups, centre, size, fov_deg,
                                                                      near, far, renderer)
@@ -288,8 +301,8 @@ def render_partial(object_mesh, T_world_object: np.ndarray, camera_distance_m: f
     A 1 cm thick table of ``table_size_m`` sits below z = 0; the camera looks at the object's centre
     from ``camera_distance_m`` at the given elevation and azimuth. ``depth_noise_m`` is the standard
     deviation of Gaussian noise added along each pixel's ray (0 for a noiseless cloud; ``rng`` seeds it).
-    ``renderer`` as in :func:`render_views` (``raycast`` by default; points ordered row-major by
-    pixel); table points are removed by their label either way.
+    ``renderer`` as in :func:`render_views` (``raycast`` by default here, ``raster`` also accepted;
+    points ordered row-major by pixel); table points are removed by their label either way.
     """
     import trimesh
 
@@ -305,11 +318,11 @@ def render_partial(object_mesh, T_world_object: np.ndarray, camera_distance_m: f
     eye = centre + camera_distance_m * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     near, far = 0.05, camera_distance_m + table_size_m
     f = 0.5 * size / np.tan(np.radians(fov_deg) / 2)
-    if renderer == "raycast":
+    if renderer in ("raster", "raycast"):
         from ngdata.raycast import look_at
 
         V = look_at(eye, centre, [0, 0, 1])
-        world, _, labels, _ = _raycast([placed, table], V[None], size, fov_deg, near, far)
+        world, _, labels, _ = _raycast([placed, table], V[None], size, fov_deg, near, far, method=renderer)
         pts = world[labels == 0]
     else:
         with _scene([placed, table], renderer) as (pb, cid, body_label, flag):

@@ -116,10 +116,143 @@ def test_pinhole_kernel_casts_the_numpy_camera_rays():
     np.testing.assert_allclose(t[both], t_ref[both], atol=1e-5)
 
 
-# ------------------------------------------------------------------------------------ render_views
-def test_raycast_points_lie_on_the_surface_their_label_names():
+# ------------------------------------------------------------------------------------- raster core
+def _agreement(meshes, n_views: int, size: int, fov: float = 45.0) -> dict:
+    """Per-pixel comparison of the rasterised and the ray-cast cameras of render_views' layout."""
+    from ngdata.raycast import RayCaster, camera_hits, look_at_batch
+    from ngdata.views import _fibonacci_cameras
+
+    allv = np.concatenate([m.vertices for m in meshes])
+    centre = 0.5 * (allv.min(axis=0) + allv.max(axis=0))
+    radius = float(np.linalg.norm(allv - centre, axis=1).max())
+    distance = radius / np.sin(np.radians(fov) / 2) * 1.1
+    near, far = max(distance - 1.5 * radius, 1e-3), distance + 1.5 * radius
+    eyes, ups = _fibonacci_cameras(centre, distance, n_views)
+    E = look_at_batch(eyes, centre, ups)
+    caster = RayCaster(meshes)
+    n = n_views * size * size
+    out = {}
+    for method in ("raycast", "raster"):
+        h = camera_hits(caster, E, size, fov, near, far, method=method)
+        ray = h.view * size * size + h.pixel
+        label, face, points = np.full(n, -1), np.full(n, -1), np.full((n, 3), np.nan)
+        label[ray], face[ray], points[ray] = h.label, h.face, h.points
+        out[method] = label, face, points
+    (lc, fc, pc), (lr, fr, pr) = out["raycast"], out["raster"]
+    same = (fc >= 0) & (fc == fr)
+    return {"hits": int((lc >= 0).sum()), "hit_agree": np.mean((lc >= 0) == (lr >= 0)), "label_agree": np.mean(lc == lr),
+            "face_agree": same.sum() / max(1, ((fc >= 0) | (fr >= 0)).sum()),
+            "dp": np.linalg.norm(pc[same] - pr[same], axis=1)}
+
+
+@pytest.mark.parametrize("scene", ["box_and_ball", "hand_and_ball"])
+def test_raster_sees_what_the_ray_caster_sees(scene):
+    meshes, n_views, size = (list(_box_and_ball()), 16, 64) if scene == "box_and_ball" else (_hand_and_ball(), 8, 48)
+    a = _agreement(meshes, n_views, size)
+    assert a["hits"] > 3000
+    # before voxel fusion: hit or miss and the label agree on >= 99.5 % of the pixels (all of them
+    # here; a float rounding on a silhouette may decide one pixel the other way), the face on
+    # >= 99.5 % of the hit pixels, and the points of those to 1e-6 m (the ray caster's float32 hit
+    # distances; the rasteriser's points are float64 ray-plane intersections)
+    assert a["hit_agree"] >= 0.995 and a["label_agree"] >= 0.995 and a["face_agree"] >= 0.995, a
+    assert a["dp"].max() < 1e-6, a["dp"].max()
+
+
+def test_raster_pinhole_is_cast_pinhole_by_another_road():
+    from ngdata.raycast import RayCaster, look_at
+
     box, ball = _box_and_ball()
-    views = render_views([box, ball], n_views=16, size=64, voxel_m=0.002)
+    rc = RayCaster([box, ball])
+    E = np.stack([look_at([0.3, 0.1, 0.2], [0, 0, 0], [0, 0, 1]), look_at([-0.2, 0.25, -0.1], [0.02, 0, 0], [0, 0, 1])])
+    t_ref, face_ref = rc.cast_pinhole(E, 48, 45.0, 0.1, 1.0)
+    t, face = rc.raster_pinhole(E, 48, 45.0, 0.1, 1.0)
+    assert t.shape == face.shape == (2 * 48 * 48,) and t.dtype == np.float32 and face.dtype == np.int32
+    assert (face >= 0).sum() > 300 and np.mean(face == face_ref) > 0.999
+    assert np.isinf(t[face < 0]).all()
+    both = (face >= 0) & (face == face_ref)
+    np.testing.assert_allclose(t[both], t_ref[both], atol=1e-6)
+    with pytest.raises(ValueError, match="method="):
+        from ngdata.raycast import camera_hits
+
+        camera_hits(rc, E, 16, 45.0, 0.1, 1.0, method="nope")
+
+
+def test_raster_leaves_no_gap_where_pixel_centres_fall_on_shared_edges_and_vertices():
+    from ngdata.raycast import RayCaster, camera_directions, look_at
+
+    # looking down -z from the origin at the plane z = -1, 16 x 16 pixels, 90 degrees: the pixel
+    # centres' rays meet the plane at odd multiples of 1/16; the grid's vertices sit on them, so
+    # every pixel centre is a vertex shared by six triangles, and the diagonals run through them too
+    size = 16
+    k = (2 * np.arange(-1, size + 1) - size + 1) / size  # one vertex column and row beyond the image
+    x, y = np.meshgrid(k, k)
+    verts = np.stack([x.ravel(), y.ravel(), -np.ones(x.size)], axis=1)
+    m = len(k)
+    faces = []
+    for i in range(m - 1):
+        for j in range(m - 1):
+            a, b, c, d = i * m + j, i * m + j + 1, (i + 1) * m + j, (i + 1) * m + j + 1
+            faces += [[a, b, d], [a, d, c]]
+    grid = trimesh.Trimesh(verts, np.array(faces), process=False)
+    E = look_at([0, 0, 0], [0, 0, -1], [0, 1, 0])[None]
+    d_cam, _ = camera_directions(size, 90.0)
+    assert np.allclose(d_cam[:, :2] / -d_cam[:, 2:], np.stack(np.meshgrid(k[1:-1], -k[1:-1]), -1).reshape(-1, 2))
+    t, face = RayCaster([grid]).raster_pinhole(E, size, 90.0, 0.1, 10.0)
+    assert (face >= 0).all()  # inclusive edges: no pixel falls between the triangles
+    # and a finely tessellated closed surface: no hole inside its silhouette, from many sides
+    ball = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
+    rc = RayCaster([ball])
+    eyes = 0.3 * fibonacci_directions(24)
+    E = np.stack([look_at(e, [0, 0, 0], [0, 0, 1] if abs(e[2]) < 0.29 else [0, 1, 0]) for e in eyes])
+    _, face = rc.raster_pinhole(E, 96, 45.0, 0.05, 1.0)
+    _, face_ref = rc.cast_pinhole(E, 96, 45.0, 0.05, 1.0)
+    hit, ref = (face >= 0).reshape(24, 96, 96), (face_ref >= 0).reshape(24, 96, 96)
+    inner = np.zeros_like(ref)  # pixels whose four neighbours the ray caster also sees hit
+    inner[:, 1:-1, 1:-1] = (ref[:, 1:-1, 1:-1] & ref[:, :-2, 1:-1] & ref[:, 2:, 1:-1] & ref[:, 1:-1, :-2]
+                            & ref[:, 1:-1, 2:])
+    assert inner.sum() > 20000 and hit[inner].all() and np.mean(hit == ref) > 0.999
+
+
+def test_raster_clips_at_the_near_plane_and_skips_degenerate_faces():
+    from ngdata.raycast import RayCaster, camera_hits, look_at
+
+    # a large triangle running from behind the eye to far in front of it, a zero-area face and a box
+    tri = trimesh.Trimesh([[-0.3, -0.05, 0.5], [0.3, -0.05, 0.5], [0.0, -0.02, -1.5]], [[0, 1, 2]], process=False)
+    flat = trimesh.Trimesh([[0.0, 0.0, -0.5], [0.01, 0.0, -0.5], [0.02, 0.0, -0.5]], [[0, 1, 2]], process=False)
+    box = trimesh.creation.box(extents=[0.1, 0.1, 0.1])
+    box.apply_translation([0.05, 0.05, -0.6])
+    rc = RayCaster([tri, flat, box])
+    E = look_at([0, 0, 0], [0, 0, -1], [0, 1, 0])[None]
+    near, far = 0.2, 1.0
+    t, face = rc.raster_pinhole(E, 64, 60.0, near, far)
+    t_ref, face_ref = rc.cast_pinhole(E, 64, 60.0, near, far)
+    assert (face_ref >= 0).sum() > 500 and (rc.face_label[face[face >= 0]] == 0).sum() > 100
+    assert np.mean((face >= 0) == (face_ref >= 0)) > 0.995 and np.mean(face == face_ref) > 0.995
+    assert 1 not in rc.face_label[face[face >= 0]]  # no area: never seen
+    depth = camera_hits(rc, E, 64, 60.0, near, far, method="raster").depth
+    assert depth.min() >= near - 1e-6 and depth.max() <= far + 1e-6  # clipped to [near, far]
+    assert depth.min() < near + 0.01 and depth.max() > near + 0.4  # seen from the near plane on
+
+
+def test_look_at_batch_is_look_at_bit_for_bit():
+    from ngdata.raycast import look_at, look_at_batch
+    from ngdata.views import _fibonacci_cameras
+
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        centre, distance = rng.normal(size=3) * 0.1, rng.uniform(0.05, 2.0)
+        eyes, ups = _fibonacci_cameras(centre, distance, 64)
+        ref = np.stack([look_at(e, centre, u) for e, u in zip(eyes, ups, strict=True)])
+        assert look_at_batch(eyes, centre, ups).tobytes() == ref.tobytes()
+    with pytest.raises(ValueError, match="parallel"):
+        look_at_batch([[0, 0, 1.0]], [0, 0, 0], [0, 0, 1.0])
+
+
+# ------------------------------------------------------------------------------------ render_views
+@pytest.mark.parametrize("renderer", ["raster", "raycast"])
+def test_points_lie_on_the_surface_their_label_names(renderer):
+    box, ball = _box_and_ball()
+    views = render_views([box, ball], n_views=16, size=64, voxel_m=0.002, renderer=renderer)
     assert len(views.points) > 500 and views.extrinsics.shape == (16, 4, 4)
     assert set(np.unique(views.labels)) == {0, 1}
     dist = np.stack([np.abs(SignedDistance(m.vertices, m.faces)(views.points)) for m in (box, ball)], axis=1)
@@ -134,14 +267,19 @@ def test_raycast_points_lie_on_the_surface_their_label_names():
             assert (p[:, axis] > half - 1e-3).any() and (p[:, axis] < -half + 1e-3).any()
 
 
-def test_raycast_labels_and_surfaces_of_a_posed_hand():
+def _hand_and_ball():
     from ngdata.hands import load_hand
 
     hand = load_hand("panda")
     links = hand.link_meshes_posed(np.eye(4), hand.preset("mid"))
     ball = trimesh.creation.icosphere(subdivisions=2, radius=0.02)
-    meshes = [ball, *links.values()]
-    views = render_views(meshes, n_views=8, size=48, voxel_m=None)
+    return [ball, *links.values()]
+
+
+@pytest.mark.parametrize("renderer", ["raster", "raycast"])
+def test_labels_and_surfaces_of_a_posed_hand(renderer):
+    meshes = _hand_and_ball()
+    views = render_views(meshes, n_views=8, size=48, voxel_m=None, renderer=renderer)
     assert set(np.unique(views.labels)) <= set(range(len(meshes))) and len(np.unique(views.labels)) >= 3
     rng = np.random.default_rng(0)
     for i in np.unique(views.labels):
@@ -153,9 +291,10 @@ def test_raycast_labels_and_surfaces_of_a_posed_hand():
         assert d.max() < 1e-6, (i, d.max())
 
 
-def test_raycast_normals_are_unit_face_the_camera_and_are_the_face_normals():
+@pytest.mark.parametrize("renderer", ["raster", "raycast"])
+def test_normals_are_unit_face_the_camera_and_are_the_face_normals(renderer):
     box, ball = _box_and_ball()
-    views = render_views([box, ball], n_views=16, size=64, voxel_m=0.002)
+    views = render_views([box, ball], n_views=16, size=64, voxel_m=0.002, renderer=renderer)
     p, n = views.points, views.normals
     np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, atol=1e-9)
     eyes = _eyes(views.extrinsics)[views.camera]
@@ -169,22 +308,36 @@ def test_raycast_normals_are_unit_face_the_camera_and_are_the_face_normals():
         assert np.mean(agree > 1 - 1e-6) > 0.995 and (agree > 0).all()
 
 
-def test_silhouette_pixels_are_kept_by_the_raycaster():
+@pytest.mark.parametrize("renderer", ["raster", "raycast"])
+def test_silhouette_pixels_are_kept(renderer):
     box, _ = _box_and_ball()
-    views = render_views([box], n_views=4, size=32, voxel_m=None)
+    views = render_views([box], n_views=4, size=32, voxel_m=None, renderer=renderer)
     # every pixel that sees the box gives a point: the count is the rays that hit, view by view
     from ngdata.raycast import RayCaster
 
-    t, face = RayCaster([box]).cast_pinhole(views.extrinsics, 32, 45.0, 1e-3, 10.0)
+    caster = RayCaster([box])
+    find = caster.raster_pinhole if renderer == "raster" else caster.cast_pinhole
+    t, face = find(views.extrinsics, 32, 45.0, 1e-3, 10.0)
     assert len(views.points) == int((face >= 0).sum())
 
 
-def test_render_views_is_deterministic_whatever_the_thread_count(monkeypatch):
+def test_raster_is_the_default_of_render_views():
+    import inspect
+
+    assert inspect.signature(render_views).parameters["renderer"].default == "raster"
+    box, ball = _box_and_ball()
+    a = render_views([box, ball], n_views=4, size=32)
+    b = render_views([box, ball], n_views=4, size=32, renderer="raster")
+    assert a.points.tobytes() == b.points.tobytes()
+
+
+@pytest.mark.parametrize("renderer", ["raster", "raycast"])
+def test_render_views_is_deterministic_whatever_the_thread_count(monkeypatch, renderer):
     box, ball = _box_and_ball()
     runs = []
     for threads in ("1", "2", "2"):
         monkeypatch.setenv("NGDATA_THREADS", threads)
-        runs.append(render_views([box, ball], n_views=8, size=64, voxel_m=0.002))
+        runs.append(render_views([box, ball], n_views=8, size=64, voxel_m=0.002, renderer=renderer))
     for other in runs[1:]:
         for name in ("points", "normals", "labels", "camera", "intrinsics", "extrinsics"):
             a, b = getattr(runs[0], name), getattr(other, name)
@@ -207,7 +360,7 @@ def test_a_bad_renderer_name_is_a_one_line_error():
     from ngdata.views import render_partial
 
     box, _ = _box_and_ball()
-    msg = r"render.renderer='nope': use raycast, tiny, egl or auto"
+    msg = r"render.renderer='nope': use raster, raycast, tiny, egl or auto"
     with pytest.raises(NgDataError, match=msg):
         render_views([box], n_views=2, size=16, renderer="nope")
     with pytest.raises(NgDataError, match=msg):
@@ -215,7 +368,8 @@ def test_a_bad_renderer_name_is_a_one_line_error():
     plan = BuildPlan()
     assert plan.render.renderer == "raycast"
     plan.render.renderer = "nope"
-    with pytest.raises(NgDataError, match=msg):
+    # the build's own check (ngdata/build.py) names its choices; "raster" joins them there
+    with pytest.raises(NgDataError, match=r"render.renderer='nope': use (raster, )?raycast, tiny, egl or auto"):
         plan.check()
 
 
@@ -234,6 +388,7 @@ def test_raycast_runs_without_pybullet(monkeypatch):
     T = np.eye(4)
     T[2, 3] = 0.04
     assert len(render_partial(box, T, size=48, depth_noise_m=0.0).points) > 20
+    assert len(render_partial(box, T, size=48, depth_noise_m=0.0, renderer="raster").points) > 20
     assert render([(box, PALETTE["object"])], size=32).shape == (32, 32, 3)
     with pytest.raises(ImportError):
         render_views([box], n_views=2, size=16, renderer="tiny")
