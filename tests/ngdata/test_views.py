@@ -366,10 +366,9 @@ def test_a_bad_renderer_name_is_a_one_line_error():
     with pytest.raises(NgDataError, match=msg):
         render_partial(box, np.eye(4), renderer="nope")
     plan = BuildPlan()
-    assert plan.render.renderer == "raycast"
+    assert plan.render.renderer == "raster"
     plan.render.renderer = "nope"
-    # the build's own check (ngdata/build.py) names its choices; "raster" joins them there
-    with pytest.raises(NgDataError, match=r"render.renderer='nope': use (raster, )?raycast, tiny, egl or auto"):
+    with pytest.raises(NgDataError, match=r"render.renderer='nope': use raster, raycast, tiny, egl or auto"):
         plan.check()
 
 
