@@ -33,20 +33,33 @@ def test_transfer_matrix_executes_every_transferred_grasp(smoke_run, tmp_path):
     assert "\\begin{tabular}" in (tmp_path / "transfer.tex").read_text()
 
 
-def test_transfer_query_ranks_the_target_hand_and_bad_requests_are_named(smoke_run, tmp_path):
+def test_transfer_query_ranks_the_target_hand_and_bad_requests_are_named(smoke_run, tiny_store, tmp_path):
+    import shutil
+
+    import zarr
+
     r = run_transfer(_transfer(smoke_run, tmp_path, source="barrett:0", target="fetch", top=3))
     d = [g["latent_l1"] for g in r["ranked"]]
     assert len(d) == 3 and d == sorted(d)
-    # held_only (default): the ranking is the full ranking with the grasps that dropped left out
+    # held_only (default): the ranking is the full ranking with the grasps that dropped left out. A
+    # copy of the tiny store in which two of each target hand's grasps dropped (the store's own may
+    # all hold)
+    store = tmp_path / "dropped.zarr"
+    shutil.copytree(tiny_store, store)
+    for target in ("fetch", "panda", "barrett"):
+        held_array = zarr.open_group(str(store), mode="r+")["cracker_box"][target]["sim_success"]
+        flags = np.asarray(held_array[...], bool)
+        flags[:2] = False
+        held_array[...] = flags
     dropped = 0
     for target in ("fetch", "panda", "barrett"):
-        kw = dict(source="fetch:0", target=target, top=1000)
+        kw = dict(source="fetch:0", target=target, top=1000, dataset=str(store))
         held = run_transfer(_transfer(smoke_run, tmp_path, **kw))["ranked"]
         every = run_transfer(_transfer(smoke_run, tmp_path, held_only=False, **kw))["ranked"]
         dropped += sum(not g["sim_success"] for g in every)
         if any(g["sim_success"] for g in every):
             assert [g["index"] for g in held] == [g["index"] for g in every if g["sim_success"]]
-    assert dropped > 0  # the tiny store has dropped grasps to leave out
+    assert dropped > 0  # dropped training grasps to leave out
     assert np.asarray(r["ranked"][0]["T_base"]).shape == (4, 4)
     with pytest.raises(NgModelError, match="trained on hands"):
         run_transfer(_transfer(smoke_run, tmp_path, source="barrett:0", target="allegro"))
