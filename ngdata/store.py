@@ -52,7 +52,7 @@ HAND_ARRAYS = {
     "epsilon_l1": ("1", "-", "Ferrari-Canny epsilon of the L1 grasp wrench space, (G,) float64"),
     "volume_l1": ("1", "-", "volume of the L1 grasp wrench space, (G,) float64"),
     "epsilon_linf": ("1", "-", "Ferrari-Canny epsilon of the L-infinity grasp wrench space, (G,) float64"),
-    "sim_success": ("1", "-", "PyBullet check: object held under gravity from six directions, (G,) bool"),
+    "sim_success": ("1", "-", "physics check (the store's physics.engine): object held under gravity from six directions, (G,) bool"),
     "sim_displacement_m": ("m", "object", "object displacement per gravity direction (NaN after the first drop), (G, 6) float32"),
     "split": ("1", "-", "0 train, 1 test, 2 unused, (G,) int8"),
     "contact_map": ("1", "-", "phi = exp(-d / alpha) at each object point, in [0, 1], (G, P) float32"),
