@@ -285,6 +285,7 @@ class MujocoGraspSimulator:
         obj_joint = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_JOINT, "object_free")
         self._oq = int(self.model.jnt_qposadr[obj_joint])
         self._ov = int(self.model.jnt_dofadr[obj_joint])
+        self._object_body = int(self.model.jnt_bodyid[obj_joint])
         self.last_settle_m = float("nan")
         self.last_gravity_s = 0.0
         self.last_rest_s = np.full(len(DIRECTIONS), np.nan)
@@ -374,7 +375,7 @@ class MujocoGraspSimulator:
         d.xfrc_applied[:] = 0.0
         if s.test == "force":
             m.opt.gravity[:] = 0.0
-            body = self.model.nbody - 1  # the object is the last body
+            body = self._object_body
             mass = float(m.body_mass[body])
             d.xfrc_applied[body, :3] = (s.force_n if s.force_n > 0 else mass * s.gravity) * g
         else:
