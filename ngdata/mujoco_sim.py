@@ -495,7 +495,7 @@ class MujocoPickSimulator:
 
     def pick(self, T_world_object: np.ndarray, T_world_base: np.ndarray, q_grasp: np.ndarray):
         """Execute one grasp, as :meth:`ngdata.pick.PickSimulator.pick`; returns a ``PickResult``."""
-        from ngdata.pick import PickResult, standoff_pose
+        from ngdata.pick import pick_outcome, pick_targets
 
         mujoco = _mujoco()
         m, d, s, hand = self.model, self.data, self.s, self.hand
@@ -507,12 +507,7 @@ class MujocoPickSimulator:
         T_obj = np.asarray(T_world_object, float)
         d.qpos[self._oq:self._oq + 3] = T_obj[:3, 3]
         d.qpos[self._oq + 3:self._oq + 7] = quat_wxyz(T_obj[:3, :3])
-        rate = np.sign(hand.synergy_vector())
-        opening = np.array([s.open_m if j.kind == "prismatic" else s.open_rad for j in hand.tree.dof_joints])
-        q_open = np.clip(q_grasp - rate * opening, hand.lower, hand.upper)
-        q_close = np.clip(q_grasp + squeeze_offsets(hand, s), hand.lower, hand.upper)
-        T_grasp = np.asarray(T_world_base, float)
-        T_stand = standoff_pose(T_grasp, hand.approach_axis_base, s.standoff_m)
+        q_open, q_close, T_grasp, T_stand = pick_targets(hand, q_grasp, T_world_base, s)
         d.qpos[self._hq:self._hq + 3] = T_stand[:3, 3]
         d.qpos[self._hq + 3:self._hq + 7] = quat_wxyz(T_stand[:3, :3])
         self._move_base(T_stand)
@@ -538,13 +533,4 @@ class MujocoPickSimulator:
             self._step()
         self._step(self._steps(s.hold_s))
         now = np.array(d.qpos[self._oq:self._oq + 3])
-        lift = float(now[2] - rest[2])
-        hand_c, table_c = self._touching()
-        ok = lift >= s.success_lift_fraction * s.lift_m and hand_c and not table_c
-        if ok:
-            reason = "held"
-        elif not hand_c and lift < s.success_lift_fraction * s.lift_m:
-            reason = "not lifted" if np.linalg.norm((now - rest)[:2]) < 0.02 else "pushed off"
-        else:
-            reason = "slipped"
-        return PickResult(bool(ok), lift, hand_c, table_c, reason)
+        return pick_outcome(rest, now, *self._touching(), s)

@@ -113,6 +113,33 @@ def standoff_pose(T_base: np.ndarray, approach_axis_base: np.ndarray, standoff_m
     return T
 
 
+def pick_targets(hand, q_grasp: np.ndarray, T_world_base: np.ndarray, s: PickSettings):
+    """The pick's joint and base targets, shared by both engines: ``q_open`` (dof,) (opened against
+    the closing synergy, within the limits), ``q_close`` (dof,) (the grasp plus the squeeze),
+    ``T_grasp`` (4, 4) and the standoff ``T_stand`` (4, 4), world frame, metres."""
+    rate = np.sign(hand.synergy_vector())
+    opening = np.array([s.open_m if j.kind == "prismatic" else s.open_rad for j in hand.tree.dof_joints])
+    q_open = np.clip(q_grasp - rate * opening, hand.lower, hand.upper)
+    q_close = np.clip(q_grasp + squeeze_offsets(hand, s), hand.lower, hand.upper)
+    T_grasp = np.asarray(T_world_base, float)
+    return q_open, q_close, T_grasp, standoff_pose(T_grasp, hand.approach_axis_base, s.standoff_m)
+
+
+def pick_outcome(rest: np.ndarray, now: np.ndarray, touches_hand: bool, touches_table: bool,
+                 s: PickSettings) -> PickResult:
+    """The verdict of a pick from the object's position (3,) at rest and after the hold, and its
+    contacts then: success, and the reason it failed."""
+    lift = float(now[2] - rest[2])
+    lifted = lift >= s.success_lift_fraction * s.lift_m
+    if lifted and touches_hand and not touches_table:
+        reason = "held"
+    elif not touches_hand and not lifted:
+        reason = "not lifted" if np.linalg.norm((now - rest)[:2]) < 0.02 else "pushed off"
+    else:
+        reason = "slipped"
+    return PickResult(reason == "held", lift, bool(touches_hand), bool(touches_table), reason)
+
+
 class PickSimulator:
     """One PyBullet world (table, object, hand) for repeated pick trials of one object and hand.
 
@@ -188,12 +215,7 @@ class PickSimulator:
         pb.setGravity(0, 0, -s.gravity, physicsClientId=cid)
         pb.resetBasePositionAndOrientation(self.obj_id, pos, orn, physicsClientId=cid)
         pb.resetBaseVelocity(self.obj_id, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
-        rate = np.sign(hand.synergy_vector())
-        opening = np.array([s.open_m if j.kind == "prismatic" else s.open_rad for j in hand.tree.dof_joints])
-        q_open = np.clip(q_grasp - rate * opening, hand.lower, hand.upper)
-        q_close = np.clip(q_grasp + squeeze_offsets(hand, s), hand.lower, hand.upper)
-        T_grasp = np.asarray(T_world_base, float)
-        T_stand = standoff_pose(T_grasp, hand.approach_axis_base, s.standoff_m)
+        q_open, q_close, T_grasp, T_stand = pick_targets(hand, q_grasp, T_world_base, s)
         # park the hand at the standoff while the object settles
         p0, o0 = _pose7(T_stand)
         pb.resetBasePositionAndOrientation(self.hand_id, p0, o0, physicsClientId=cid)
@@ -225,16 +247,7 @@ class PickSimulator:
             self._step()
         self._step(self._steps(s.hold_s))
         now = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
-        lift = float(now[2] - rest[2])
-        hand_c, table_c = self._touching(self.hand_id), self._touching(self.table_id)
-        ok = lift >= s.success_lift_fraction * s.lift_m and hand_c and not table_c
-        if ok:
-            reason = "held"
-        elif not hand_c and lift < s.success_lift_fraction * s.lift_m:
-            reason = "not lifted" if np.linalg.norm((now - rest)[:2]) < 0.02 else "pushed off"
-        else:
-            reason = "slipped"
-        return PickResult(bool(ok), lift, hand_c, table_c, reason)
+        return pick_outcome(rest, now, self._touching(self.hand_id), self._touching(self.table_id), s)
 
 
 def pick_simulator(mesh, mass_kg: float, hand, settings: PickSettings | None = None):
