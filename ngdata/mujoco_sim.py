@@ -35,7 +35,6 @@ The model is built with MuJoCo's ``MjSpec`` from the hand's kinematic tree, no f
 from __future__ import annotations
 
 import logging
-import time
 
 import numpy as np
 
@@ -45,11 +44,11 @@ from ngdata.physics import (
     DROP_CHECK_S,
     LINK_CELLS,
     REST_LOOKS,
+    CheckProtocol,
     check_controller,
     collision_pieces,
     object_mass,
     object_pieces,
-    squeeze_offsets,
 )
 
 log = logging.getLogger(__name__)
@@ -264,7 +263,7 @@ class MujocoHand:
         return np.array(self.d.qpos[self.dof_qadr])
 
 
-class MujocoGraspSimulator:
+class MujocoGraspSimulator(CheckProtocol):
     """One MuJoCo model for one (object, hand) pair; the interface of :class:`ngdata.physics.GraspSimulator`."""
 
     def __init__(self, obj, hand, settings=None):
@@ -292,16 +291,6 @@ class MujocoGraspSimulator:
 
     def close(self) -> None:
         pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def squeezed(self, q: np.ndarray) -> np.ndarray:
-        """(dof,) the squeeze references of grasp ``q``, within the limits (as GraspSimulator.squeezed)."""
-        return np.clip(q + squeeze_offsets(self.hand, self.s), self.hand.lower, self.hand.upper)
 
     def _object_pos(self) -> np.ndarray:
         return np.array(self.data.qpos[self._oq:self._oq + 3])
@@ -341,31 +330,10 @@ class MujocoGraspSimulator:
         self.last_settle_m = float(np.linalg.norm(settled - start))
         return settled
 
-    def seat(self, T_base: np.ndarray, q: np.ndarray, give_up_m: float | None = None) -> float:
-        """As :meth:`ngdata.physics.GraspSimulator.seat`."""
-        self._settle(T_base, q, give_up_m)
-        return self.last_settle_m
-
     def held_grasp(self) -> tuple[np.ndarray, np.ndarray]:
         """As :meth:`ngdata.physics.GraspSimulator.held_grasp`: ``T_base`` in the object's frame where
         it is now (this world's frame is the hand's base frame), and the hand's ``q`` within its limits."""
         return np.linalg.inv(self._object_T()), np.clip(self.control.q(), self.hand.lower, self.hand.upper)
-
-    def check(self, T_base: np.ndarray, q: np.ndarray) -> tuple[bool, np.ndarray]:
-        """(sim_success, displacements (6,) in metres), as :meth:`ngdata.physics.GraspSimulator.check`."""
-        return self._gravity_tests(self._settle(T_base, q))
-
-    def seat_and_check(self, T_base: np.ndarray, q: np.ndarray, give_up_m: float,
-                       stop_m: float | None = None) -> tuple[float, tuple[bool, np.ndarray] | None]:
-        """As :meth:`ngdata.physics.GraspSimulator.seat_and_check`."""
-        settled = self._settle(T_base, q, max(give_up_m, stop_m or 0.0))
-        self.last_gravity_s = 0.0
-        if self.last_settle_m >= give_up_m:
-            return self.last_settle_m, None
-        t = time.perf_counter()
-        verdict = self._gravity_tests(settled)
-        self.last_gravity_s = time.perf_counter() - t
-        return self.last_settle_m, verdict
 
     def _load(self, direction_object: np.ndarray) -> None:
         """Gravity (or the external force, ``physics.test=force``) along a direction of the object's

@@ -465,7 +465,59 @@ def squeeze_offsets(hand, settings) -> np.ndarray:
         [settings.squeeze_m if j.kind == "prismatic" else revolute for j in hand.tree.dof_joints])
 
 
-class GraspSimulator:
+class CheckProtocol:
+    """The physics check's protocol over an engine's two phases, shared by both engines'
+    simulators: ``_settle(T_base, q, give_up_m)`` (a fresh world and the gravity-free squeeze; sets
+    ``last_settle_m`` and returns the object's settled position) and ``_gravity_tests(settled)``."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def squeezed(self, q: np.ndarray) -> np.ndarray:
+        """(dof,) the squeeze references of grasp ``q``: ``squeeze_offsets`` past it, within the limits."""
+        return np.clip(q + squeeze_offsets(self.hand, self.s), self.hand.lower, self.hand.upper)
+
+    def seat(self, T_base: np.ndarray, q: np.ndarray, give_up_m: float | None = None) -> float:
+        """The check's first phase alone: the hand at grasp ``(T_base, q)``, the squeeze ramps up and
+        settles for ``settle_s`` without gravity. Returns how far the object moved (metres; also
+        ``last_settle_m``). A grip that finds no equilibrium pushes the object out of the hand here.
+        With ``give_up_m`` the settle ends as soon as the object is that far from where it started
+        and returns that distance (>= ``give_up_m``): the seat test's verdict is decided. Of 192 human
+        hand candidates on three objects, one object that got 1 cm away came back within 1 cm by the
+        settle's end, and most got there before the squeeze had finished ramping up (docs/results.md).
+        """
+        self._settle(T_base, q, give_up_m)
+        return self.last_settle_m
+
+    def check(self, T_base: np.ndarray, q: np.ndarray) -> tuple[bool, np.ndarray]:
+        """(sim_success, displacements (6,) in metres) of one grasp. ``last_rest_s`` (6,) keeps when
+        each gravity test ended at rest (NaN: it ran in full, dropped or was not reached)."""
+        return self._gravity_tests(self._settle(T_base, q))
+
+    def seat_and_check(self, T_base: np.ndarray, q: np.ndarray, give_up_m: float,
+                       stop_m: float | None = None) -> tuple[float, tuple[bool, np.ndarray] | None]:
+        """The seat test (``seat(T_base, q, give_up_m)``) and, for a grasp that seats (moved less
+        than ``give_up_m``), the check's gravity tests straight on from its settled world: a seated
+        grasp's settle ran in full, so this is the state ``check`` would settle to in its own fresh
+        world, and the verdict is ``check``'s without settling twice. Returns (seat distance in
+        metres, (sim_success, displacements (6,)) or None for a grasp that did not seat);
+        ``last_gravity_s`` is the wall time of the gravity tests (0 when they did not run). With
+        ``stop_m`` > ``give_up_m`` the settle runs on until the object is ``stop_m`` away, so that
+        :meth:`held_grasp` can read where a grasp that moved but stayed in the hand came to."""
+        settled = self._settle(T_base, q, max(give_up_m, stop_m or 0.0))
+        self.last_gravity_s = 0.0
+        if self.last_settle_m >= give_up_m:
+            return self.last_settle_m, None
+        t = time.perf_counter()
+        verdict = self._gravity_tests(settled)
+        self.last_gravity_s = time.perf_counter() - t
+        return self.last_settle_m, verdict
+
+
+class GraspSimulator(CheckProtocol):
     """One PyBullet world for one (object, hand) pair; ``check`` tests one grasp at a time."""
 
     def __init__(self, obj, hand, settings: PhysicsSettings | None = None):
@@ -506,27 +558,6 @@ class GraspSimulator:
             os.rmdir(self._obj_file.parent)
         except OSError:
             pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
-
-    def squeezed(self, q: np.ndarray) -> np.ndarray:
-        """(dof,) the squeeze references of grasp ``q``: ``squeeze_offsets`` past it, within the limits."""
-        return np.clip(q + squeeze_offsets(self.hand, self.s), self.hand.lower, self.hand.upper)
-
-    def seat(self, T_base: np.ndarray, q: np.ndarray, give_up_m: float | None = None) -> float:
-        """The check's first phase alone: the hand at grasp ``(T_base, q)``, the squeeze ramps up and
-        settles for ``settle_s`` without gravity. Returns how far the object moved (metres; also
-        ``last_settle_m``). A grip that finds no equilibrium pushes the object out of the hand here.
-        With ``give_up_m`` the settle ends as soon as the object is that far from where it started
-        and returns that distance (>= ``give_up_m``): the seat test's verdict is decided. Of 192 human
-        hand candidates on three objects, one object that got 1 cm away came back within 1 cm by the
-        settle's end, and most got there before the squeeze had finished ramping up (docs/results.md).
-        """
-        return float(np.linalg.norm(self._settle(T_base, q, give_up_m)))
 
     def held_grasp(self) -> tuple[np.ndarray, np.ndarray]:
         """The grasp as this world holds it now: ``T_base`` (4, 4), the hand's base in the object's
@@ -569,30 +600,6 @@ class GraspSimulator:
         settled = np.array(pb.getBasePositionAndOrientation(self.obj_id, physicsClientId=cid)[0])
         self.last_settle_m = float(np.linalg.norm(settled))
         return settled
-
-    def check(self, T_base: np.ndarray, q: np.ndarray) -> tuple[bool, np.ndarray]:
-        """(sim_success, displacements (6,) in metres) of one grasp. ``last_rest_s`` (6,) keeps when
-        each gravity test ended at rest (NaN: it ran in full, dropped or was not reached)."""
-        return self._gravity_tests(self._settle(T_base, q))
-
-    def seat_and_check(self, T_base: np.ndarray, q: np.ndarray, give_up_m: float,
-                       stop_m: float | None = None) -> tuple[float, tuple[bool, np.ndarray] | None]:
-        """The seat test (``seat(T_base, q, give_up_m)``) and, for a grasp that seats (moved less
-        than ``give_up_m``), the check's gravity tests straight on from its settled world: a seated
-        grasp's settle ran in full, so this is the state ``check`` would settle to in its own fresh
-        world, and the verdict is ``check``'s without settling twice. Returns (seat distance in
-        metres, (sim_success, displacements (6,)) or None for a grasp that did not seat);
-        ``last_gravity_s`` is the wall time of the gravity tests (0 when they did not run). With
-        ``stop_m`` > ``give_up_m`` the settle runs on until the object is ``stop_m`` away, so that
-        :meth:`held_grasp` can read where a grasp that moved but stayed in the hand came to."""
-        settled = self._settle(T_base, q, max(give_up_m, stop_m or 0.0))
-        self.last_gravity_s = 0.0
-        if self.last_settle_m >= give_up_m:
-            return self.last_settle_m, None
-        t = time.perf_counter()
-        verdict = self._gravity_tests(settled)
-        self.last_gravity_s = time.perf_counter() - t
-        return self.last_settle_m, verdict
 
     def _gravity_tests(self, settled: np.ndarray) -> tuple[bool, np.ndarray]:
         """The six gravity tests from the world as the settle left it (object at ``settled`` (3,))."""
