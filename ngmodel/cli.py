@@ -9,21 +9,44 @@ from pathlib import Path
 from ngdata.errors import NgDataError
 
 
+def _precheck(argv: list[str], outs: tuple[str, ...] = ("out",), inputs: tuple[str, ...] = ()) -> None:
+    """Literal path overrides checked before Hydra makes folders from them: outputs that cannot be written,
+    inputs that do not exist (one line naming the setting)."""
+    from ngdata.cli_errors import override_value
+    from ngdata.paths import check_input_exists, check_out_dir
+
+    for key in outs:
+        if value := override_value(argv, key):
+            check_out_dir(value, key)
+    for key in inputs:
+        if value := override_value(argv, key):
+            if key == "checkpoint":
+                from ngmodel.evaluate import resolve_checkpoint
+
+                resolve_checkpoint(value)  # a missing path, a folder without a checkpoint, an empty file
+            else:
+                check_input_exists(value, key)
+
+
 def _train_app(argv: list[str]) -> int:
     import hydra
     from omegaconf import DictConfig, OmegaConf
 
+    from ngdata.cli_errors import HydraStatus, guard_job, run_hydra
     from ngdata.config import CONF_DIR, rewrite_object_override
+    from ngdata.paths import check_input_exists, check_out_dir
     from ngmodel.config import register_configs
     from ngmodel.train import format_metrics, run_train
 
     register_configs()
 
     overrides = rewrite_object_override(argv)
+    _precheck(overrides, inputs=("dataset",))
     argv0 = sys.argv[0]
-    status = {"rc": 0}
+    status = HydraStatus()
 
     @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="train")
+    @guard_job("ngmodel train", status)
     def main(cfg: DictConfig) -> None:
         # Lightning's DDP launcher starts the other processes by running sys.argv again (with
         # `python -m` where this is a module run): make that this same `ngmodel train` command
@@ -33,45 +56,44 @@ def _train_app(argv: list[str]) -> int:
 
         if HydraConfig.get().mode == RunMode.MULTIRUN and str(cfg.trainer.strategy).startswith("ddp"):
             # each DDP process re-runs the command: under -m every one would start the whole sweep
-            print("ngmodel train: error: -m (a sweep) with trainer.strategy=ddp: run one ngmodel train per object",
-                  file=sys.stderr)
-            status["rc"] = 2
-            return
-        try:  # bad input: one line, not Hydra's traceback
-            metrics = run_train(OmegaConf.to_object(cfg))
-        except NgDataError as exc:
-            print(f"ngmodel train: error: {exc}", file=sys.stderr)
-            status["rc"] = 2
-            return
+            raise NgDataError("-m (a sweep) with trainer.strategy=ddp: run one ngmodel train per object")
+        check_out_dir(cfg.out)
+        check_input_exists(cfg.dataset, "dataset")
+        metrics = run_train(OmegaConf.to_object(cfg))
         if metrics.get("global_rank", 0) == 0:
             print(format_metrics(metrics))
 
-    sys.argv = ["ngmodel train", *overrides]
-    main()
-    return status["rc"]
+    return run_hydra(main, "ngmodel train", overrides, status)
 
 
 def _eval_app(argv: list[str]) -> int:
     import hydra
     from omegaconf import DictConfig, OmegaConf
 
+    from ngdata.cli_errors import HydraStatus, guard_job, run_hydra
     from ngdata.config import CONF_DIR
+    from ngdata.paths import check_input_exists, check_out_dir
     from ngmodel.config import register_configs
     from ngmodel.evaluate import evaluate
 
     register_configs()
+    _precheck(argv, inputs=("checkpoint", "dataset"))
+    status = HydraStatus()
 
     @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="eval")
+    @guard_job("ngmodel eval", status)
     def main(cfg: DictConfig) -> None:
+        if cfg.out:
+            check_out_dir(cfg.out)
+        if cfg.dataset:
+            check_input_exists(cfg.dataset, "dataset")
         r = evaluate(OmegaConf.to_object(cfg))
         t = r["test"]
         print(f"{r['object']}: CD object {t['cd_object']:.2f} (x1e-3), Near Z {t['near_z']:.2f}, "
               f"Near GT {t['near_gt']:.2f}, Far Z {t['far_z']:.2f}, Far GT {t['far_gt']:.2f}")
         print(f"  report: {Path(r['report'])}")
 
-    sys.argv = ["ngmodel eval", *argv]
-    main()
-    return 0
+    return run_hydra(main, "ngmodel eval", argv, status)
 
 
 def _downstream_app(name: str):
@@ -79,21 +101,24 @@ def _downstream_app(name: str):
         import hydra
         from omegaconf import DictConfig, OmegaConf
 
+        from ngdata.cli_errors import HydraStatus, guard_job, run_hydra
         from ngdata.config import CONF_DIR
+        from ngdata.paths import check_input_exists, check_out_dir
         from ngmodel.config import register_configs
         from ngmodel.downstream import run_pose, run_transfer
 
         register_configs()
-
-        status = {"rc": 0}
+        _precheck(argv, inputs=("checkpoint", "dataset"))
+        status = HydraStatus()
 
         @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name=name)
+        @guard_job(f"ngmodel {name}", status)
         def main(cfg: DictConfig) -> None:
-            try:  # bad input (a setting, a checkpoint that does not match): one line, not a traceback
-                run(OmegaConf.to_object(cfg))
-            except NgDataError as exc:
-                print(f"ngmodel {name}: error: {exc}", file=sys.stderr)
-                status["rc"] = 3
+            if cfg.out:
+                check_out_dir(cfg.out)
+            if cfg.dataset:
+                check_input_exists(cfg.dataset, "dataset")
+            run(OmegaConf.to_object(cfg))
 
         def run(conf) -> None:
             if name == "pose":
@@ -127,9 +152,7 @@ def _downstream_app(name: str):
                   f"{h.get('similarity', float('nan')):.3f} (oracle {h.get('oracle_similarity', float('nan')):.3f}), "
                   f"execution {h.get('execution_success', float('nan')):.2f}")
 
-        sys.argv = [f"ngmodel {name}", *argv]
-        main()
-        return status["rc"]
+        return run_hydra(main, f"ngmodel {name}", argv, status)
 
     return app
 
@@ -156,6 +179,9 @@ def _table_app(argv: list[str]) -> int:
     if not paths:
         print("usage: ngmodel table EVAL_OR_EXPERIMENT_FOLDER... [out=DIR] [--json]", file=sys.stderr)
         return 2
+    from ngdata.paths import check_out_dir
+
+    check_out_dir(outs[-1] if outs else "outputs/table")
     if as_json:
         import csv
         import json
@@ -198,11 +224,9 @@ def main(argv: list[str] | None = None) -> int:
     if argv[0] not in COMMANDS:
         print(f"ngmodel: error: unknown command {argv[0]!r}; commands: {', '.join(COMMANDS)}", file=sys.stderr)
         return 2
-    try:
-        return COMMANDS[argv[0]](argv[1:])
-    except NgDataError as exc:
-        print(f"ngmodel: error: {exc}", file=sys.stderr)
-        return 2
+    from ngdata.cli_errors import run_guarded
+
+    return run_guarded(f"ngmodel {argv[0]}", COMMANDS[argv[0]], argv[1:])
 
 
 if __name__ == "__main__":

@@ -144,7 +144,9 @@ def _setup(checkpoint: str, dataset: str | None, out: str | None):
         check_model_matches(module, ds, name, [], ckpt)
     train = load_scenes(ds, name, "train", hands)
     check_model_matches(module, ds, name, train.labels(), ckpt)
-    folder = Path(out) if out else ckpt.parent.parent / "eval"
+    from ngdata.paths import check_out_dir
+
+    folder = check_out_dir(Path(out) if out else ckpt.parent.parent / "eval", "out")
     (folder / "fig").mkdir(parents=True, exist_ok=True)
     return ckpt, module, ds, ds.object(name), train, hands, folder
 
@@ -181,7 +183,9 @@ def _candidates(train, t: int, tdata, held_only: bool) -> np.ndarray:
 def _test_codes(conf: TransferConf, module, test, folder: Path) -> torch.Tensor:
     path = Path(conf.codes) if conf.codes else folder / "codes_test.pt"
     if path.exists():
-        saved = torch.load(path, map_location="cpu")
+        from ngmodel.evaluate import read_torch_file
+
+        saved = read_torch_file(path, "codes")
         if list(saved.get("labels", [])) == test.labels():
             log.info("test codes from %s", path)
             return saved["codes"].float()

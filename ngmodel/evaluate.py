@@ -81,7 +81,7 @@ def load_inferred_codes(path: str, labels: list[str]) -> tuple[torch.Tensor, dic
         p = p / "codes_test.pt"
     if not p.exists():
         raise NgModelError(f"codes={path}: no codes_test.pt there")
-    saved = torch.load(p, weights_only=False)
+    saved = read_torch_file(p, "codes")
     if list(saved.get("labels", [])) != list(labels):
         raise NgModelError(f"codes={path}: its {len(saved.get('labels', []))} scenes are not this split's "
                            f"{len(labels)} scenes (another checkpoint, store or split)")
@@ -92,18 +92,72 @@ def load_inferred_codes(path: str, labels: list[str]) -> tuple[torch.Tensor, dic
 
 
 def resolve_checkpoint(path: str) -> Path:
+    """The checkpoint file a ``checkpoint=`` names: a ``.ckpt`` file, a training run folder (its
+    ``checkpoints/final.ckpt``, else ``checkpoints/last.ckpt`` of an unfinished run) or its ``checkpoints``
+    folder. Anything else is refused with one line naming the path."""
     p = Path(path)
-    if p.is_dir():
-        p = p / "checkpoints" / "final.ckpt"
     if not p.exists():
-        raise NgModelError(f"checkpoint={path}: no checkpoint at {p}")
+        raise NgModelError(f"checkpoint={path}: not a checkpoint: no such file or folder")
+    if p.is_dir():
+        for sub in ("checkpoints/final.ckpt", "final.ckpt", "checkpoints/last.ckpt", "last.ckpt"):
+            if (p / sub).is_file():
+                if sub.endswith("last.ckpt"):
+                    log.warning("checkpoint=%s: no final.ckpt (training did not finish): using %s", path, p / sub)
+                return p / sub
+        raise NgModelError(f"checkpoint={path}: not a checkpoint: a folder without checkpoints/final.ckpt "
+                           "or last.ckpt (not a training run folder)")
+    if p.stat().st_size == 0:
+        raise NgModelError(f"checkpoint={path}: not a checkpoint: an empty file")
     return p
 
 
+#: What ``torch.load`` raises on a file that is not a torch file (random bytes, text, truncated).
+_UNREADABLE = (EOFError, RuntimeError, ValueError, UnicodeDecodeError, AttributeError, ImportError, IndexError,
+               KeyError, TypeError)
+
+
+def _reason(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return (text.splitlines()[0] if text else type(exc).__name__)[:160]
+
+
+def read_torch_file(path: str | Path, what: str = "checkpoint") -> dict:
+    """``torch.load`` of a file a setting names (on the CPU), refusing one that is not a saved dict
+    (random bytes, text, an empty or truncated file) with one line naming the path."""
+    import pickle
+    import zipfile
+
+    p = Path(path)
+    if p.is_dir():
+        raise NgModelError(f"{what}={path}: not a {what}: a folder")
+    try:
+        obj = torch.load(p, map_location="cpu", weights_only=False)
+    except (pickle.UnpicklingError, zipfile.BadZipFile, *_UNREADABLE) as exc:
+        raise NgModelError(f"{what}={path}: not a {what}: torch cannot read it ({_reason(exc)})") from None
+    if not isinstance(obj, dict):
+        raise NgModelError(f"{what}={path}: not a {what}: it holds a {type(obj).__name__}, not a saved dict")
+    return obj
+
+
 def load_model(path: Path):
+    """The trained module of a checkpoint file; a file that is not a checkpoint of ``ngmodel train``
+    (another torch file, random bytes, text, truncated) is refused with one line naming it."""
+    import pickle
+    import zipfile
+
     from ngmodel.module import NeuralGrasps
 
-    module = NeuralGrasps.load_from_checkpoint(str(path), map_location="cpu")
+    try:
+        module = NeuralGrasps.load_from_checkpoint(str(path), map_location="cpu")
+    except (pickle.UnpicklingError, zipfile.BadZipFile, *_UNREADABLE) as exc:
+        ck = read_torch_file(path, "checkpoint")  # refuses a file torch cannot read
+        hp = ck.get("hyper_parameters")
+        if "state_dict" not in ck or not isinstance(hp, dict) or "conf" not in hp:
+            keys = ", ".join(map(str, list(ck)[:8])) or "none"
+            raise NgModelError(f"checkpoint={path}: not a checkpoint of `ngmodel train` (no state_dict and "
+                               f"hyper_parameters; its keys: {keys})") from None
+        raise NgModelError(f"checkpoint={path}: not a usable checkpoint: its weights do not fit the model its "
+                           f"settings describe ({type(exc).__name__}: {_reason(exc)})") from None
     module.eval()
     return module
 
@@ -274,7 +328,9 @@ def evaluate(conf: EvalConf) -> dict:
     ds = open_dataset(dataset)
     object_name = hp.get("object")
     hands = list(hp.get("hands"))
-    out = Path(conf.out) if conf.out else ckpt.parent.parent / "eval"
+    from ngdata.paths import check_out_dir
+
+    out = check_out_dir(Path(conf.out) if conf.out else ckpt.parent.parent / "eval", "out")
     (out / "fig").mkdir(parents=True, exist_ok=True)
     if object_name not in ds.objects:
         check_model_matches(module, ds, object_name, [], ckpt)

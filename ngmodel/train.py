@@ -98,7 +98,9 @@ def resolve_resume(cfg: TrainConf) -> Path | None:
 def check_checkpoint(path: Path, conf: dict, num_scenes: int, labels: list[str], object_name: str) -> int:
     """Refuse a checkpoint that does not match this run's latent size, scenes or object; returns
     how many epochs it had trained (those a resumed run does not repeat)."""
-    ck = torch.load(path, map_location="cpu", weights_only=False)
+    from ngmodel.evaluate import read_torch_file
+
+    ck = read_torch_file(path, "resume")  # random bytes, text or an empty file: one line naming it
     hp = ck.get("hyper_parameters", {})
     old = hp.get("conf", {})
     if old.get("latent", {}).get("dim") != conf["latent"]["dim"]:

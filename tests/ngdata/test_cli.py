@@ -89,10 +89,10 @@ def test_demo_writes_facts_and_pictures(tmp_path):
 
 def test_a_bad_setting_is_one_clear_line_from_the_hydra_apps(tmp_path, capsys):
     """ngdata build and ngmodel pose report a setting the schema cannot check with one error line
-    and exit code 3, not a traceback."""
+    and exit code 2 (bad input, docs/errors.md), not a traceback."""
     from ngmodel.cli import main as ngmodel_main
 
-    assert main(["build", "physics.controller=pid", f"out={tmp_path / 'store'}"]) == 3
+    assert main(["build", "physics.controller=pid", f"out={tmp_path / 'store'}"]) == 2
     assert "ngdata build: error: physics.controller='pid'" in capsys.readouterr().err
-    assert ngmodel_main(["pose", "pick.controller=torque", f"hydra.run.dir={tmp_path / 'log'}"]) == 3
+    assert ngmodel_main(["pose", "pick.controller=torque", f"hydra.run.dir={tmp_path / 'log'}"]) == 2
     assert "ngmodel pose: error: pick.controller='torque'" in capsys.readouterr().err

@@ -112,7 +112,7 @@ def test_cli_sample_accepts_a_mesh_path_and_reports_failure(tmp_path, capsys):
     trimesh.creation.box(extents=[600, 600, 600]).export(big)
     rc = main(["sample", f"object={big}", "object.unit=mm", "hand=panda", "n=2", f"out={tmp_path / 'o'}",
                "sampler.max_candidates=128", "sampler.batch=128"])
-    assert rc == 3
+    assert rc == 2
     assert "0 accepted" in capsys.readouterr().err
 
 

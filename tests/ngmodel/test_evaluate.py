@@ -90,7 +90,7 @@ def test_a_checkpoint_of_another_store_is_refused(smoke_run, tmp_path, tiny_stor
     torch.save(ck, tmp_path / "bad.ckpt")
     with pytest.raises(NgModelError, match="trained on object 'soup_can'"):
         evaluate(_conf(tmp_path / "bad.ckpt", out=str(tmp_path / "e2")))
-    with pytest.raises(NgModelError, match="no checkpoint"):
+    with pytest.raises(NgModelError, match="not a checkpoint: no such file"):
         evaluate(_conf(tmp_path / "missing"))
 
 
