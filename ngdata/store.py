@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
+import tempfile
 import warnings
 import zipfile
 from dataclasses import dataclass
@@ -31,6 +33,15 @@ from pathlib import Path
 import numpy as np
 
 from ngdata.errors import NgDataError, UnknownNameError
+from ngdata.schema import (
+    HAND_SPECS,
+    OBJECT_SPECS,
+    SCHEMA,
+    SCHEMA_VERSION,
+    ArraySpec,
+    digest,
+    version_tuple,
+)
 
 log = logging.getLogger(__name__)
 
@@ -39,42 +50,36 @@ log = logging.getLogger(__name__)
 warnings.filterwarnings("ignore", message=r"Object at .* is not recognized as a component", category=UserWarning)
 warnings.filterwarnings("ignore", message=r"Consolidated metadata is currently not part", category=UserWarning)
 
-SCHEMA = "ngdata.dataset"
-SCHEMA_VERSION = "1.0.0"
 MANIFEST = "MANIFEST.sha256"
 SPLITS = ("train", "test", "unused")
 
-#: name -> (unit, frame, meaning) of every per-hand array; the first axis is the grasp (scene) axis G.
-HAND_ARRAYS = {
-    "T_base": ("m", "object", "hand base frame in the object frame, (G, 4, 4) float64"),
-    "q": ("rad|m", "-", "joint values in the order of attrs joint_names, (G, dof) float64"),
-    "grasp_id": ("1", "-", "index of the grasp in the sampler's selection, (G,) int32"),
-    "epsilon_l1": ("1", "-", "Ferrari-Canny epsilon of the L1 grasp wrench space, (G,) float64"),
-    "volume_l1": ("1", "-", "volume of the L1 grasp wrench space, (G,) float64"),
-    "epsilon_linf": ("1", "-", "Ferrari-Canny epsilon of the L-infinity grasp wrench space, (G,) float64"),
-    "sim_success": ("1", "-", "physics check (the store's physics.engine): object held under gravity from six directions, (G,) bool"),
-    "sim_displacement_m": ("m", "object", "object displacement per gravity direction (NaN after the first drop), (G, 6) float32"),
-    "split": ("1", "-", "0 train, 1 test, 2 unused, (G,) int8"),
-    "contact_map": ("1", "-", "phi = exp(-d / alpha) at each object point, in [0, 1], (G, P) float32"),
-    "sdf_xyz": ("normalised", "object", "SDF query points, first half inside a surface, (G, N, 3) float32"),
-    "sdf_value": ("normalised", "-", "signed distance to the object and to the hand, (G, N, 2) float32"),
-    "cloud_points": ("normalised", "object", "fused multi-view cloud, first cloud_count valid, (G, M, 3) float32"),
-    "cloud_normals": ("1", "object", "unit normals of the cloud points, (G, M, 3) float32"),
-    "cloud_labels": ("1", "-", "0 object, k >= 1 hand link attrs link_names[k - 1], -1 padding, (G, M) int16"),
-    "cloud_camera": ("1", "-", "view that saw each point, -1 padding, (G, M) int16"),
-    "cloud_count": ("1", "-", "valid points per cloud, (G,) int32"),
-    "camera_extrinsics": ("m", "object", "world (object frame, metres) -> camera, OpenGL axes, (G, V, 4, 4) float32"),
-    "camera_intrinsics": ("px", "-", "fx, fy, cx, cy of every view, (G, 4) float32"),
-    "scene_done": ("1", "-", "scene written completely, (G,) bool"),
-}
-OBJECT_ARRAYS = {
-    "object_points": ("normalised", "object", "fixed object surface point set of the contact maps, (P, 3) float32"),
-    "object_normals": ("1", "object", "outward unit normals of object_points, (P, 3) float32"),
-}
-
 
 class StoreError(NgDataError):
-    """A store that is missing, foreign, of another schema version, or inconsistent."""
+    """A store that is missing, foreign, of another schema version, damaged or inconsistent."""
+
+
+_DAMAGED = "the store is damaged; `ngdata validate` lists every problem"
+
+
+def child(group, name: str, where: str):
+    """``group[name]`` (an array or a group), with a missing or unreadable member as a StoreError
+    naming it (zarr raises KeyError, JSON and value errors of several kinds)."""
+    at = f"{where}/{name}" if where else name
+    try:
+        return group[name]
+    except KeyError:
+        raise StoreError(f"{at}: missing from the store; {_DAMAGED}") from None
+    except Exception as exc:  # noqa: BLE001 - invalid zarr.json: JSONDecodeError, ValueError, TypeError...
+        raise StoreError(f"{at}: unreadable metadata ({type(exc).__name__}: {exc}); {_DAMAGED}") from None
+
+
+def read(array, index, where: str) -> np.ndarray:
+    """``array[index]`` as numpy, with a chunk that fails its CRC32C checksum or cannot be decoded
+    (truncated, overwritten) as a StoreError naming the array."""
+    try:
+        return np.asarray(array[index])
+    except Exception as exc:  # noqa: BLE001 - zarr and its codecs raise ValueError, RuntimeError, ...
+        raise StoreError(f"{where}: a chunk is damaged ({type(exc).__name__}: {exc}); {_DAMAGED}") from None
 
 
 def _open_root(path: str | Path, mode: str = "r"):
@@ -131,10 +136,7 @@ class HandData:
         self.attrs = dict(group.attrs)
 
     def _arr(self, name: str):
-        try:
-            return self.group[name]
-        except KeyError:
-            raise StoreError(f"{self.object}/{self.name}: array {name!r} is missing") from None
+        return child(self.group, name, f"{self.object}/{self.name}")
 
     def __len__(self) -> int:
         return int(self._arr("split").shape[0])
@@ -148,10 +150,10 @@ class HandData:
         return list(self.attrs["link_names"])
 
     def array(self, name: str, index=slice(None)) -> np.ndarray:
-        """Any per-hand array (see ``HAND_ARRAYS``), optionally one scene or a slice."""
-        if name not in HAND_ARRAYS:
-            raise UnknownNameError("hand array", name, list(HAND_ARRAYS))
-        return np.asarray(self._arr(name)[index])
+        """Any per-hand array (see :data:`ngdata.schema.HAND_SPECS`), optionally one scene or a slice."""
+        if name not in HAND_SPECS:
+            raise UnknownNameError("hand array", name, list(HAND_SPECS))
+        return read(self._arr(name), index, f"{self.object}/{self.name}/{name}")
 
     def split_indices(self, split: str) -> np.ndarray:
         if split not in SPLITS:
@@ -229,16 +231,18 @@ class ObjectData:
 
     @property
     def points(self) -> np.ndarray:
-        return np.asarray(self.group["object_points"][...])
+        """(P, 3) the fixed object point set, normalised units."""
+        return read(child(self.group, "object_points", self.name), slice(None), f"{self.name}/object_points")
 
     @property
     def normals(self) -> np.ndarray:
-        return np.asarray(self.group["object_normals"][...])
+        """(P, 3) outward unit normals at :attr:`points`."""
+        return read(child(self.group, "object_normals", self.name), slice(None), f"{self.name}/object_normals")
 
     def hand(self, name: str) -> HandData:
         if name not in self.hands:
             raise UnknownNameError(f"hand in {self.name}", name, self.hands)
-        return HandData(self.group[name], self.name, name)
+        return HandData(child(self.group, name, self.name), self.name, name)
 
 
 class Dataset:
@@ -254,12 +258,13 @@ class Dataset:
 
     @property
     def complete(self) -> bool:
-        return bool(self.attrs.get("complete", False))
+        """The build finished: the root attribute ``complete`` is the JSON value true (not a string)."""
+        return self.attrs.get("complete") is True
 
     def object(self, name: str) -> ObjectData:
         if name not in self.objects:
             raise UnknownNameError(f"object in {self.path}", name, self.objects)
-        return ObjectData(self.root[name], name)
+        return ObjectData(child(self.root, name, ""), name)
 
     def scenes(self, object_name: str, split: str = "train", hands: list[str] | None = None) -> list[tuple[str, int]]:
         """(hand, index) of every scene of ``object_name`` in ``split``, hands in store order."""
@@ -284,15 +289,47 @@ def _read_file(path: Path, name: str) -> bytes:
     return (path / name).read_bytes()
 
 
-def open_dataset(path: str | Path, allow_incomplete: bool = False) -> Dataset:
-    """Open a store folder or packed zip, checking its schema (and that the build finished)."""
+def open_dataset(path: str | Path, allow_incomplete: bool = False, verify: bool = True) -> Dataset:
+    """Open a store folder or packed zip, checking its schema and that the build finished.
+
+    With ``verify`` (the default) a packed zip's every file is checked against its SHA-256 manifest,
+    and a folder's every expected chunk is checked to exist (a missing chunk would read as the fill
+    value); each chunk's CRC32C is checked whenever it is read. ``verify=False`` skips the first two
+    and says so in the log. :func:`validate` checks everything (digests, invariants, meshes).
+    """
+    path = Path(path)
+    if verify and path.is_file() and zipfile.is_zipfile(path):
+        problems = _check_manifest(path)
+        if problems:
+            raise StoreError(f"{path}: the packed store differs from its manifest ({problems[0]}); "
+                             "it was altered or damaged after `ngdata pack`")
     root = _open_root(path)
     attrs = dict(root.attrs)
     check_schema(attrs, path)
-    if not attrs.get("complete") and not allow_incomplete:
+    complete = attrs.get("complete", False)
+    if not isinstance(complete, bool):
+        raise StoreError(f"{path}: root attribute complete is {complete!r} ({type(complete).__name__}), "
+                         "expected true or false")
+    if not complete and not allow_incomplete:
         raise StoreError(f"{path}: the build of this store did not finish (root attribute complete=false); "
                          "run the same `ngdata build` again to resume it")
-    return Dataset(root, path)
+    ds = Dataset(root, path)
+    if not verify:
+        log.info("%s: opened without verifying its manifest or chunks (verify=False)", path)
+    elif has_checksums(attrs):
+        missing = missing_chunks(ds, store_keys(path))
+        if missing:
+            raise StoreError(f"{path}: {missing[0]} (and {len(missing) - 1} more); {_DAMAGED}" if len(missing) > 1
+                             else f"{path}: {missing[0]}; {_DAMAGED}")
+    else:
+        log.warning("%s: schema %s predates chunk checksums (1.1): its chunks cannot be verified",
+                    path, attrs.get("schema_version"))
+    return ds
+
+
+def has_checksums(attrs: dict) -> bool:
+    """The store's schema version has chunk checksums, digests and ``dims`` (1.1 on)."""
+    return (version_tuple(attrs.get("schema_version")) or (0,)) >= (1, 1)
 
 
 # --------------------------------------------------------------------------------------------- validate
@@ -301,19 +338,29 @@ def _sha256(data: bytes) -> str:
 
 
 def _check_manifest(path: Path) -> list[str]:
-    with zipfile.ZipFile(path) as z:
+    try:
+        z = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError) as exc:
+        return [f"{path}: not a readable zip ({exc})"]
+    with z:
         names = set(z.namelist())
         if MANIFEST not in names:
             return [f"{path}: {MANIFEST} is missing from the packed store"]
         problems = []
         listed = {}
-        for line in z.read(MANIFEST).decode().splitlines():
-            digest, _, name = line.partition("  ")
-            listed[name] = digest
-        for name, digest in listed.items():
+        for line in z.read(MANIFEST).decode(errors="replace").splitlines():
+            digest_hex, _, name = line.partition("  ")
+            listed[name] = digest_hex
+        for name, digest_hex in listed.items():
             if name not in names:
                 problems.append(f"{name}: listed in {MANIFEST} but missing from the zip")
-            elif _sha256(z.read(name)) != digest:
+                continue
+            try:
+                ok = _sha256(z.read(name)) == digest_hex
+            except (zipfile.BadZipFile, OSError, ValueError) as exc:  # a damaged entry (its zip CRC fails)
+                problems.append(f"{name}: unreadable in the zip ({exc})")
+                continue
+            if not ok:
                 problems.append(f"{name}: SHA-256 differs from {MANIFEST}")
         extra = sorted(names - set(listed) - {MANIFEST})
         if extra:
@@ -321,149 +368,369 @@ def _check_manifest(path: Path) -> list[str]:
         return problems
 
 
-def validate(path: str | Path, mesh_check: bool = True, mesh_samples: int = 512) -> list[str]:
-    """Every broken invariant of a store, as messages naming the array (empty list: valid)."""
+def store_keys(path: Path) -> set[str]:
+    """Every file of a store (folder or zip), as posix paths relative to its root."""
     path = Path(path)
+    if path.is_file():
+        with zipfile.ZipFile(path) as z:
+            return set(z.namelist())
+    return {p.relative_to(path).as_posix() for p in path.rglob("*") if p.is_file()}
+
+
+def _groups(ds: Dataset):
+    """(prefix, group, specs) of every object and hand group the root lists (schema order)."""
+    for oname in ds.objects:
+        og = child(ds.root, oname, "")
+        yield oname, og, OBJECT_SPECS
+        for hname in og.attrs.get("hands", []):
+            yield f"{oname}/{hname}", child(og, hname, oname), HAND_SPECS
+
+
+def missing_chunks(ds: Dataset, keys: set[str]) -> list[str]:
+    """'<array>: chunk <key> is missing' for every expected chunk of every array that is not in
+    ``keys`` (a chunk that is absent reads as the fill value, so absence is damage). In a store
+    whose build has not finished, only the chunks of laid-out objects and of done scenes are expected."""
+    out = []
+    for prefix, grp, specs in _groups(ds):
+        if not ds.complete and not grp.attrs.get("layout_done", "/" in prefix):
+            continue
+        done = None
+        if not ds.complete and specs is HAND_SPECS:
+            done = read(child(grp, "scene_done", prefix), slice(None), f"{prefix}/scene_done")
+        for name, spec in specs.items():
+            arr = child(grp, name, prefix)
+            ks = spec.chunk_keys(tuple(arr.shape))
+            if done is not None and spec.per_scene:
+                ks = [k for k, d in zip(ks, done, strict=True) if d]
+            out += [f"{prefix}/{name}: chunk {k} is missing" for k in ks if f"{prefix}/{name}/{k}" not in keys]
+    return out
+
+
+def validate(path: str | Path, mesh_check: bool = True, mesh_samples: int = 512) -> list[str]:
+    """Every broken invariant of a store, as messages naming the array (empty list: valid).
+
+    Checks, in order: a zip's manifest; the schema and root attributes; every array's dtype, shape,
+    chunks, fill value and checksum codec against :mod:`ngdata.schema`; that every chunk exists;
+    every array's SHA-256 digest (which reads, and so CRC-checks, every chunk); the invariants of
+    the values (:func:`_hand_invariants`); and, with ``mesh_check``, a sample of scenes against the
+    meshes (SDF signs, cloud and object points on their surfaces, joints within their limits).
+    """
+    path = Path(path)
+    if not path.exists():
+        return [f"{path}: no such dataset store"]
     problems: list[str] = []
     if path.is_file():
+        if not zipfile.is_zipfile(path):
+            return [f"{path}: not a zip file nor a store folder"]
         problems += _check_manifest(path)
         if problems:
             return problems
     try:
-        ds = open_dataset(path, allow_incomplete=True)
+        ds = open_dataset(path, allow_incomplete=True, verify=False)
     except StoreError as exc:
         return [str(exc)]
-    if not ds.complete:
-        problems.append("/: root attribute complete is false (the build did not finish)")
-    if not ds.objects:
-        problems.append("/: no objects")
+    if ds.attrs.get("complete") is not True:
+        problems.append(f"/: root attribute complete is {ds.attrs.get('complete')!r} (the build did not finish)")
+    if not has_checksums(ds.attrs):
+        problems.append(f"/: schema version {ds.attrs.get('schema_version')} predates chunk checksums and "
+                        f"digests ({SCHEMA_VERSION} has them): rebuild the store to verify it")
+        return problems
+    objects = ds.attrs.get("objects")
+    if not isinstance(objects, list) or not objects or not all(isinstance(o, str) for o in objects):
+        return [*problems, f"/: root attribute objects is {objects!r}, expected a list of object names"]
+    try:
+        problems += missing_chunks(ds, store_keys(path))
+    except StoreError as exc:
+        return [*problems, str(exc)]
     for oname in ds.objects:
         try:
-            problems += _validate_object(ds, oname, mesh_check, mesh_samples)
+            problems += _validate_object(ds, oname, mesh_check and not problems, mesh_samples)
         except StoreError as exc:
             problems.append(str(exc))
     return problems
 
 
-def _validate_object(ds: Dataset, oname: str, mesh_check: bool, mesh_samples: int) -> list[str]:
-    if oname not in ds.root:
-        return [f"{oname}: group missing"]
-    obj = ds.object(oname)
+def _check_specs(grp, specs: dict[str, ArraySpec], dims: dict, prefix: str) -> list[str]:
+    """dtype, shape, chunks, fill value and the CRC32C codec of each array against its spec."""
     out = []
-    for name in OBJECT_ARRAYS:
-        if name not in obj.group:
-            return [f"{oname}/{name}: array missing"]
-    pts, nrm = obj.points, obj.normals
-    P = len(pts)
-    if pts.shape != (P, 3) or nrm.shape != (P, 3):
-        out.append(f"{oname}/object_points: shape {pts.shape} and object_normals {nrm.shape} disagree")
-    if not np.isfinite(pts).all():
-        out.append(f"{oname}/object_points: non-finite values")
-    mesh_cache: dict = {}  # the object mesh, loaded (and repaired) once for all its hands
-    for hname in obj.hands:
-        if hname not in obj.group:
-            out.append(f"{oname}/{hname}: group missing")
+    for name, spec in specs.items():
+        arr = child(grp, name, prefix)
+        at = f"{prefix}/{name}"
+        try:
+            shape = spec.resolve(dims)
+        except (KeyError, TypeError, ValueError):
+            out.append(f"{prefix}: attribute dims {dims!r} lacks the dims of {name} {spec.shape_text}")
             continue
-        h = obj.hand(hname)
-        pre = f"{oname}/{hname}"
-        missing = [n for n in HAND_ARRAYS if n not in h.group]
-        if missing:
-            out.append(f"{pre}/{missing[0]}: array missing")
-            continue
-        G = len(h)
-        for n in HAND_ARRAYS:
-            if h.group[n].shape[0] != G:
-                out.append(f"{pre}/{n}: {h.group[n].shape[0]} scenes, split has {G}")
-        if out:
-            continue
-        done = h.array("scene_done")
-        if not done.all():
-            out.append(f"{pre}/scene_done: scenes {np.flatnonzero(~done)[:5].tolist()} not written")
-        split = h.array("split")
-        if not np.isin(split, [0, 1, 2]).all():
-            out.append(f"{pre}/split: values outside 0 (train), 1 (test), 2 (unused)")
-        counts = {s: int((split == k).sum()) for k, s in enumerate(SPLITS)}
-        if counts != h.attrs.get("split_counts"):
-            out.append(f"{pre}/split: counts {counts} differ from attrs split_counts {h.attrs.get('split_counts')}")
-        if h.group["q"].shape[1] != len(h.joint_names):
-            out.append(f"{pre}/q: {h.group['q'].shape[1]} joints, attrs joint_names has {len(h.joint_names)}")
-        cm = h.array("contact_map")
-        if cm.shape[1] != P:
-            out.append(f"{pre}/contact_map: {cm.shape[1]} points, object_points has {P}")
-        if not (np.isfinite(cm).all() and cm.min() >= 0 and cm.max() <= 1):
-            out.append(f"{pre}/contact_map: values outside [0, 1]")
-        for i in range(G):
-            if not done[i]:
-                continue
-            xyz, val = h.sdf(i)
-            N = len(val)
-            if xyz.shape != (N, 3) or val.shape != (N, 2) or not np.isfinite(val).all():
-                out.append(f"{pre}/sdf_value: scene {i} has shape {val.shape} or non-finite values")
-                break
-            inside = (val < 0).any(axis=1)
-            if not (inside[: N // 2].all() and not inside[N // 2:].any()):
-                out.append(f"{pre}/sdf_value: scene {i} is not ordered inside-then-outside")
-                break
-            n = int(h.array("cloud_count", i))
-            if not 0 < n <= h.group["cloud_points"].shape[1]:
-                out.append(f"{pre}/cloud_count: scene {i} has {n} points")
-                break
-        if mesh_check and not out and G:
-            out += _mesh_sign_check(obj, h, mesh_samples, mesh_cache)
+        if np.dtype(arr.dtype) != np.dtype(spec.dtype):
+            out.append(f"{at}: dtype {arr.dtype}, the schema says {spec.dtype}")
+        if tuple(arr.shape) != shape:
+            out.append(f"{at}: shape {tuple(arr.shape)}, the schema says {spec.shape_text} = {shape}")
+        elif tuple(arr.chunks) != spec.chunks(shape):
+            out.append(f"{at}: chunks {tuple(arr.chunks)}, the schema says {spec.chunks(shape)}")
+        fill = np.asarray(arr.fill_value).item() if arr.fill_value is not None else None
+        if fill != spec.fill or type(fill) is not type(np.asarray(spec.fill, spec.dtype).item()):
+            out.append(f"{at}: fill value {fill!r}, the schema says {spec.fill!r}")
+        codecs = [type(c).__name__ for c in getattr(arr.metadata, "codecs", ())]
+        if "Crc32cCodec" not in codecs:
+            out.append(f"{at}: codecs {codecs} lack the crc32c checksum")
     return out
 
 
-def _mesh_sign_check(obj: ObjectData, h: HandData, n: int, cache: dict) -> list[str]:
-    """Recompute the SDF of a sample of stored queries from the meshes and compare signs
-    (``cache`` keeps the object mesh between the hands of one object)."""
+def _check_digests(grp, specs: dict[str, ArraySpec], prefix: str) -> list[str]:
+    """Each array's digest against the group's ``sha256`` attribute (catches arrays swapped with
+    each other, and edits whose chunks were re-checksummed)."""
+    recorded = grp.attrs.get("sha256")
+    if not isinstance(recorded, dict):
+        return [f"{prefix}: attribute sha256 (the arrays' digests) is missing"]
+    out = []
+    for name in specs:
+        at = f"{prefix}/{name}"
+        d = digest(child(grp, name, prefix), read=lambda a, i, at=at: read(a, i, at))
+        if recorded.get(name) != d:
+            out.append(f"{at}: contents differ from its recorded SHA-256 digest (edited, swapped or damaged)")
+    return out
+
+
+def _validate_object(ds: Dataset, oname: str, mesh_check: bool, mesh_samples: int) -> list[str]:
+    og = child(ds.root, oname, "")
+    dims = og.attrs.get("dims")
+    if not isinstance(dims, dict):
+        return [f"{oname}: attribute dims is missing"]
+    out = _check_specs(og, OBJECT_SPECS, dims, oname)
+    if out:
+        return out
+    out += _check_digests(og, OBJECT_SPECS, oname)
+    obj = ObjectData(og, oname)
+    pts, nrm = obj.points, obj.normals
+    out += _unit_rows(nrm, f"{oname}/object_normals")
+    if not np.isfinite(pts).all():
+        out.append(f"{oname}/object_points: non-finite values")
+    elif np.linalg.norm(pts, axis=1).max() > 1 + 1e-5:
+        out.append(f"{oname}/object_points: points outside the unit sphere (max norm "
+                   f"{np.linalg.norm(pts, axis=1).max():.3f}); normalised points lie inside it")
+    hands = og.attrs.get("hands")
+    if not isinstance(hands, list) or not hands:
+        return [*out, f"{oname}: attribute hands is {hands!r}, expected a list of hand names"]
+    cache: dict = {}  # the object mesh, loaded (and repaired) once for all its hands
+    for hname in hands:
+        h = HandData(child(og, hname, oname), oname, hname)
+        pre = f"{oname}/{hname}"
+        hdims = h.attrs.get("dims")
+        if not isinstance(hdims, dict):
+            out.append(f"{pre}: attribute dims is missing")
+            continue
+        problems = _check_specs(h.group, HAND_SPECS, hdims, pre)
+        if int(hdims.get("P", -1)) != len(pts):
+            problems.append(f"{pre}: dims P={hdims.get('P')} but {oname}/object_points has {len(pts)} points")
+        if int(hdims.get("D", -1)) != len(h.attrs.get("joint_names", [])):
+            problems.append(f"{pre}: dims D={hdims.get('D')} but attribute joint_names has "
+                            f"{len(h.attrs.get('joint_names', []))} joints")
+        if problems:
+            out += problems
+            continue
+        problems = _check_digests(h.group, HAND_SPECS, pre) + _hand_invariants(h, hdims)
+        out += problems
+        if mesh_check and not problems and not out:
+            out += _mesh_check(obj, h, mesh_samples, cache)
+    return out
+
+
+def _unit_rows(v: np.ndarray, at: str, tol: float = 1e-3) -> list[str]:
+    n = np.linalg.norm(v, axis=-1)
+    bad = ~(np.abs(n - 1) <= tol)
+    if bad.any():
+        return [f"{at}: {int(bad.sum())} of {bad.size} rows are not unit vectors (e.g. norm {n[bad][0]:.4g})"]
+    return []
+
+
+def rigid_mask(T: np.ndarray, tol: float = 1e-4) -> np.ndarray:
+    """(...) True where a (..., 4, 4) matrix is a finite rigid transform: orthonormal rotation with
+    det +1 and last row (0, 0, 0, 1), within ``tol``."""
+    T = np.asarray(T, np.float64)
+    finite = np.isfinite(T).all(axis=(-1, -2))
+    T = np.where(finite[..., None, None], T, np.eye(4))
+    R = T[..., :3, :3]
+    orth = np.abs(np.swapaxes(R, -1, -2) @ R - np.eye(3)).max(axis=(-1, -2)) <= tol
+    det = np.abs(np.linalg.det(R) - 1) <= tol
+    last = np.abs(T[..., 3, :] - [0, 0, 0, 1]).max(axis=-1) <= tol
+    return finite & orth & det & last
+
+
+def _hand_invariants(h: HandData, dims: dict) -> list[str]:
+    """What the values of one hand group must satisfy, whatever the data: catches arrays swapped,
+    zeroed or edited (the digests catch the rest)."""
+    pre = f"{h.object}/{h.name}"
+    G, M, V = int(dims["G"]), int(dims["M"]), int(dims["V"])
+    out = []
+
+    def bad(name: str, mask: np.ndarray, what: str):
+        if np.any(mask):
+            idx = np.flatnonzero(np.asarray(mask).reshape(len(mask), -1).any(axis=1))
+            out.append(f"{pre}/{name}: {what} (scenes {idx[:5].tolist()}{'...' if len(idx) > 5 else ''})")
+
+    bad("T_base", ~rigid_mask(h.array("T_base")), "not a finite rigid transform")
+    bad("q", ~np.isfinite(h.array("q")), "non-finite joint values")
+    gid = h.array("grasp_id")
+    if not np.array_equal(gid, np.arange(G)):
+        out.append(f"{pre}/grasp_id: not 0..{G - 1} in order")
+    e1, v1, einf = h.array("epsilon_l1"), h.array("volume_l1"), h.array("epsilon_linf")
+    for name, v in (("epsilon_l1", e1), ("volume_l1", v1), ("epsilon_linf", einf)):
+        bad(name, ~(v >= 0), "negative or NaN (a quality is >= 0)")
+    bad("epsilon_l1", e1 > einf * (1 + 1e-6) + 1e-9,
+        "above epsilon_linf (the L1 wrench space lies inside the L-infinity one)")
+    disp, ok = h.array("sim_displacement_m"), h.array("sim_success")
+    bad("sim_displacement_m", ok[:, None] & ~np.isfinite(disp), "NaN where sim_success says the object was held")
+    split = h.array("split")
+    bad("split", ~np.isin(split, [0, 1, 2]), "values outside 0 (train), 1 (test), 2 (unused)")
+    counts = {s: int((split == k).sum()) for k, s in enumerate(SPLITS)}
+    if counts != h.attrs.get("split_counts"):
+        out.append(f"{pre}/split: counts {counts} differ from attribute split_counts {h.attrs.get('split_counts')}")
+    done = h.array("scene_done")
+    bad("scene_done", ~done, "scenes not written")
+    n_links = len(h.attrs.get("link_names", []))
+    cc = h.array("cloud_count")
+    bad("cloud_count", ~((cc > 0) & (cc <= M)), f"outside 1..{M}")
+    first = {}
+    for i in range(G):  # scene by scene: memory bounded by one scene
+        cm = h.array("contact_map", i)
+        xyz, val = h.array("sdf_xyz", i), h.array("sdf_value", i)
+        n = int(np.clip(cc[i], 0, M))
+        pts, nrm = h.array("cloud_points", i), h.array("cloud_normals", i)
+        lab, cam = h.array("cloud_labels", i), h.array("cloud_camera", i)
+        ext, K = h.array("camera_extrinsics", i), h.array("camera_intrinsics", i)
+        N = len(val)
+        inside = (val < 0).any(axis=1)
+        n_obj = int((lab[:n] == 0).sum())
+        checks = {
+            "contact_map": (not (np.isfinite(cm).all() and cm.min() > 0 and cm.max() <= 1), "values outside (0, 1]"),
+            "sdf_xyz": (not np.isfinite(xyz).all() or np.abs(xyz).max() > 2, "non-finite or beyond |x| = 2"),
+            "sdf_value": (not np.isfinite(val).all() or not (inside[: N // 2].all() and not inside[N // 2:].any()),
+                          "non-finite, or not the inside half then the outside half"),
+            "cloud_points": (not np.isfinite(pts[:n]).all() or np.abs(pts[n:]).max(initial=0) > 0,
+                             "non-finite points, or padding rows not zero"),
+            "cloud_normals": (np.any(np.abs(np.linalg.norm(nrm[:n], axis=1) - 1) > 1e-3)
+                              or np.abs(nrm[n:]).max(initial=0) > 0, "not unit vectors, or padding rows not zero"),
+            "cloud_labels": (not ((lab[:n] >= 0) & (lab[:n] <= n_links)).all() or not (lab[n:] == -1).all()
+                             or n_obj == 0, f"outside 0..{n_links}, no object point, or padding not -1"),
+            "cloud_camera": (not ((cam[:n] >= 0) & (cam[:n] < V)).all() or not (cam[n:] == -1).all(),
+                             f"outside 0..{V - 1}, or padding not -1"),
+            "camera_extrinsics": (not rigid_mask(ext).all(), "not finite rigid transforms"),
+            "camera_intrinsics": (not (np.isfinite(K).all() and (K > 0).all()), "not all positive"),
+        }
+        for name, (failed, what) in checks.items():
+            if failed and name not in first:
+                first[name] = (i, what)
+    for name, (i, what) in first.items():
+        out.append(f"{pre}/{name}: {what} (first in scene {i})")
+    return out
+
+
+def _mesh_check(obj: ObjectData, h: HandData, n: int, cache: dict) -> list[str]:
+    """Recompute a sample of stored values from the meshes (``cache`` keeps the object mesh between
+    the hands of one object): SDF signs, object and cloud points on their surfaces, joint limits."""
     from ngdata.hands import load_hand
     from ngdata.sdf import SignedDistance
 
+    pre = f"{obj.name}/{h.name}"
     try:
         if "object" not in cache:
             cache["object"] = obj.load_object()
         mesh = cache["object"]
         hand = load_hand(h.name)
     except NgDataError as exc:
-        log.warning("%s/%s: mesh sign check skipped (%s)", obj.name, h.name, exc)
+        log.warning("%s: mesh check skipped (%s)", pre, exc)
         return []
-    rng = np.random.default_rng(0)
     bad = []
+    if "object_points" not in cache:
+        cache["object_points"] = True
+        d = np.abs(mesh.signed_distance(obj.to_metres(obj.points[:n])))
+        if d.max() > SURFACE_TOL_M:
+            bad.append(f"{obj.name}/object_points: {int((d > SURFACE_TOL_M).sum())} of {len(d)} sampled points lie "
+                       f"off the object's surface (up to {1e3 * d.max():.1f} mm)")
+    q = h.array("q")
+    eps = 1e-6
+    out_of = (q < hand.lower - eps) | (q > hand.upper + eps)
+    if out_of.any():
+        bad.append(f"{pre}/q: joint values outside the hand's limits (scenes "
+                   f"{np.flatnonzero(out_of.any(axis=1))[:5].tolist()})")
+    rng = np.random.default_rng(0)
     for i in sorted({0, len(h) - 1}):
         xyz, val = h.sdf(i)
         pick = rng.choice(len(xyz), size=min(n, len(xyz)), replace=False)
         x_m = obj.to_metres(xyz[pick])
         d_obj = mesh.signed_distance(x_m) / obj.scale_m
         hm = hand.mesh(h.array("T_base", i), h.array("q", i))
-        d_hand = SignedDistance(hm.vertices, hm.faces, sign="winding")(x_m) / obj.scale_m
+        hand_sd = SignedDistance(hm.vertices, hm.faces, sign="winding")
+        d_hand = hand_sd(x_m) / obj.scale_m
         for col, d in ((0, d_obj), (1, d_hand)):
             sure = np.abs(d) > 2e-3
             agree = np.mean(np.sign(d[sure]) == np.sign(val[pick, col][sure])) if sure.any() else 1.0
             if agree < 0.98:
                 what = "object" if col == 0 else "hand"
-                bad.append(f"{obj.name}/{h.name}/sdf_value: scene {i} {what} signs agree with the mesh on only "
+                bad.append(f"{pre}/sdf_value: scene {i} {what} signs agree with the mesh on only "
                            f"{100 * agree:.1f} % of sampled queries")
+        pts, _, lab = h.cloud(i)
+        take = rng.choice(len(pts), size=min(n, len(pts)), replace=False)
+        p_m, lab = obj.to_metres(pts[take]), lab[take]
+        off = np.zeros(len(p_m))
+        if (lab == 0).any():
+            off[lab == 0] = np.abs(mesh.signed_distance(p_m[lab == 0]))
+        if (lab > 0).any():
+            off[lab > 0] = np.abs(hand_sd(p_m[lab > 0]))
+        far = off > CLOUD_TOL_M
+        if far.mean() > 0.01:
+            bad.append(f"{pre}/cloud_points: scene {i}: {100 * far.mean():.1f} % of sampled points lie more than "
+                       f"{1e3 * CLOUD_TOL_M:.0f} mm off the surface their label names")
     return bad
 
 
+#: How far a stored object point may lie from the object's surface (float32 normalised coordinates).
+SURFACE_TOL_M = 1e-4
+#: How far a cloud point may lie from the surface its label names (the fused cloud's voxel averaging).
+CLOUD_TOL_M = 3e-3
+
+
 # --------------------------------------------------------------------------------------------- pack / info
-def pack(path: str | Path, out_zip: str | Path) -> Path:
+def pack(path: str | Path, out_zip: str | Path, overwrite: bool = False, mesh_check: bool = True) -> Path:
     """Write the store folder ``path`` as one zip (entries stored uncompressed, chunks are already
-    compressed) with a SHA-256 manifest; the zip is written beside and renamed when complete."""
+    compressed) with a SHA-256 manifest of every file.
+
+    Refuses, before writing anything: a store that does not :func:`validate`, an existing target
+    (unless ``overwrite``), a target inside the store. The zip is written to a temporary file in the
+    target's folder and renamed over the target only when complete; on any failure it is removed.
+    """
     path, out_zip = Path(path), Path(out_zip)
-    ds = open_dataset(path)  # refuses incomplete / foreign stores
-    del ds
+    if not path.is_dir():
+        raise StoreError(f"{path}: not a store folder" + (" (it is a file: already packed?)" if path.is_file() else ""))
+    if out_zip.exists() and out_zip.is_dir():
+        raise StoreError(f"{out_zip}: is a folder; name the zip file to write")
+    if out_zip.exists() and not overwrite:
+        raise StoreError(f"{out_zip}: already exists; pass --overwrite to replace it")
+    if out_zip.resolve().is_relative_to(path.resolve()):
+        raise StoreError(f"{out_zip}: inside the store being packed; write the zip elsewhere")
+    if not out_zip.parent.is_dir():
+        raise StoreError(f"{out_zip.parent}: no such folder for the zip")
+    problems = validate(path, mesh_check=mesh_check)
+    if problems:
+        raise StoreError(f"{path}: does not validate, so it is not packed ({len(problems)} problem(s); "
+                         f"first: {problems[0]})")
     files = sorted(p for p in path.rglob("*") if p.is_file())
-    tmp = out_zip.with_name(out_zip.name + ".partial")
-    lines = []
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as z:
-        for f in files:
-            rel = f.relative_to(path).as_posix()
-            data = f.read_bytes()
-            lines.append(f"{_sha256(data)}  {rel}")
-            z.writestr(rel, data)
-        z.writestr(MANIFEST, "\n".join(lines) + "\n")
-    tmp.replace(out_zip)
+    fd, tmp_name = tempfile.mkstemp(dir=out_zip.parent, prefix=f".{out_zip.name}.", suffix=".partial")
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        lines = []
+        with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_STORED, allowZip64=True) as z:
+            for f in files:
+                rel = f.relative_to(path).as_posix()
+                data = f.read_bytes()
+                lines.append(f"{_sha256(data)}  {rel}")
+                z.writestr(rel, data)
+            z.writestr(MANIFEST, "\n".join(lines) + "\n")
+        os.replace(tmp, out_zip)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return out_zip
 
 
