@@ -68,9 +68,13 @@ def winding_remesh(mesh: trimesh.Trimesh, cells: int = 160) -> trimesh.Trimesh |
 
     from ngdata.sdf import winding_signed_distance
 
+    if len(mesh.faces) == 0:  # every face was degenerate
+        return None
     lo, hi = mesh.bounds
     pitch = float((hi - lo).max()) / cells
-    lo = lo - 3 * pitch
+    # an irrational fraction of a cell off the bounds, so that no axis-aligned face of the input
+    # lies on a plane of grid nodes (zeros on nodes make marching cubes' surface non-manifold)
+    lo = lo - (3 + 0.5 ** 0.5 - 0.5) * pitch
     shape = np.ceil((hi + 3 * pitch - lo) / pitch).astype(int) + 1
     axes = [lo[i] + pitch * np.arange(shape[i]) for i in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
@@ -284,3 +288,100 @@ def simplify_hull(hull: trimesh.Trimesh, tol_m: float, start_directions: int = 1
         if float(dist.max()) <= tol_m:
             return reduced
         k *= 2
+
+
+# -- shells: overlaps, cavities, self-intersections -----------------------------------------------
+@dataclass(frozen=True)
+class Shells:
+    """The outcome of :func:`resolve_overlaps`.
+
+    mesh : the solid: the input, or the boolean union of its outward shells where they overlapped
+    bodies : separate bodies (outward shells) in ``mesh``
+    cavities : inward shells (voids inside a body) in ``mesh``
+    overlap_m3 : volume counted twice by the input's overlapping shells (0 where none overlapped);
+        the union removed it
+    input_bodies : outward shells of the input
+    """
+
+    mesh: trimesh.Trimesh
+    bodies: int
+    cavities: int
+    overlap_m3: float
+    input_bodies: int = 1
+
+    @property
+    def united(self) -> bool:
+        return self.overlap_m3 > 0
+
+
+def resolve_overlaps(mesh: trimesh.Trimesh, rel_tol: float = 1e-5) -> Shells:
+    """Find overlapping shells of a watertight manifold and replace them by their union.
+
+    A mesh may hold several closed shells. Outward shells (positive volume) are bodies, inward ones
+    (negative volume) cavities. Where bodies overlap (the union's volume is below the sum of theirs
+    by more than ``rel_tol`` of that sum; a body inside another counts), the solid is the boolean
+    union of the bodies (manifold3d: exact, no surface moves; what lay inside another body goes).
+    Cavities are kept when the bodies do not overlap; bodies that overlap around a cavity raise
+    ``ValueError`` (a union would need to know which body the cavity belongs to), and so does an
+    inward shell that lies outside every body (a body wound inside out).
+    """
+    solid = to_manifold(mesh.vertices, mesh.faces, merge=False)
+    if solid is None:
+        raise ValueError("resolve_overlaps needs a watertight manifold")
+    parts = [p for p in solid.decompose() if abs(p.volume()) > 0]
+    bodies = [p for p in parts if p.volume() > 0]
+    cavities = [p for p in parts if p.volume() < 0]
+    if len(parts) == 1:
+        return Shells(mesh, 1 if parts[0].volume() > 0 else 0, 0 if parts[0].volume() > 0 else 1, 0.0)
+    total = float(sum(p.volume() for p in bodies))
+    union_solid = m3d.Manifold.batch_boolean(bodies, m3d.OpType.Add) if len(bodies) > 1 else bodies[0]
+    overlap = total - float(union_solid.volume())
+    if cavities:
+        # an inward shell must enclose a void inside some body: its inside-out copy minus the bodies
+        # leaves (almost) nothing
+        for c in cavities:
+            mc = c.to_mesh()
+            flipped = to_manifold(np.array(mc.vert_properties[:, :3], np.float64), np.array(mc.tri_verts[:, ::-1], np.int64),
+                                  merge=False)
+            if flipped is None:
+                raise ValueError("an inward (negatively wound) shell is not a closed manifold")
+            outside = float((flipped - union_solid).volume())
+            if outside > rel_tol * max(float(flipped.volume()), 1e-30):
+                raise ValueError(f"a shell is wound inside out (negative volume {c.volume():.3g} m^3) and lies "
+                                 "outside every other shell; flip its faces")
+    if overlap <= rel_tol * total:
+        return Shells(mesh, len(bodies), len(cavities), 0.0, len(bodies))
+    if cavities:
+        raise ValueError(f"{len(bodies)} shells overlap (by {overlap:.3g} m^3) and the mesh also has {len(cavities)} "
+                         "inward shell(s) (cavities); a union cannot tell which body a cavity belongs to")
+    united = from_manifold(union_solid)
+    log.info("%d overlapping shells united: %.3g m^3 had been counted twice", len(bodies), overlap)
+    return Shells(united, len(union_solid.decompose()), 0, overlap, len(bodies))
+
+
+def sign_disagreement(mesh: trimesh.Trimesh, n: int = 8192, seed: int = 0, near_share: float = 0.5) -> tuple[int, int]:
+    """How many of ``n`` test points the surface normals and the winding number put on different sides.
+
+    The signed distance's sign comes from the closest feature's (pseudo-)normal, which is right
+    only where the surface bounds one solid once: where shells overlap or a surface passes through
+    itself, points inside get a positive distance. The generalised winding number counts how often
+    the surface wraps a point and is not fooled. Test points: ``1 - near_share`` of ``n`` uniform
+    in the bounding box grown by 5 %, the rest stepped 1 % of the largest extent along the normal,
+    inwards and outwards, from seeded surface samples. Points within 1e-5 of the extent of the
+    surface are skipped (either sign is right there). Returns (disagreeing points, points tested).
+    """
+    from ngdata.sdf import SignedDistance
+
+    rng = np.random.default_rng(seed)
+    lo, hi = mesh.bounds
+    size = float((hi - lo).max())
+    n_near = int(n * near_share) // 2
+    uniform = rng.uniform(lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo), (n - 2 * n_near, 3))
+    p, face = trimesh.sample.sample_surface(mesh, n_near, seed=seed)
+    nrm = mesh.face_normals[face]
+    points = np.concatenate([uniform, p + 0.01 * size * nrm, p - 0.01 * size * nrm])
+    by_normal = SignedDistance(mesh.vertices, mesh.faces)(points)
+    by_winding = SignedDistance(mesh.vertices, mesh.faces, sign="winding")(points)
+    tested = np.abs(by_normal) > 1e-5 * size
+    bad = tested & ((by_normal < 0) != (by_winding < 0))
+    return int(bad.sum()), int(tested.sum())
