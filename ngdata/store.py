@@ -303,6 +303,22 @@ def open_dataset(path: str | Path, allow_incomplete: bool = False, verify: bool 
         if problems:
             raise StoreError(f"{path}: the packed store differs from its manifest ({problems[0]}); "
                              "it was altered or damaged after `ngdata pack`")
+    ds = _open(path, allow_incomplete)
+    if not verify:
+        log.info("%s: opened without verifying its manifest or chunks (verify=False)", path)
+    elif has_checksums(ds.attrs):
+        missing = missing_chunks(ds, store_keys(path))
+        if missing:
+            more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+            raise StoreError(f"{path}: {missing[0]}{more}; {_DAMAGED}")
+    else:
+        log.warning("%s: schema %s predates chunk checksums (1.1): its chunks cannot be verified",
+                    path, ds.attrs.get("schema_version"))
+    return ds
+
+
+def _open(path: Path, allow_incomplete: bool) -> Dataset:
+    """The store's root, its schema and ``complete`` checked; nothing verified."""
     root = _open_root(path)
     attrs = dict(root.attrs)
     check_schema(attrs, path)
@@ -313,18 +329,7 @@ def open_dataset(path: str | Path, allow_incomplete: bool = False, verify: bool 
     if not complete and not allow_incomplete:
         raise StoreError(f"{path}: the build of this store did not finish (root attribute complete=false); "
                          "run the same `ngdata build` again to resume it")
-    ds = Dataset(root, path)
-    if not verify:
-        log.info("%s: opened without verifying its manifest or chunks (verify=False)", path)
-    elif has_checksums(attrs):
-        missing = missing_chunks(ds, store_keys(path))
-        if missing:
-            raise StoreError(f"{path}: {missing[0]} (and {len(missing) - 1} more); {_DAMAGED}" if len(missing) > 1
-                             else f"{path}: {missing[0]}; {_DAMAGED}")
-    else:
-        log.warning("%s: schema %s predates chunk checksums (1.1): its chunks cannot be verified",
-                    path, attrs.get("schema_version"))
-    return ds
+    return Dataset(root, path)
 
 
 def has_checksums(attrs: dict) -> bool:
@@ -426,7 +431,7 @@ def validate(path: str | Path, mesh_check: bool = True, mesh_samples: int = 512)
         if problems:
             return problems
     try:
-        ds = open_dataset(path, allow_incomplete=True, verify=False)
+        ds = _open(path, allow_incomplete=True)  # validate verifies everything below
     except StoreError as exc:
         return [str(exc)]
     if ds.attrs.get("complete") is not True:
@@ -653,6 +658,7 @@ def _mesh_check(obj: ObjectData, h: HandData, n: int, cache: dict) -> list[str]:
     if out_of.any():
         bad.append(f"{pre}/q: joint values outside the hand's limits (scenes "
                    f"{np.flatnonzero(out_of.any(axis=1))[:5].tolist()})")
+        return bad  # the hand cannot be posed there: the checks below would fail for that reason
     rng = np.random.default_rng(0)
     for i in sorted({0, len(h) - 1}):
         xyz, val = h.sdf(i)
