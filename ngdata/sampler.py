@@ -472,7 +472,8 @@ def evaluate(obj, hand_fine, T_base: np.ndarray, q: np.ndarray, settings: Sample
     # exact queries only where the grid says the hand is near the object (the grid errs by less
     # than a spacing); elsewhere the grid's lower bound stands and no contact can form
     sdf = grid(flat) if grid is not None else np.full(len(flat), -np.inf)
-    near_all = np.flatnonzero(sdf < settings.contact_dist_m + 2 * settings.grid_spacing_m)
+    spacing = getattr(grid, "spacing", settings.grid_spacing_m)  # a grid on a large object may be coarser
+    near_all = np.flatnonzero(sdf < settings.contact_dist_m + 2 * spacing)
     closest = np.zeros((len(flat), 3))
     face = np.full(len(flat), -1)
     sdf[near_all], closest[near_all], face[near_all] = obj.sdf.query(flat[near_all])

@@ -29,6 +29,13 @@ import numpy as np
 log = logging.getLogger(__name__)
 
 GRID_VERSION = 1  # bumped when the node values' computation changes (the cache key)
+#: Most nodes a grid may have (8.4 million: 34 MB of float32 values, ~40 s of exact queries on two
+#: cores). A grid that would have more at the spacing asked for gets the smallest spacing that stays
+#: within it (logged): a 2 mm grid on a 1.5 m object would need 0.5 billion nodes (tens of GB).
+#: The largest YCB object at 2 mm (072-a_toy_airplane) has 3.2 million.
+MAX_NODES = 2**23
+#: Nodes evaluated per batch while filling a grid (bounds the temporary node coordinates).
+_NODES_PER_BATCH = 2**20
 _LOCK = threading.Lock()
 _kernel = None
 
@@ -99,15 +106,25 @@ class SDFGrid:
     spacing : grid spacing, metres
     margin : how far the grid extends beyond the mesh's bounding box, metres
     cache : keep (and reuse) the node values in the user cache
+    max_nodes : the most nodes; a larger grid gets a coarser spacing (``self.spacing``, logged)
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, spacing: float = 0.002, margin: float = 0.03,
-                 cache: bool = False):
+                 cache: bool = False, max_nodes: int = MAX_NODES):
+        if not (spacing > 0 and np.isfinite(spacing) and margin >= 0):
+            raise ValueError(f"SDFGrid needs a positive spacing and a margin >= 0, got {spacing!r}, {margin!r}")
         v = np.asarray(vertices, float)
         self.bbox_lo, self.bbox_hi = v.min(axis=0), v.max(axis=0)
         self.lo = self.bbox_lo - margin
+        span = self.bbox_hi + margin - self.lo
+        self.requested_spacing = float(spacing)
+        while int(np.prod(np.ceil(span / spacing).astype(int) + 1)) > max_nodes:
+            spacing *= 1.01
+        if spacing != self.requested_spacing:
+            log.info("SDF grid of %.3g x %.3g x %.3g m: spacing %.3g m instead of %.3g m, to stay within %d nodes",
+                     *span, spacing, self.requested_spacing, max_nodes)
         self.spacing = float(spacing)
-        self.shape = np.ceil((self.bbox_hi + margin - self.lo) / spacing).astype(int) + 1
+        self.shape = np.ceil(span / spacing).astype(int) + 1
         self.hi = self.lo + (self.shape - 1) * spacing
         axes = [self.lo[i] + spacing * np.arange(self.shape[i]) for i in range(3)]
         self._wp_values = None
@@ -118,8 +135,12 @@ class SDFGrid:
             return
         from ngdata.sdf import SignedDistance
 
-        nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-        self.values = SignedDistance(v, faces)(nodes).reshape(tuple(self.shape)).astype(np.float32)
+        sd = SignedDistance(v, faces)
+        self.values = np.empty(tuple(self.shape), np.float32)
+        slab = max(1, _NODES_PER_BATCH // int(self.shape[1] * self.shape[2]))  # x-slabs per batch
+        for i in range(0, int(self.shape[0]), slab):
+            nodes = np.stack(np.meshgrid(axes[0][i:i + slab], axes[1], axes[2], indexing="ij"), axis=-1)
+            self.values[i:i + slab] = sd(nodes.reshape(-1, 3)).reshape(nodes.shape[:3])
         if path is not None:
             path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npy.partial")

@@ -27,6 +27,9 @@ from ngdata.watertight import make_watertight, union
 log = logging.getLogger(__name__)
 
 JOINT_TOL = 1e-6
+#: How far a base pose's rotation may be from a rotation: ``max |R^T R - I|`` and ``|det R - 1|``,
+#: and its last row from ``[0, 0, 0, 1]``. Float32 poses (stored grasps, Warp) are within ~1e-6.
+RIGID_TOL = 1e-5
 
 
 @dataclass(frozen=True)
@@ -192,7 +195,10 @@ class Hand:
     # -- validation ----------------------------------------------------------------------------
     def check_q(self, q) -> np.ndarray:
         """``q`` as (B, dof); a clear error for a wrong length or a value outside a limit."""
-        arr = np.asarray(q, float)
+        try:
+            arr = np.asarray(q, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise NgDataError(f"hand {self.name}: q (joint vector) is not an array of numbers ({exc})") from exc
         arr2 = np.atleast_2d(arr)
         if arr.ndim > 2 or arr2.shape[-1] != self.dof:
             raise NgDataError(
@@ -209,6 +215,43 @@ class Hand:
                 f"limits [{self.lower[j]:.4g}, {self.upper[j]:.4g}]"
             )
         return arr2
+
+    def check_T(self, T_base, name: str = "T_base") -> np.ndarray:
+        """``T_base`` as float (4, 4) or (B, 4, 4); a clear error unless every pose is finite and rigid.
+
+        Rigid: the rotation block R is orthonormal (``max |R^T R - I| <= RIGID_TOL``) with
+        ``det R = +1`` (within ``RIGID_TOL``: no reflection) and the last row is ``[0, 0, 0, 1]``.
+        Vectorised (a few microseconds per pose).
+        """
+        try:
+            T = np.asarray(T_base, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise NgDataError(f"hand {self.name}: {name} is not an array of numbers ({exc})") from exc
+        if T.ndim not in (2, 3) or T.shape[-2:] != (4, 4):
+            raise NgDataError(f"hand {self.name}: {name} has shape {T.shape}, expected (4, 4) or (B, 4, 4) "
+                              "homogeneous transforms")
+        if not np.isfinite(T).all():
+            bad = np.flatnonzero(~np.isfinite(T.reshape(-1, 16)).all(axis=1))
+            raise NgDataError(f"hand {self.name}: {name} has non-finite values (NaN or inf) in {len(bad)} "
+                              f"pose(s), the first at index {int(bad[0])}")
+        T3 = T.reshape(-1, 4, 4)
+        R = T3[:, :3, :3]
+        orth = np.abs(np.einsum("bji,bjk->bik", R, R) - np.eye(3)).max(axis=(1, 2))
+        det = np.linalg.det(R)
+        row = np.abs(T3[:, 3] - np.array([0.0, 0.0, 0.0, 1.0])).max(axis=1)
+        bad = (orth > RIGID_TOL) | (np.abs(det - 1.0) > RIGID_TOL) | (row > RIGID_TOL)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            if row[i] > RIGID_TOL:
+                why = f"last row {np.round(T3[i, 3], 6).tolist()} is not [0, 0, 0, 1]"
+            elif orth[i] > RIGID_TOL:
+                why = (f"its rotation is not orthonormal (max |R^T R - I| = {orth[i]:.3g}, det {det[i]:.4g}: scaled "
+                       "or sheared)")
+            else:
+                why = f"its rotation has det {det[i]:.4g}, not +1 (a reflection)"
+            raise NgDataError(f"hand {self.name}: {name} is not a rigid transform at index {i} of {len(T3)}: {why} "
+                              f"(tolerance {RIGID_TOL:g})")
+        return T
 
     # -- posing --------------------------------------------------------------------------------
     def _sample_surface(self, n: int, seed: int, hull_vertices: bool = False) -> None:
@@ -237,8 +280,8 @@ class Hand:
 
     def link_poses(self, T_base: np.ndarray, q: np.ndarray) -> np.ndarray:
         """(B, L, 4, 4) link frames in the object frame for base poses (B, 4, 4) and q (B, dof)."""
+        T_base = self.check_T(T_base)
         q = self.check_q(q)
-        T_base = np.asarray(T_base, float)
         T_base = np.broadcast_to(T_base, (max(len(q), 1 if T_base.ndim == 2 else len(T_base)), 4, 4))
         if len(q) == 1 and len(T_base) > 1:
             q = np.broadcast_to(q, (len(T_base), self.dof))
@@ -265,7 +308,13 @@ class Hand:
 
     def link_meshes_posed(self, T_base: np.ndarray, q: np.ndarray) -> dict[str, trimesh.Trimesh]:
         """Each link's watertight mesh posed in the object frame, for one pose."""
-        T = self.link_poses(np.asarray(T_base, float).reshape(4, 4), np.asarray(q, float).reshape(1, -1))[0]
+        T_base = self.check_T(T_base)
+        if T_base.ndim == 3 and len(T_base) != 1:
+            raise NgDataError(f"hand {self.name}: one pose wanted, T_base holds {len(T_base)}")
+        q = self.check_q(q)
+        if len(q) != 1:
+            raise NgDataError(f"hand {self.name}: one pose wanted, q holds {len(q)} joint vectors")
+        T = self.link_poses(T_base.reshape(4, 4), q)[0]
         out = {}
         for name in self.mesh_links:
             m = self.link_meshes[name].copy()

@@ -259,3 +259,96 @@ def test_panda_surface_matches_pybullet_data_where_installed():
             pts = np.concatenate([trimesh.sample.sample_surface(a, 2000, seed=0)[0], a.vertices])
             _, d, _ = trimesh.proximity.closest_point(b, pts)
             assert d.max() < PANDA_TOL_M, name
+
+
+# -- base poses and joint vectors are checked before posing (issue 42) ---------------------------
+def _rotation(seed: int) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.random(random_state=seed).as_matrix()
+
+
+def _bad_T(kind: str) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = _rotation(1)
+    T[:3, 3] = [0.1, 0.0, 0.2]
+    if kind == "nan":
+        T[0, 3] = np.nan
+    elif kind == "inf":
+        T[1, 1] = np.inf
+    elif kind == "scaled":
+        T[:3, :3] *= 1.01
+    elif kind == "sheared":
+        T[0, 1] += 1e-3
+    elif kind == "reflection":
+        T[:3, 0] *= -1
+    elif kind == "last_row":
+        T[3] = [0, 0, 0.5, 1]
+    elif kind == "projective":
+        T[3, 3] = 2.0
+    return T
+
+
+@pytest.mark.parametrize("kind, words", [
+    ("nan", "non-finite"), ("inf", "non-finite"), ("scaled", "not orthonormal"), ("sheared", "not orthonormal"),
+    ("reflection", "det"), ("last_row", "last row"), ("projective", "last row"),
+])
+def test_pose_refuses_a_base_pose_that_is_not_rigid_and_finite(kind, words):
+    h = load_hand("panda")
+    T = np.stack([np.eye(4), _bad_T(kind), np.eye(4)])
+    q = np.tile(h.q_open, (3, 1))
+    with pytest.raises(NgDataError, match=words) as err:
+        h.pose(T, q)
+    assert "T_base" in str(err.value) and "\n" not in str(err.value)
+    if kind not in ("nan", "inf"):
+        assert "index 1 of 3" in str(err.value)
+    with pytest.raises(NgDataError, match=words):
+        h.mesh(_bad_T(kind), h.q_open)
+    with pytest.raises(NgDataError, match=words):
+        h.link_meshes_posed(_bad_T(kind), h.q_open)
+
+
+@pytest.mark.parametrize("T", [np.eye(3), np.eye(4)[:3], np.zeros((2, 3, 4, 4)), np.eye(4).ravel(), [[1, 2], [3, 4]]])
+def test_pose_refuses_a_base_pose_of_the_wrong_shape(T):
+    h = load_hand("panda")
+    for call in (h.pose, h.mesh, h.link_meshes_posed):
+        with pytest.raises(NgDataError, match=r"T_base has shape .* expected \(4, 4\) or \(B, 4, 4\)"):
+            call(T, h.q_open)
+
+
+def test_pose_refuses_text_and_bad_joint_vectors():
+    h = load_hand("allegro")
+    with pytest.raises(NgDataError, match="T_base is not an array of numbers"):
+        h.pose("identity", h.q_open)
+    with pytest.raises(NgDataError, match="q .*not an array of numbers"):
+        h.pose(np.eye(4), ["a"] * h.dof)
+    with pytest.raises(NgDataError, match=f"expected {h.dof}"):
+        h.pose(np.eye(4), h.q_open[:-1])
+    with pytest.raises(NgDataError, match=f"expected {h.dof}"):
+        h.link_meshes_posed(np.eye(4), np.zeros(h.dof + 1))
+    bad = h.q_open.copy()
+    bad[2] = np.nan
+    with pytest.raises(NgDataError, match="non-finite"):
+        h.pose(np.eye(4), bad)
+    with pytest.raises(NgDataError, match="one pose wanted"):
+        h.link_meshes_posed(np.stack([np.eye(4)] * 2), h.q_open)
+
+
+def test_pose_accepts_float32_and_nearly_rigid_poses():
+    """Poses made by the code itself (float32 stores, composed transforms) are within the tolerance."""
+    from ngdata.hands.hand import RIGID_TOL
+
+    h = load_hand("panda")
+    T = np.tile(np.eye(4), (64, 1, 1))
+    T[:, :3, :3] = np.stack([_rotation(s) for s in range(64)])
+    T[:, :3, 3] = np.random.default_rng(0).normal(0, 0.1, (64, 3))
+    composed = T.copy()
+    for _ in range(20):  # 20 chained float32 products of rigid transforms
+        composed = (composed.astype(np.float32) @ np.linalg.inv(T).astype(np.float32) @ T.astype(np.float32))
+    q = np.tile(h.q_open, (64, 1))
+    for poses in (T.astype(np.float32), composed, T + RIGID_TOL / 10):
+        got = h.pose(poses, q)
+        assert np.isfinite(got.points).all()
+    np.testing.assert_allclose(h.pose(T.astype(np.float32), q).points, h.pose(T, q).points, atol=1e-5)
+    h.mesh(T[0].astype(np.float32), h.q_open)  # and one pose of a batch of one
+    h.link_meshes_posed(T[:1], h.q_open[None])

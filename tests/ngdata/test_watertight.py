@@ -104,3 +104,56 @@ def test_fitted_pieces_of_a_convex_solid_and_the_piece_cap():
     (piece,) = fitted_pieces(box, tol_m=1e-3)
     assert piece.volume == pytest.approx(box.volume, rel=1e-9)
     assert len(fitted_pieces(_ell(), tol_m=1e-6, max_pieces=3)) == 3
+
+
+# -- shells: overlaps, cavities, self-intersections (issue 42) -----------------------------------
+from ngdata.watertight import resolve_overlaps, sign_disagreement  # noqa: E402
+
+
+def _box(extents, at=(0.0, 0.0, 0.0), inward=False) -> trimesh.Trimesh:
+    b = trimesh.creation.box(extents=extents, transform=trimesh.transformations.translation_matrix(at))
+    if inward:
+        b.invert()
+    return b
+
+
+def _joined(*parts) -> trimesh.Trimesh:
+    """One mesh holding all the parts' shells, as a file with several bodies would."""
+    return trimesh.util.concatenate(list(parts))
+
+
+def test_overlapping_boxes_are_united_and_their_signs_become_right():
+    mesh = _joined(_box([0.1] * 3), _box([0.1] * 3, at=(0.05, 0.03, 0.02)))
+    bad, tested = sign_disagreement(mesh)
+    assert bad > 0.05 * tested  # the normals put a good share of the inside outside
+    shells = resolve_overlaps(mesh)
+    assert shells.united and shells.input_bodies == 2 and shells.bodies == 1 and shells.cavities == 0
+    assert shells.overlap_m3 == pytest.approx(0.05 * 0.07 * 0.08, rel=1e-5)
+    assert shells.mesh.volume == pytest.approx(0.002 - 0.05 * 0.07 * 0.08, rel=1e-5)
+    assert shells.mesh.is_watertight and sign_disagreement(shells.mesh)[0] == 0
+
+
+def test_a_box_inside_a_box_is_united_a_cavity_is_kept_and_separate_boxes_stay_separate():
+    nested = resolve_overlaps(_joined(_box([0.1] * 3), _box([0.05] * 3)))
+    assert nested.united and nested.bodies == 1 and nested.mesh.volume == pytest.approx(0.001, rel=1e-6)
+    hollow = resolve_overlaps(_joined(_box([0.1] * 3), _box([0.05] * 3, inward=True)))
+    assert not hollow.united and hollow.bodies == 1 and hollow.cavities == 1
+    assert hollow.mesh.volume == pytest.approx(0.001 - 0.05 ** 3, rel=1e-6)
+    apart = resolve_overlaps(_joined(_box([0.1] * 3), _box([0.1] * 3, at=(0.3, 0, 0))))
+    assert not apart.united and apart.bodies == 2 and apart.mesh.volume == pytest.approx(0.002, rel=1e-6)
+    single = resolve_overlaps(_box([0.1] * 3))
+    assert (single.bodies, single.cavities, single.overlap_m3) == (1, 0, 0.0)
+
+
+def test_shells_that_a_union_cannot_resolve_are_refused():
+    with pytest.raises(ValueError, match="cannot tell which body a cavity belongs to"):
+        resolve_overlaps(_joined(_box([0.1] * 3), _box([0.1] * 3, at=(0.05, 0, 0)), _box([0.02] * 3, inward=True)))
+    with pytest.raises(ValueError, match="inside out"):
+        resolve_overlaps(_joined(_box([0.1] * 3), _box([0.05] * 3, at=(0.3, 0, 0), inward=True)))
+
+
+def test_all_degenerate_faces_raise_a_value_error_not_a_type_error():
+    line = trimesh.Trimesh([[0, 0, 0], [0.05, 0, 0], [0.1, 0, 0], [0.15, 0, 0]],
+                           [[0, 1, 2], [0, 2, 3], [0, 3, 1], [1, 3, 2]], process=False)
+    with pytest.raises(ValueError, match="cannot be made a watertight manifold"):
+        make_watertight(line)
