@@ -59,7 +59,8 @@ def weld(mesh: trimesh.Trimesh, digits: int = 7) -> trimesh.Trimesh:
 
 def is_watertight_manifold(mesh: trimesh.Trimesh) -> bool:
     """Closed, consistently wound, and positive volume."""
-    return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
+    with np.errstate(invalid="ignore", divide="ignore"):  # trimesh's centre of mass of a zero volume
+        return bool(mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0)
 
 
 def winding_remesh(mesh: trimesh.Trimesh, cells: int = 160) -> trimesh.Trimesh | None:
@@ -355,7 +356,7 @@ def resolve_overlaps(mesh: trimesh.Trimesh, rel_tol: float = 1e-5) -> Shells:
         raise ValueError(f"{len(bodies)} shells overlap (by {overlap:.3g} m^3) and the mesh also has {len(cavities)} "
                          "inward shell(s) (cavities); a union cannot tell which body a cavity belongs to")
     united = from_manifold(union_solid)
-    log.info("%d overlapping shells united: %.3g m^3 had been counted twice", len(bodies), overlap)
+    log.debug("%d overlapping shells united: %.3g m^3 had been counted twice", len(bodies), overlap)
     return Shells(united, len(union_solid.decompose()), 0, overlap, len(bodies))
 
 
