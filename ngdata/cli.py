@@ -110,7 +110,9 @@ def cmd_hand(args) -> int:
 
 def cmd_fetch_wheels(args) -> int:
     from ngdata.assets import fetch_wheels
+    from ngdata.paths import check_out_dir
 
+    check_out_dir(args.dest, "dest")
     for path in fetch_wheels(args.dest):
         print(path)
     print(f"set NGDATA_WHEELS={args.dest} on the offline machine")
@@ -176,6 +178,24 @@ def _precheck_out(argv: list[str]) -> None:
         check_out_dir(out)
 
 
+def _check_names(objects: list[str], hands: list[str]) -> None:
+    """Unknown object or hand names (and mesh files that are not there) refused before any picture is drawn."""
+    from ngdata.errors import UnknownNameError
+    from ngdata.hands import HAND_NAMES
+    from ngdata.objects import list_objects, resolve_ycb
+
+    for name in objects:
+        key = str(name)
+        if Path(key).suffix or "/" in key:
+            if not Path(key).is_file():
+                raise NgDataError(f"object {key!r}: no such mesh file")
+        elif resolve_ycb(key) is None:
+            raise UnknownNameError("object", key, [r["name"] for r in list_objects()])
+    for name in hands:
+        if name not in HAND_NAMES:
+            raise UnknownNameError("hand", name, list(HAND_NAMES))
+
+
 def _demo_app(argv: list[str]) -> int:
     import hydra
     from omegaconf import DictConfig
@@ -193,6 +213,7 @@ def _demo_app(argv: list[str]) -> int:
     @guard_job("ngdata demo", status)
     def main(cfg: DictConfig) -> None:
         check_out_dir(cfg.out)
+        _check_names([*cfg.objects, *([cfg.grasp_object] if cfg.grasp_n else [])], list(cfg.hands))
         summary = run_demo(cfg.out, list(cfg.objects), list(cfg.hands), cfg.image_size, cfg.grasp_object,
                            cfg.grasp_n, cfg.grasp_max_candidates)
         print(f"demo: {len(summary['objects'])} objects, {len(summary['hands'])} hands, grasps for "

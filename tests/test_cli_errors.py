@@ -1,0 +1,227 @@
+"""One error path for every command (docs/errors.md): bad input is one line on stderr naming the input and
+what is wrong, a non-zero exit code, and no traceback, in every plain command and Hydra app of both CLIs.
+
+Two tables: one case per command as the installed script (a subprocess: what a user sees), and more bad
+inputs through the same ``main`` in this process (Hydra and torch imported once: the table stays fast)."""
+
+import os
+import re
+
+import pytest
+
+from tests.conftest import run_script
+
+#: A line that reports an error (the boundary's, argparse's); every other stderr line must not say "error".
+_ERROR_LINE = re.compile(r"error|interrupted", re.IGNORECASE)
+
+
+def _error_lines(stderr: str) -> list[str]:
+    return [line for line in stderr.splitlines() if _ERROR_LINE.search(line)]
+
+
+def assert_one_line(stderr: str, words: list[str], lines: int = 1) -> None:
+    """No traceback; exactly ``lines`` error lines, which hold every one of ``words``."""
+    assert "Traceback" not in stderr, stderr[-3000:]
+    found = _error_lines(stderr)
+    assert len(found) == lines, f"expected {lines} error line(s), got {len(found)}:\n{stderr[-3000:]}"
+    text = "\n".join(found)
+    for w in words:
+        assert w in text, f"{w!r} not in the error line(s): {text}"
+
+
+@pytest.fixture(scope="module")
+def bad(tmp_path_factory):
+    """Hostile inputs: random bytes, text and an empty file as checkpoints, a torch file that is not a checkpoint,
+    a folder with no checkpoint, a file where a folder is needed, a file that is not a zip."""
+    import torch
+
+    d = tmp_path_factory.mktemp("bad")
+    (d / "rand.ckpt").write_bytes(os.urandom(4096))
+    (d / "text.ckpt").write_text("this is not a checkpoint\n")
+    (d / "empty.ckpt").write_bytes(b"")
+    torch.save({"codes": torch.zeros(2, 3)}, d / "codes.pt")
+    (d / "run").mkdir()
+    (d / "afile").write_text("a file, not a folder\n")
+    (d / "notzip.zip").write_text("not a zip\n")
+    return d
+
+
+# (case id, script, argv ("{d}" is the folder of the bad inputs), exit code, words in the error line)
+SCRIPT_CASES = [
+    ("hands-flag", "ngdata", ["hands", "--bogus"], 2, ["unrecognized arguments: --bogus"]),
+    ("objects-flag", "ngdata", ["objects", "--every"], 2, ["unrecognized arguments: --every"]),
+    ("object-unknown", "ngdata", ["object", "banana_split"], 2, ["ngdata object: error:", "'banana_split'",
+                                                                 "valid objects"]),
+    ("hand-q", "ngdata", ["hand", "fetch", "--q", "a,b"], 2, ["ngdata hand: error:", "--q 'a,b'"]),
+    ("grasp-sheet-missing", "ngdata", ["grasp-sheet", "{d}/nowhere"], 2, ["ngdata grasp-sheet: error:", "nowhere"]),
+    ("validate-missing", "ngdata", ["validate", "{d}/nowhere"], 2, ["{d}/nowhere", "no such dataset store"]),
+    ("validate-not-zip", "ngdata", ["validate", "{d}/notzip.zip"], 2, ["notzip.zip", "not a zip"]),
+    ("info-not-zip-json", "ngdata", ["info", "{d}/notzip.zip", "--json"], 2, ["ngdata info: error:", "not a zip"]),
+    ("pack-missing", "ngdata", ["pack", "{d}/nowhere", "{d}/out.zip"], 2, ["ngdata pack: error:", "nowhere"]),
+    ("fetch-wheels-file", "ngdata", ["fetch-wheels", "{d}/afile"], 2, ["dest={d}/afile", "not a folder"]),
+    ("demo-out-file", "ngdata", ["demo", "out={d}/afile"], 2, ["ngdata demo: error: out={d}/afile",
+                                                               "an existing file"]),
+    ("sample-unknown-object", "ngdata", ["sample", "object=banana_split", "out={d}/s"], 2,
+     ["ngdata sample: error:", "unknown object 'banana_split'"]),
+    ("build-bad-key", "ngdata", ["build", "foo=1", "out={d}/b"], 2, ["ngdata build: error:", "'foo'", "+foo=1"]),
+    ("ngmodel-command", "ngmodel", ["trian"], 2, ["unknown command 'trian'"]),
+    ("train-missing-dataset", "ngmodel", ["train", "dataset={d}/nowhere.zarr", "out={d}/t"], 2,
+     ["ngmodel train: error: dataset={d}/nowhere.zarr", "no such file"]),
+    ("eval-random-checkpoint", "ngmodel", ["eval", "checkpoint={d}/rand.ckpt", "hydra.run.dir={d}/log"], 2,
+     ["ngmodel eval: error: checkpoint={d}/rand.ckpt: not a checkpoint"]),
+    # ngmodel's apps start in ~8 s each (torch, Lightning): transfer and pose as scripts only in `make test-slow`
+    pytest.param("transfer-text-checkpoint", "ngmodel", ["transfer", "checkpoint={d}/text.ckpt",
+                 "hydra.run.dir={d}/log"], 2, ["ngmodel transfer: error: checkpoint={d}/text.ckpt: not a checkpoint"],
+                 marks=pytest.mark.slow),
+    pytest.param("pose-empty-folder", "ngmodel", ["pose", "checkpoint={d}/run", "hydra.run.dir={d}/log"], 2,
+                 ["ngmodel pose: error: checkpoint={d}/run: not a checkpoint", "folder without"],
+                 marks=pytest.mark.slow),
+    ("table-missing", "ngmodel", ["table", "{d}/nowhere", "out={d}/table"], 2, ["ngmodel table: error:", "nowhere"]),
+]
+
+
+def _params(cases):
+    """Table rows as pytest params, named by their first field (a row may be a pytest.param with marks)."""
+    out = []
+    for c in cases:
+        values, marks = (c.values, c.marks) if hasattr(c, "values") else (c, ())
+        out.append(pytest.param(*values[1:], id=values[0], marks=marks))
+    return out
+
+
+@pytest.mark.parametrize("script,argv,code,words", _params(SCRIPT_CASES))
+def test_every_command_reports_bad_input_in_one_line(bad, script, argv, code, words):
+    proc = run_script(script, *[a.format(d=bad) for a in argv], cwd=bad)
+    assert proc.returncode == code, proc.stderr[-3000:]
+    assert_one_line(proc.stderr, [w.format(d=bad) for w in words])
+    if "--json" in argv:
+        assert proc.stdout == ""
+
+
+def test_ng_traceback_shows_the_traceback(bad, monkeypatch):
+    """NG_TRACEBACK=1: the same bad input re-raised, with its full traceback."""
+    monkeypatch.setenv("NG_TRACEBACK", "1")
+    proc = run_script("ngdata", "build", "physics.controller=pid", f"out={bad}/tb", cwd=bad)
+    assert proc.returncode == 1
+    assert "Traceback" in proc.stderr and "physics.controller='pid'" in proc.stderr
+
+
+def test_a_sweep_reports_each_failing_job_and_exits_non_zero(bad):
+    """-m: every failing job prints its own line (naming the job), the sweep goes on, the exit code is 2."""
+    proc = run_script("ngdata", "build", "-m", "physics.controller=pid,torque", f"out={bad}/m",
+                      f"hydra.sweep.dir={bad}/sweep", cwd=bad)
+    assert proc.returncode == 2
+    assert_one_line(proc.stderr, ["(job 0: physics.controller=pid", "(job 1: physics.controller=torque",
+                                  "not a finger controller"], lines=2)
+
+
+# (case id, CLI, argv, exit code, words in the error line): the same boundary, called in this process
+IN_PROCESS_CASES = [
+    ("build-missing-preset", "ngdata", ["build", "preset=nope"], 2, ["ngdata build: error:", "preset/nope", "demo, paper"]),
+    ("build-override-syntax", "ngdata", ["build", "objects=["], 2, ["ngdata build: error: override 'objects=['"]),
+    ("build-bad-type", "ngdata", ["build", "seed=abc", "out={d}/b"], 2, ["ngdata build: error:", "seed", "'abc'"]),
+    ("build-out-under-file", "ngdata", ["build", "out={d}/afile/store"], 2, ["out={d}/afile/store", "is a file"]),
+    ("sample-bad-type", "ngdata", ["sample", "n=abc", "out={d}/s"], 2, ["ngdata sample: error:", "n: Value 'abc'"]),
+    ("sample-out-file", "ngdata", ["sample", "out={d}/afile"], 2, ["out={d}/afile", "an existing file"]),
+    ("sample-unknown-hand", "ngdata", ["sample", "hand=shadow", "out={d}/s"], 2, ["ngdata sample: error:", "shadow"]),
+    ("demo-bad-type", "ngdata", ["demo", "image_size=big", "out={d}/demo"], 2, ["image_size", "'big'"]),
+    ("demo-unknown-hand", "ngdata", ["demo", "hands=[shadow]", "out={d}/demo"], 2, ["unknown hand 'shadow'"]),
+    ("train-default-dataset", "ngmodel", ["train"], 2, ["ngmodel train: error: dataset=", "no such file"]),
+    ("train-bad-type", "ngmodel", ["train", "seed=abc"], 2, ["seed", "'abc'"]),
+    ("train-missing-group", "ngmodel", ["train", "trainer=tpu"], 2, ["trainer/tpu", "cpu"]),
+    ("train-out-file", "ngmodel", ["train", "out={d}/afile"], 2, ["ngmodel train: error: out={d}/afile"]),
+    ("eval-empty-checkpoint", "ngmodel", ["eval", "checkpoint={d}/empty.ckpt"], 2, ["not a checkpoint: an empty file"]),
+    ("eval-missing-checkpoint", "ngmodel", ["eval", "checkpoint={d}/nowhere.ckpt"], 2,
+     ["checkpoint={d}/nowhere.ckpt: not a checkpoint: no such file"]),
+    ("eval-torch-file", "ngmodel", ["eval", "checkpoint={d}/codes.pt"], 2,
+     ["checkpoint={d}/codes.pt: not a checkpoint of `ngmodel train`"]),
+    ("eval-bad-key", "ngmodel", ["eval", "chamfer.querys=10"], 2, ["ngmodel eval: error:", "querys"]),
+    ("eval-out-file", "ngmodel", ["eval", "out={d}/afile"], 2, ["out={d}/afile", "an existing file"]),
+    ("transfer-bad-type", "ngmodel", ["transfer", "infer.iterations=many"], 2, ["infer.iterations", "'many'"]),
+    ("pose-missing-dataset", "ngmodel", ["pose", "checkpoint={d}/rand.ckpt", "dataset={d}/none.zarr"], 2,
+     ["ngmodel pose: error: dataset={d}/none.zarr: no such file"]),
+    ("pose-random-checkpoint", "ngmodel", ["pose", "checkpoint={d}/rand.ckpt"], 2,
+     ["ngmodel pose: error: checkpoint={d}/rand.ckpt: not a checkpoint"]),
+    ("transfer-text-checkpoint", "ngmodel", ["transfer", "checkpoint={d}/text.ckpt"], 2,
+     ["ngmodel transfer: error: checkpoint={d}/text.ckpt: not a checkpoint"]),
+    ("table-out-file", "ngmodel", ["table", "{d}/nowhere", "out={d}/afile"], 2, ["out={d}/afile"]),
+]
+
+
+@pytest.mark.parametrize("cli,argv,code,words", _params(IN_PROCESS_CASES))
+def test_more_bad_inputs_in_one_line(bad, cli, argv, code, words, capsys, monkeypatch):
+    from ngdata.cli import main as ngdata_main
+    from ngmodel.cli import main as ngmodel_main
+
+    monkeypatch.chdir(bad)  # Hydra's default log folders land here
+    main = ngdata_main if cli == "ngdata" else ngmodel_main
+    assert main([a.format(d=bad) for a in argv]) == code
+    assert_one_line(capsys.readouterr().err, [w.format(d=bad) for w in words])
+
+
+def test_the_mapping_of_exceptions_to_exit_codes(capsys, monkeypatch):
+    """The boundary itself: bad input 2, interrupted 130, a bug 1 with a pointer to NG_TRACEBACK."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    from ngdata.cli_errors import run_guarded
+    from ngdata.errors import NgDataError
+
+    def raises(exc):
+        def fn():
+            raise exc
+        return fn
+
+    def strict_key():
+        cfg = OmegaConf.create({"a": 1})
+        OmegaConf.set_struct(cfg, True)
+        return cfg.b
+
+    monkeypatch.delenv("NG_TRACEBACK", raising=False)
+    cases = [(raises(NgDataError("n=0: ask for at least one grasp")), 2, "prog: error: n=0: ask for at least one"),
+             (raises(PermissionError(13, "Permission denied", "/x/y")), 2, "prog: error: /x/y: Permission denied"),
+             (raises(FileNotFoundError(2, "No such file or directory", "/x/z")), 2, "/x/z: No such file"),
+             (strict_key, 2, "prog: error: Key 'b' is not in struct"),
+             (raises(KeyboardInterrupt()), 130, "prog: interrupted"),
+             (raises(ZeroDivisionError("division by zero")), 1,
+              "prog: internal error: ZeroDivisionError: division by zero (set NG_TRACEBACK=1 to see the traceback)"),
+             (lambda: 0, 0, None), (lambda: None, 0, None)]
+    for fn, code, line in cases:
+        assert run_guarded("prog", fn) == code
+        err = capsys.readouterr().err
+        assert (err.strip() == "" if line is None else err.count("\n") == 1 and line in err), err
+    monkeypatch.setenv("NG_TRACEBACK", "1")
+    with pytest.raises(ZeroDivisionError):
+        run_guarded("prog", raises(ZeroDivisionError("division by zero")))
+    with pytest.raises(OmegaConfBaseException):
+        run_guarded("prog", strict_key)
+
+
+def test_out_dir_checks(tmp_path, monkeypatch):
+    from ngdata.errors import NgDataError
+    from ngdata.paths import check_out_dir
+
+    assert check_out_dir(tmp_path / "new" / "deeper") == tmp_path / "new" / "deeper"  # nothing is created
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "f").write_text("x")
+    with pytest.raises(NgDataError, match="out=.*f: an existing file, not a folder"):
+        check_out_dir(tmp_path / "f")
+    with pytest.raises(NgDataError, match="f is a file, not a folder"):
+        check_out_dir(tmp_path / "f" / "sub")
+    monkeypatch.setattr(os, "access", lambda *a, **k: False)  # a folder this user cannot write in
+    with pytest.raises(NgDataError, match="eval_out=.*: cannot write in .* \\(permission denied\\)"):
+        check_out_dir(tmp_path / "ro", "eval_out")
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root writes in read-only folders")
+def test_a_read_only_out_folder_is_refused_before_any_work(tmp_path):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        proc = run_script("ngdata", "build", f"out={ro}/store", cwd=tmp_path)
+        assert proc.returncode == 2
+        assert_one_line(proc.stderr, [f"out={ro}/store", "cannot write in"])
+        assert list(ro.iterdir()) == []
+    finally:
+        ro.chmod(0o755)
