@@ -131,7 +131,8 @@ def report(prog: str, exc: BaseException) -> int:
     """Print ``exc`` as one line on stderr; returns the exit code."""
     code, line = describe(exc)
     sys.stdout.flush()
-    print(f"{prog}: {line}", file=sys.stderr, flush=True)
+    sys.stderr.write(f"{prog}: {line}\n")  # the CLI's one line (this module is the CLIs' boundary)
+    sys.stderr.flush()
     return code
 
 

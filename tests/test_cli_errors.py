@@ -58,6 +58,8 @@ SCRIPT_CASES = [
     ("validate-not-zip", "ngdata", ["validate", "{d}/notzip.zip"], 2, ["notzip.zip", "not a zip"]),
     ("info-not-zip-json", "ngdata", ["info", "{d}/notzip.zip", "--json"], 2, ["ngdata info: error:", "not a zip"]),
     ("pack-missing", "ngdata", ["pack", "{d}/nowhere", "{d}/out.zip"], 2, ["ngdata pack: error:", "nowhere"]),
+    ("pack-existing-target", "ngdata", ["pack", "{d}/run", "{d}/afile"], 2, ["{d}/afile: already exists",
+                                                                             "--overwrite"]),
     ("fetch-wheels-file", "ngdata", ["fetch-wheels", "{d}/afile"], 2, ["dest={d}/afile", "not a folder"]),
     ("demo-out-file", "ngdata", ["demo", "out={d}/afile"], 2, ["ngdata demo: error: out={d}/afile",
                                                                "an existing file"]),
@@ -144,6 +146,8 @@ IN_PROCESS_CASES = [
      ["ngmodel pose: error: checkpoint={d}/rand.ckpt: not a checkpoint"]),
     ("transfer-text-checkpoint", "ngmodel", ["transfer", "checkpoint={d}/text.ckpt"], 2,
      ["ngmodel transfer: error: checkpoint={d}/text.ckpt: not a checkpoint"]),
+    ("pack-overwrite-still-validates", "ngdata", ["pack", "{d}/run", "{d}/afile", "--overwrite"], 2,
+     ["ngdata pack: error:", "does not validate, so it is not packed"]),
     ("table-out-file", "ngmodel", ["table", "{d}/nowhere", "out={d}/afile"], 2, ["out={d}/afile"]),
 ]
 
@@ -157,6 +161,7 @@ def test_more_bad_inputs_in_one_line(bad, cli, argv, code, words, capsys, monkey
     main = ngdata_main if cli == "ngdata" else ngmodel_main
     assert main([a.format(d=bad) for a in argv]) == code
     assert_one_line(capsys.readouterr().err, [w.format(d=bad) for w in words])
+    assert (bad / "afile").read_text() == "a file, not a folder\n"  # a refused command changed nothing
 
 
 def test_the_mapping_of_exceptions_to_exit_codes(capsys, monkeypatch):
