@@ -19,7 +19,7 @@ Each stage's peak RSS is measured on its own (``/proc/self/clear_refs`` resets t
 before each stage; where that is refused, the figure is the process's peak so far). Prints a table
 and writes JSON (``--out``), with :func:`bench.meta.run_meta`.
 
-    python bench/object_size.py                       # ~3-4 min on two cores
+    python bench/object_size.py                       # 1-3 min on two cores
     python bench/object_size.py --sizes 0.02 0.1 --candidates 64
 """
 
