@@ -16,7 +16,12 @@ import numpy as np
 import trimesh
 
 from ngdata.errors import NgDataError, UnknownNameError
-from ngdata.watertight import make_watertight, resolve_overlaps, sign_disagreement, surface_deviation
+from ngdata.watertight import (
+    make_watertight,
+    resolve_overlaps,
+    sign_disagreement,
+    surface_deviation,
+)
 
 log = logging.getLogger(__name__)
 

@@ -3,7 +3,13 @@ import pytest
 import trimesh
 
 from ngdata.errors import NgDataError, UnknownNameError
-from ngdata.objects import PAPER_OBJECTS, check_deviation, deviation_limits, list_objects, load_object
+from ngdata.objects import (
+    PAPER_OBJECTS,
+    check_deviation,
+    deviation_limits,
+    list_objects,
+    load_object,
+)
 
 
 @pytest.mark.parametrize("name", list(PAPER_OBJECTS))

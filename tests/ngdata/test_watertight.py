@@ -2,7 +2,15 @@ import numpy as np
 import pytest
 import trimesh
 
-from ngdata.watertight import fitted_pieces, hull_depths, make_watertight, surface_deviation, union
+from ngdata.watertight import (
+    fitted_pieces,
+    hull_depths,
+    make_watertight,
+    resolve_overlaps,
+    sign_disagreement,
+    surface_deviation,
+    union,
+)
 
 
 def test_watertight_input_is_kept():
@@ -107,9 +115,6 @@ def test_fitted_pieces_of_a_convex_solid_and_the_piece_cap():
 
 
 # -- shells: overlaps, cavities, self-intersections (issue 42) -----------------------------------
-from ngdata.watertight import resolve_overlaps, sign_disagreement  # noqa: E402
-
-
 def _box(extents, at=(0.0, 0.0, 0.0), inward=False) -> trimesh.Trimesh:
     b = trimesh.creation.box(extents=extents, transform=trimesh.transformations.translation_matrix(at))
     if inward:
