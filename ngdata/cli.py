@@ -3,6 +3,8 @@
 Plain commands (argparse): ``hands``, ``objects``, ``object``, ``hand``, ``grasp-sheet``, ``validate``,
 ``info``, ``pack``, ``fetch-wheels``.
 Hydra apps (``key=value`` overrides, multirun): ``demo``, ``sample``, ``build``.
+Every command runs inside the error boundary of :mod:`ngdata.cli_errors`: bad input is one line on stderr
+and exit code 2 (docs/errors.md).
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""The ``ngmodel`` command line: Hydra apps over the library (train; eval and downstream follow)."""
+"""The ``ngmodel`` command line: Hydra apps over the library (train, eval, transfer, pose) and ``table``.
+Every command runs inside the error boundary of :mod:`ngdata.cli_errors` (docs/errors.md)."""
 
 from __future__ import annotations
 
