@@ -9,8 +9,8 @@ class UnknownNameError(NgDataError):
     """An object or hand name that is not known; the message lists the valid names."""
 
     def __init__(self, kind: str, name: str, valid: list[str]):
-        self.kind, self.name, self.valid = kind, name, list(valid)
-        super().__init__(f"unknown {kind} {name!r}; valid {kind}s: {', '.join(valid)}")
+        self.kind, self.name, self.valid = kind, name, list(dict.fromkeys(valid))  # each name once
+        super().__init__(f"unknown {kind} {name!r}; valid {kind}s: {', '.join(self.valid)}")
 
 
 class AssetError(NgDataError):

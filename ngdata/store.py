@@ -708,6 +708,7 @@ def pack(path: str | Path, out_zip: str | Path, overwrite: bool = False, mesh_ch
     path, out_zip = Path(path), Path(out_zip)
     if not path.is_dir():
         raise StoreError(f"{path}: not a store folder" + (" (it is a file: already packed?)" if path.is_file() else ""))
+    _open(path, allow_incomplete=False)  # an ngdata store whose build finished, before the target is looked at
     if out_zip.exists() and out_zip.is_dir():
         raise StoreError(f"{out_zip}: is a folder; name the zip file to write")
     if out_zip.exists() and not overwrite:
