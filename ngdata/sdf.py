@@ -2,7 +2,8 @@
 
 Distances are exact point-to-triangle distances (float32 arithmetic, ~1e-7 m error) from a BVH
 (NVIDIA Warp, CPU device), with the sign from the angle-weighted pseudo-normal of the closest
-feature, which is exact for a watertight, consistently wound mesh. Convention: metres, negative
+feature, which is exact for a watertight, consistently wound mesh (where the closest point lies inside
+a face, that face's normal decides: Warp's own sign can cancel at ties between parts of the surface). Convention: metres, negative
 inside, positive outside. Queries are split over threads (Warp's CPU launches release the GIL).
 """
 
@@ -76,7 +77,17 @@ def _warp():
                     q = wp.mesh_query_point_sign_winding_number(mesh_id, p, max_dist, 2.0, 0.5)
                 if q.result:
                     c = wp.mesh_eval_position(mesh_id, q.face, q.u, q.v)
-                    out_dist[i] = q.sign * wp.length(p - c)
+                    d = wp.length(p - c)
+                    sign = q.sign
+                    if winding == 0 and d > 0.0:
+                        # Warp's normal sign sums the normals of every face within a small epsilon of
+                        # the closest distance, wherever they lie: at a tie between two parts of the
+                        # surface (midway between two bodies, the centre of a box) they cancel. Where
+                        # p - c lies along the closest face's normal, that face alone decides the sign.
+                        cos = wp.dot(p - c, wp.mesh_eval_face_normal(mesh_id, q.face)) / d
+                        if wp.abs(cos) > 0.999:
+                            sign = wp.sign(cos)
+                    out_dist[i] = sign * d
                     out_closest[i] = c
                     out_face[i] = q.face
                 else:

@@ -28,7 +28,7 @@ import numpy as np
 
 log = logging.getLogger(__name__)
 
-GRID_VERSION = 1  # bumped when the node values' computation changes (the cache key)
+GRID_VERSION = 2  # bumped when the node values' computation changes (the cache key)
 #: Most nodes a grid may have (8.4 million: 34 MB of float32 values, 15-40 s of exact queries on two
 #: cores). A grid that would have more at the spacing asked for gets the smallest spacing that stays
 #: within it (logged): a 2 mm grid on a 1.5 m object would need 0.5 billion nodes (tens of GB).

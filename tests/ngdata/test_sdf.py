@@ -54,3 +54,17 @@ def test_winding_sign_tolerates_a_hole():
     s = SignedDistance(holed.vertices, holed.faces, sign="winding")
     d = s(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.2]]))
     assert d[0] < 0 and d[1] > 0
+
+
+def test_sign_is_right_at_ties_between_parts_of_the_surface():
+    """Points as close to two parts of the surface as to each other: midway between two bodies
+    (outside), the centre of a box (inside). Warp's summed normals cancel there."""
+    a, b = trimesh.creation.box((0.1, 0.1, 0.1)), trimesh.creation.box((0.1, 0.1, 0.1))
+    a.apply_translation((-0.1, 0, 0))
+    b.apply_translation((0.1, 0, 0))
+    two = trimesh.util.concatenate([a, b])
+    np.testing.assert_allclose(SignedDistance(two.vertices, two.faces)(np.array([[0.0, 0, 0], [0, 0.01, 0.02]])),
+                               [0.05, 0.05], atol=1e-6)
+    box = trimesh.creation.box((0.1, 0.2, 0.1))
+    np.testing.assert_allclose(SignedDistance(box.vertices, box.faces)(np.array([[0.0, 0, 0], [0, 0.03, 0]])),
+                               [-0.05, -0.05], atol=1e-6)
