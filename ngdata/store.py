@@ -99,7 +99,9 @@ def _open_root(path: str | Path, mode: str = "r"):
     try:
         return zarr.open_group(store, mode=mode, zarr_format=3, use_consolidated=False)
     except Exception as exc:  # noqa: BLE001 - zarr raises several kinds for a non-store
-        raise StoreError(f"{path}: not a Zarr v3 store ({type(exc).__name__}: {exc})") from exc
+        if type(exc).__name__ == "GroupNotFoundError":
+            raise StoreError(f"{path}: not a Zarr v3 store (no group metadata, zarr.json, at its root)") from None
+        raise StoreError(f"{path}: not a Zarr v3 store ({type(exc).__name__}: {exc})") from None
 
 
 def check_schema(attrs: dict, path) -> None:

@@ -58,8 +58,7 @@ SCRIPT_CASES = [
     ("validate-not-zip", "ngdata", ["validate", "{d}/notzip.zip"], 2, ["notzip.zip", "not a zip"]),
     ("info-not-zip-json", "ngdata", ["info", "{d}/notzip.zip", "--json"], 2, ["ngdata info: error:", "not a zip"]),
     ("pack-missing", "ngdata", ["pack", "{d}/nowhere", "{d}/out.zip"], 2, ["ngdata pack: error:", "nowhere"]),
-    ("pack-existing-target", "ngdata", ["pack", "{d}/run", "{d}/afile"], 2, ["{d}/afile: already exists",
-                                                                             "--overwrite"]),
+    ("pack-not-a-store", "ngdata", ["pack", "{d}/run", "{d}/afile"], 2, ["{d}/run: not a Zarr v3 store"]),
     ("fetch-wheels-file", "ngdata", ["fetch-wheels", "{d}/afile"], 2, ["dest={d}/afile", "not a folder"]),
     ("demo-out-file", "ngdata", ["demo", "out={d}/afile"], 2, ["ngdata demo: error: out={d}/afile",
                                                                "an existing file"]),
@@ -146,8 +145,8 @@ IN_PROCESS_CASES = [
      ["ngmodel pose: error: checkpoint={d}/rand.ckpt: not a checkpoint"]),
     ("transfer-text-checkpoint", "ngmodel", ["transfer", "checkpoint={d}/text.ckpt"], 2,
      ["ngmodel transfer: error: checkpoint={d}/text.ckpt: not a checkpoint"]),
-    ("pack-overwrite-still-validates", "ngdata", ["pack", "{d}/run", "{d}/afile", "--overwrite"], 2,
-     ["ngdata pack: error:", "does not validate, so it is not packed"]),
+    ("pack-overwrite-still-checks-the-store", "ngdata", ["pack", "{d}/run", "{d}/afile", "--overwrite"], 2,
+     ["ngdata pack: error:", "{d}/run: not a Zarr v3 store"]),
     ("table-out-file", "ngmodel", ["table", "{d}/nowhere", "out={d}/afile"], 2, ["out={d}/afile"]),
 ]
 
