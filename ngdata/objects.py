@@ -187,7 +187,11 @@ def read_mesh_file(path: str | Path) -> trimesh.Trimesh:
         raise NgDataError(f"mesh file {label!r} is empty")
     try:
         loaded = trimesh.load(path, force="mesh", process=False)
-    except IndexError as exc:  # OBJ/PLY faces that name vertices the file does not have
+    except IndexError as exc:
+        if path.suffix.lower() in (".glb", ".gltf"):  # an empty or truncated glTF: trimesh indexes chunks it lacks
+            raise NgDataError(f"mesh file {label!r} holds no mesh ({path.stat().st_size} bytes: an empty or "
+                              f"truncated glTF file)") from exc
+        # OBJ/PLY/OFF faces that name vertices the file does not have
         raise NgDataError(f"mesh file {label!r}: a face indexes a vertex that does not exist ({exc})") from exc
     except Exception as exc:  # trimesh raises many types for corrupt files
         detail = " ".join(str(exc).split()) or type(exc).__name__
@@ -275,6 +279,21 @@ def check_deviation(deviation: dict[str, float], size_m: float, label: str, meth
                     "refused above %.3g m)", label, method, moved, deviation["mean_m"], warn_at, refuse_at)
 
 
+def _check_load_options(**options) -> None:
+    """The keyword arguments of :func:`load_object`: counts are whole numbers (``deviation_samples`` >= 1,
+    ``sign_check_points`` >= 0), tolerances finite and >= 0."""
+    for key, value in options.items():
+        if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+            raise NgDataError(f"load_object({key}={value!r}): expected a number")
+        if key in ("deviation_samples", "sign_check_points"):
+            low = 1 if key == "deviation_samples" else 0
+            if int(value) != value or value < low:
+                raise NgDataError(f"load_object({key}={value!r}): expected a whole number >= {low}"
+                                  + (" (0: skip the sign check)" if low == 0 else ""))
+        elif not (np.isfinite(value) and value >= 0):
+            raise NgDataError(f"load_object({key}={value!r}): expected a finite tolerance >= 0")
+
+
 def load_object(name_or_path: str | Path, unit: str | None = None, deviation_samples: int = 20000, *,
                 deviation_warn_rel: float = DEVIATION_WARN_REL, deviation_warn_m: float = DEVIATION_WARN_M,
                 deviation_max_rel: float = DEVIATION_MAX_REL, deviation_max_m: float = DEVIATION_MAX_M,
@@ -302,6 +321,9 @@ def load_object(name_or_path: str | Path, unit: str | None = None, deviation_sam
     """
     if unit is not None and unit not in UNITS:
         raise NgDataError(f"unit {unit!r} is not one of {', '.join(UNITS)}")
+    _check_load_options(deviation_samples=deviation_samples, sign_check_points=sign_check_points,
+                        deviation_warn_rel=deviation_warn_rel, deviation_warn_m=deviation_warn_m,
+                        deviation_max_rel=deviation_max_rel, deviation_max_m=deviation_max_m)
     key = str(name_or_path)
     yid = resolve_ycb(key) if not Path(key).suffix else None
     if yid is not None:

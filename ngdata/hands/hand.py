@@ -281,12 +281,15 @@ class Hand:
     def link_poses(self, T_base: np.ndarray, q: np.ndarray) -> np.ndarray:
         """(B, L, 4, 4) link frames in the object frame for base poses (B, 4, 4) and q (B, dof)."""
         T_base = self.check_T(T_base)
+        q_shape = np.shape(q)
         q = self.check_q(q)
-        T_base = np.broadcast_to(T_base, (max(len(q), 1 if T_base.ndim == 2 else len(T_base)), 4, 4))
-        if len(q) == 1 and len(T_base) > 1:
-            q = np.broadcast_to(q, (len(T_base), self.dof))
-        if len(q) != len(T_base):
-            raise NgDataError(f"hand {self.name}: {len(T_base)} base poses but {len(q)} joint vectors")
+        n_T, n_q = (1 if T_base.ndim == 2 else len(T_base)), len(q)
+        if n_T != n_q and 1 not in (n_T, n_q):  # one of either is paired with every one of the other
+            raise NgDataError(f"hand {self.name}: T_base of shape {T_base.shape} holds {n_T} base poses but q of "
+                              f"shape {q_shape} holds {n_q} joint vectors (give as many of each, or one of either)")
+        B = 0 if 0 in (n_T, n_q) else max(n_T, n_q)
+        T_base = np.broadcast_to(T_base.reshape(-1, 4, 4), (B, 4, 4))
+        q = np.broadcast_to(q, (B, self.dof))
         return T_base[:, None] @ self.tree.link_transforms(q)
 
     def pose(self, T_base: np.ndarray, q: np.ndarray) -> PosedHand:

@@ -332,6 +332,11 @@ def test_pose_refuses_text_and_bad_joint_vectors():
         h.pose(np.eye(4), bad)
     with pytest.raises(NgDataError, match="one pose wanted"):
         h.link_meshes_posed(np.stack([np.eye(4)] * 2), h.q_open)
+    with pytest.raises(NgDataError, match=r"T_base of shape \(2, 4, 4\) holds 2 base poses but q of shape "
+                                          rf"\(3, {h.dof}\) holds 3 joint vectors"):
+        h.pose(np.stack([np.eye(4)] * 2), np.tile(h.q_open, (3, 1)))
+    assert h.pose(np.stack([np.eye(4)] * 2), h.q_open[None]).points.shape[0] == 2  # one of either is paired
+    assert h.pose(np.eye(4)[None], np.tile(h.q_open, (3, 1))).points.shape[0] == 3
 
 
 def test_pose_accepts_float32_and_nearly_rigid_poses():

@@ -168,6 +168,7 @@ HOSTILE_FILES = [  # (file name, contents, words expected in the one-line messag
     ("coincident.obj", b"v 0 0 0\nv 0 0 0\nv 0 0 0\nv 0 0 0\nf 1 2 3\nf 1 3 4\nf 1 4 2\nf 2 4 3\n", "degenerate"),
     ("collinear.obj", b"v 0 0 0\nv 0.05 0 0\nv 0.1 0 0\nv 0.15 0 0\nf 1 2 3\nf 1 3 4\nf 1 4 2\nf 2 4 3\n",
      "degenerate"),
+    ("empty.glb", b"glTF", "holds no mesh"),
 ]
 
 
@@ -179,6 +180,17 @@ def test_hostile_mesh_files_give_one_line_errors_naming_the_file(tmp_path, fname
         load_object(path)
     msg = str(err.value)
     assert fname in msg and "\n" not in msg
+
+
+@pytest.mark.parametrize("option, value, words", [
+    ("sign_check_points", -5, "whole number >= 0"), ("sign_check_points", 2.5, "whole number >= 0"),
+    ("deviation_samples", 0, "whole number >= 1"), ("deviation_max_m", float("nan"), "finite tolerance"),
+    ("deviation_warn_rel", -0.1, "finite tolerance"), ("deviation_max_rel", "big", "expected a number"),
+])
+def test_bad_load_options_are_named_before_the_file_is_read(option, value, words):
+    with pytest.raises(NgDataError, match=words) as err:
+        load_object("cracker_box", **{option: value})
+    assert f"{option}={value!r}" in str(err.value)
 
 
 def test_missing_file_and_directory(tmp_path):
