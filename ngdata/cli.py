@@ -54,10 +54,31 @@ def cmd_objects(args) -> int:
     return 0
 
 
+def check_png(path: str | None, what: str = "--png") -> str | None:
+    """A picture's path, checked before anything is drawn: a file name ending .png (not an existing folder),
+    in a folder that is or can be made (missing parent folders are created) and written in."""
+    if path is None:
+        return None
+    from ngdata.paths import check_out_dir
+
+    p = Path(path).expanduser()
+    if p.is_dir():
+        raise NgDataError(f"{what} {path}: a folder; give the picture's file name, e.g. {p / 'picture.png'}")
+    if p.suffix.lower() != ".png":
+        raise NgDataError(f"{what} {path}: the picture is a PNG file: give a name ending .png")
+    try:
+        check_out_dir(p.parent, what)  # a path through a file, a folder this user cannot write in
+    except NgDataError as exc:  # its message names the folder as `what=FOLDER: ...`: name the picture instead
+        reason = str(exc).split(": ", 1)[-1]
+        raise NgDataError(f"{what} {path}: {reason if 'is a file' in reason else f'{p.parent}: {reason}'}") from None
+    return path
+
+
 def cmd_object(args) -> int:
     from ngdata.objects import load_object
     from ngdata.render import PALETTE, render_views, save_png
 
+    check_png(args.png)
     obj = load_object(args.name, unit=args.unit)
     facts = obj.facts()
     if args.png:
@@ -83,6 +104,7 @@ def cmd_hand(args) -> int:
     from ngdata.hands import load_hand
     from ngdata.render import hand_scene, render_views, save_png
 
+    check_png(args.png)
     hand = load_hand(args.name)
     if args.q in ("open", "mid", "closed"):
         q = hand.preset(args.q)
@@ -137,18 +159,18 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("name", help="YCB id or name (003_cracker_box, cracker_box) or a mesh file")
     s.add_argument("--unit", choices=["m", "cm", "mm"], default=None, help="unit of a mesh file (default m)")
     s.add_argument("--json", action="store_true")
-    s.add_argument("--png", metavar="FILE", help="write a picture")
+    s.add_argument("--png", metavar="FILE", help="write a picture (a .png file; missing parent folders are created)")
     s.set_defaults(func=cmd_object)
     s = sub.add_parser("hand", help="facts (and a picture) of a posed hand")
     s.add_argument("name", help="fetch, panda, barrett, allegro or human")
     s.add_argument("--q", default="open", help="open | mid | closed | comma-separated joint values")
     s.add_argument("--json", action="store_true")
-    s.add_argument("--png", metavar="FILE", help="write a picture")
+    s.add_argument("--png", metavar="FILE", help="write a picture (a .png file; missing parent folders are created)")
     s.set_defaults(func=cmd_hand)
     s = sub.add_parser("grasp-sheet", help="picture of the grasps in DIR (a `ngdata sample` output)")
     s.add_argument("dir", help="folder with grasps.zarr (or the grasps.zarr itself)")
     s.add_argument("--index", type=int, default=None, help="one grasp alone")
-    s.add_argument("--png", metavar="FILE", help="output picture (default: in DIR)")
+    s.add_argument("--png", metavar="FILE", help="output picture, a .png file (default: in DIR; missing parent folders are created)")
     s.set_defaults(func=cmd_grasp_sheet)
     s = sub.add_parser("validate", help="check every invariant of a dataset store (exit 1 naming the first broken array)")
     s.add_argument("path", help="store folder (dataset.zarr) or packed zip")
@@ -339,6 +361,7 @@ def cmd_grasp_sheet(args) -> int:
     from ngdata.sample_app import read_grasps
     from ngdata.sheet import grasp_sheet, grasp_view
 
+    check_png(args.png)
     folder = Path(args.dir)
     data = read_grasps(folder if folder.name.endswith(".zarr") else folder / "grasps.zarr")
     attrs = data["attrs"]
@@ -365,6 +388,13 @@ def cmd_grasp_sheet(args) -> int:
     return 0
 
 
+def quiet_asyncio() -> None:
+    """Zarr reads chunks in asyncio tasks; where one chunk cannot be decoded, the others are left pending and
+    asyncio logs "Task was destroyed but it is pending!" (with the task) for each at exit, after the command's
+    own one line. The failure itself is reported (the store's error names the array): those lines are noise."""
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+
+
 HYDRA_APPS = {"demo": _demo_app, "sample": _sample_app, "build": _build_app}
 
 
@@ -375,6 +405,7 @@ def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     logging.getLogger("trimesh").setLevel(logging.ERROR)
+    quiet_asyncio()
     if argv and argv[0] in HYDRA_APPS:
         return run_guarded(f"ngdata {argv[0]}", HYDRA_APPS[argv[0]], argv[1:])
     args = _parser().parse_args(argv)  # argparse reports its own usage errors (exit 2)

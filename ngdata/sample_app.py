@@ -99,15 +99,54 @@ def write_grasps(path: Path, grasps, hand, attrs: dict) -> None:
     put("candidate", np.array([g.candidate for g in grasps], np.int64), "1", "candidate index")
 
 
+#: The arrays every reader of a grasps group needs, and the attributes that name its object and hand.
+REQUIRED_GRASP_ARRAYS = ("T_base", "T_palm", "q", "epsilon_l1", "sim_success")
+REQUIRED_GRASP_ATTRS = ("object", "object_source", "hand")
+
+
 def read_grasps(path: str | Path) -> dict[str, np.ndarray]:
-    """All arrays of a ``grasps.zarr`` group, plus ``attrs``."""
+    """All arrays of a ``grasps.zarr`` group, plus ``attrs``. A folder that is not a grasps group, a missing
+    or damaged array (:data:`REQUIRED_GRASP_ARRAYS`) or attribute, or arrays that disagree on the number of
+    grasps: one :class:`NgDataError` naming the folder and the array."""
     import zarr
 
-    root = zarr.open_group(str(path), mode="r")
-    if root.attrs.get("schema") != GRASPS_SCHEMA:
-        raise NgDataError(f"{path}: not a grasps group (schema {root.attrs.get('schema')!r})")
-    out = {name: arr[...] for name, arr in root.arrays()}
-    out["attrs"] = dict(root.attrs)
+    path = Path(path)
+    if not path.is_dir():
+        raise NgDataError(f"{path}: no grasps group there (a `ngdata sample` output folder holds grasps.zarr)")
+    try:
+        root = zarr.open_group(str(path), mode="r")
+        attrs = dict(root.attrs)
+    except Exception as exc:  # noqa: BLE001  (zarr raises many types for a folder that is not a group)
+        raise NgDataError(f"{path}: not a grasps group: zarr cannot open it ({type(exc).__name__}: {exc})") from None
+    if attrs.get("schema") != GRASPS_SCHEMA:
+        raise NgDataError(f"{path}: not a grasps group (schema {attrs.get('schema')!r})")
+    missing = [k for k in REQUIRED_GRASP_ATTRS if k not in attrs]
+    if missing:
+        raise NgDataError(f"{path}: damaged grasps group: missing attribute {', '.join(map(repr, missing))}")
+    try:
+        names = sorted(name for name, _ in root.arrays())
+    except Exception as exc:  # noqa: BLE001
+        raise NgDataError(f"{path}: damaged grasps group: its arrays cannot be listed ({type(exc).__name__}: "
+                          f"{exc})") from None
+    missing = [k for k in REQUIRED_GRASP_ARRAYS if k not in names]
+    if missing:
+        raise NgDataError(f"{path}: damaged grasps group: missing array {', '.join(map(repr, missing))} "
+                          f"(it has {', '.join(names) or 'no arrays'})")
+    out = {}
+    for name in names:
+        try:
+            out[name] = root[name][...]
+        except Exception as exc:  # noqa: BLE001  (a truncated or corrupt chunk: zarr's codecs raise many types)
+            raise NgDataError(f"{path}: array {name!r} is damaged: it cannot be read ({type(exc).__name__}: "
+                              f"{' '.join(str(exc).split())[:160]})") from None
+    K = len(out["T_base"])
+    for name in REQUIRED_GRASP_ARRAYS:
+        a = out[name]
+        if a.ndim == 0 or len(a) != K:
+            raise NgDataError(f"{path}: array {name!r} has shape {a.shape}, but T_base holds {K} grasps")
+    if out["T_base"].shape[1:] != (4, 4):
+        raise NgDataError(f"{path}: array 'T_base' has shape {out['T_base'].shape}, expected (K, 4, 4)")
+    out["attrs"] = attrs
     return out
 
 
@@ -264,6 +303,9 @@ def run_sample(object_name: str, hand_name: str, n: int, seed: int, out: str | P
 
     if n < 1:
         raise NgDataError(f"n={n}: ask for at least one grasp")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise NgDataError(f"seed={seed!r}: must be a whole number >= 0 (NumPy's generators take no negative seed)")
+    settings.check()  # sampler.max_candidates=0, a share outside [0, 1], ...: before any work
     if not np.isfinite(settings.balanced_factor) or settings.balanced_factor < 0:
         raise NgDataError(f"sampler.balanced_factor={settings.balanced_factor}: must be a number >= 0 "
                           "(0: stop at the accept target)")

@@ -133,6 +133,47 @@ class SamplerSettings:
     # human pairs 1.0-1.46x faster instead of 1.0-1.39x, but the selected grasps cover fewer approach
     # classes: measured, not the default; docs/results.md "Adaptive approaches")
 
+    #: Whole-number settings and their least value.
+    _COUNTS = {"batch": 1, "max_candidates": 1, "approach_points": 1, "eval_points": 1, "close_iters": 1,
+               "min_contacts": 1, "max_contacts_per_link": 1, "cone_edges": 3, "repose_after": 0, "repose_rounds": 1}
+    #: Settings that are shares, in [0, 1].
+    _SHARES = ("surface_share", "antipodal_share", "repose_below_rate")
+    #: Settings that are lengths or factors > 0.
+    _POSITIVE = ("accept_factor", "grid_spacing_m", "contact_tol_m", "contact_dist_m", "close_min_step",
+                 "close_max_step", "friction", "squeeze_force_n")
+    #: Settings that are >= 0.
+    _NON_NEGATIVE = ("tilt_deg", "standoff_max_m", "penetration_tol_m", "contact_spacing_m", "torsion_m",
+                     "balanced_factor")
+
+    def check(self) -> SamplerSettings:
+        """Refuse settings no sampling can run with (``sampler.max_candidates=0``, a negative batch, a share
+        outside [0, 1], ...) with one line naming the setting; before any work (``ngdata sample`` and
+        ``ngdata build`` call it). The per-hand tables are checked where they are read (hand_quality_share,
+        hand_seat_limit, hand_adapt_floor, ...). Returns the settings."""
+        def number(key):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, int | float | np.integer | np.floating) or not np.isfinite(v):
+                raise NgDataError(f"sampler.{key}={v!r}: expected a finite number")
+            return v
+
+        for key, low in self._COUNTS.items():
+            v = number(key)
+            if int(v) != v or v < low:
+                raise NgDataError(f"sampler.{key}={v!r}: must be a whole number >= {low}")
+        for key in self._SHARES:
+            if not 0 <= number(key) <= 1:
+                raise NgDataError(f"sampler.{key}={getattr(self, key)!r}: must be a share in [0, 1]")
+        for key in self._POSITIVE:
+            if number(key) <= 0:
+                raise NgDataError(f"sampler.{key}={getattr(self, key)!r}: must be > 0")
+        for key in self._NON_NEGATIVE:
+            if number(key) < 0:
+                raise NgDataError(f"sampler.{key}={getattr(self, key)!r}: must be >= 0")
+        if self.close_min_step > self.close_max_step:
+            raise NgDataError(f"sampler.close_min_step={self.close_min_step} is above sampler.close_max_step="
+                              f"{self.close_max_step}")
+        return self
+
 
 @dataclass
 class Grasp:

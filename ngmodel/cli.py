@@ -212,6 +212,9 @@ COMMANDS = {"train": _train_app, "eval": _eval_app, "transfer": _downstream_app(
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     logging.getLogger("trimesh").setLevel(logging.ERROR)  # Hydra apps configure logging themselves
+    from ngdata.cli import quiet_asyncio
+
+    quiet_asyncio()  # a damaged store chunk: no "Task was destroyed but it is pending!" lines after the error
     if not argv or argv[0] in ("-h", "--help"):
         print("usage: ngmodel COMMAND [key=value ...]   (Hydra overrides; --help after COMMAND for its config)")
         print("commands: " + ", ".join(COMMANDS))

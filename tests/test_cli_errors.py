@@ -43,7 +43,23 @@ def bad(tmp_path_factory):
     (d / "run").mkdir()
     (d / "afile").write_text("a file, not a folder\n")
     (d / "notzip.zip").write_text("not a zip\n")
+    _grasps_without_q(d / "noq" / "grasps.zarr")
     return d
+
+
+def _grasps_without_q(path):
+    """A `ngdata sample` output whose grasps group lacks its joint values `q`."""
+    import numpy as np
+    import zarr
+
+    from ngdata.sample_app import GRASPS_SCHEMA, GRASPS_VERSION
+
+    root = zarr.open_group(str(path), mode="w", zarr_format=3)
+    root.attrs.update({"schema": GRASPS_SCHEMA, "schema_version": GRASPS_VERSION, "object": "cracker_box",
+                       "object_source": "ycb:003_cracker_box", "hand": "panda"})
+    for name, data in (("T_base", np.tile(np.eye(4), (2, 1, 1))), ("T_palm", np.tile(np.eye(4), (2, 1, 1))),
+                       ("epsilon_l1", np.ones(2)), ("sim_success", np.ones(2, bool))):
+        root.create_array(name, data=data)
 
 
 # (case id, script, argv ("{d}" is the folder of the bad inputs), exit code, words in the error line)
@@ -148,6 +164,13 @@ IN_PROCESS_CASES = [
     ("pack-overwrite-still-checks-the-store", "ngdata", ["pack", "{d}/run", "{d}/afile", "--overwrite"], 2,
      ["ngdata pack: error:", "{d}/run: not a Zarr v3 store"]),
     ("table-out-file", "ngmodel", ["table", "{d}/nowhere", "out={d}/afile"], 2, ["out={d}/afile"]),
+    ("object-png-folder", "ngdata", ["object", "cracker_box", "--png", "{d}"], 2, ["--png {d}: a folder"]),
+    ("hand-png-not-png", "ngdata", ["hand", "panda", "--png", "{d}/hand.jpg"], 2, ["--png {d}/hand.jpg", "ending .png"]),
+    ("grasp-sheet-no-q", "ngdata", ["grasp-sheet", "{d}/noq"], 2, ["ngdata grasp-sheet: error: {d}/noq/grasps.zarr",
+                                                                   "missing array 'q'"]),
+    ("sample-negative-seed", "ngdata", ["sample", "seed=-1", "out={d}/s"], 2, ["ngdata sample: error: seed=-1"]),
+    ("sample-no-candidates", "ngdata", ["sample", "sampler.max_candidates=0", "out={d}/s"], 2,
+     ["sampler.max_candidates=0: must be a whole number >= 1"]),
 ]
 
 
@@ -229,3 +252,21 @@ def test_a_read_only_out_folder_is_refused_before_any_work(tmp_path):
         assert list(ro.iterdir()) == []
     finally:
         ro.chmod(0o755)
+
+
+def test_a_short_chunk_is_reported_in_its_lines_and_nothing_more(tiny_store, tmp_path):
+    """A chunk file cut to 2 bytes: validate's problem line, and no "Task was destroyed but it is pending!"
+    lines of asyncio after it (zarr's reads of the other chunks left pending)."""
+    import shutil
+
+    store = tmp_path / "short.zarr"
+    shutil.copytree(tiny_store, store)
+    chunk = store / "cracker_box" / "panda" / "contact_map" / "c" / "1" / "0"  # not the first: reads of others pend
+    assert chunk.is_file()
+    chunk.write_bytes(b"ab")
+    proc = run_script("ngdata", "validate", str(store), cwd=tmp_path)
+    assert proc.returncode == 1
+    lines = proc.stderr.splitlines()
+    assert lines[0].startswith(f"ngdata validate: {store}: ") and "cracker_box/panda/contact_map" in lines[0]
+    assert all(line.startswith("  also: ") for line in lines[1:]), proc.stderr  # only validate's own lines
+    assert "asyncio" not in proc.stderr and "Task was destroyed" not in proc.stderr
