@@ -36,11 +36,15 @@ from ngdata.errors import NgDataError
 from ngdata.physics import PhysicsSettings
 from ngdata.sampler import SamplerSettings
 from ngdata.schema import (
+    HAND_ATTRS,
     HAND_SPECS,
     LAYOUT_ARRAYS,
+    OBJECT_ATTRS,
     OBJECT_SPECS,
+    ROOT_ATTRS,
     SCHEMA,
     SCHEMA_VERSION,
+    attrs_digest,
     create_array,
     digest,
 )
@@ -137,6 +141,12 @@ class BuildPlan:
             raise NgDataError(f"radius_factor={self.radius_factor}: must be >= 1 (the object inside the unit sphere)")
         if self.render.renderer not in ("raster", "raycast", "tiny", "egl", "auto"):
             raise NgDataError(f"render.renderer={self.render.renderer!r}: use raster, raycast, tiny, egl or auto")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise NgDataError(f"seed={self.seed}: must be a whole number >= 0")
+        if not (isinstance(self.render.size, int) and self.render.size >= 8):
+            raise NgDataError(f"render.size={self.render.size}: must be a whole number >= 8 (pixels)")
+        if not (isinstance(self.sampler.max_candidates, int) and self.sampler.max_candidates >= 1):
+            raise NgDataError(f"sampler.max_candidates={self.sampler.max_candidates}: must be a whole number >= 1")
         positive = {"render.views": self.render.views, "render.size": self.render.size,
                     "render.cloud_points": self.render.cloud_points, "contact.points": self.contact.points,
                     "sdf.num_samples": self.sdf.num_samples, "build.workers": self.build.workers,
@@ -194,11 +204,12 @@ def _pair_dir(plan: BuildPlan, obj: str, hand: str) -> Path:
 
 def _pair_done(plan: BuildPlan, obj: str, hand: str, source: dict) -> bool:
     s = _pair_dir(plan, obj, hand) / "summary.json"
-    if not s.exists():
-        return False
-    summary = json.loads(s.read_text())
     stamp = _pair_dir(plan, obj, hand) / "source.json"
-    if not stamp.exists() or json.loads(stamp.read_text()) != source:
+    try:  # a damaged or half-written work folder is sampled again
+        summary = json.loads(s.read_text())
+        if json.loads(stamp.read_text()) != source or not (_pair_dir(plan, obj, hand) / "grasps.zarr").is_dir():
+            return False
+    except (OSError, ValueError):
         return False
     return (summary.get("selected", 0) > 0 and summary.get("settings") == json.loads(json.dumps(asdict(plan.sampler)))
             and summary.get("physics") == json.loads(json.dumps(asdict(plan.physics)))
@@ -244,6 +255,8 @@ def object_sources(objects: list[str]) -> dict[str, dict]:
             src = {"load": name, "source": name, "sha256": hashlib.sha256(f.read_bytes()).hexdigest()}
         else:
             raise UnknownNameError("object", name, [r["name"] for r in list_objects()])
+        if label in out and out[label]["source"] == src["source"]:
+            raise NgDataError(f"objects: {name!r} names the object {label!r} a second time")
         if label in out:
             raise NgDataError(f"objects: {out[label]['source']!r} and {src['source']!r} both have the label "
                               f"{label!r} (a store's group name); rename one file")
@@ -274,7 +287,13 @@ def _layout_object(root, plan: BuildPlan, oname: str, source: dict) -> dict:
     from ngdata.sample_app import read_grasps
 
     obj = _cached("object", source["load"])
-    grasps = {h: read_grasps(_pair_dir(plan, oname, h) / "grasps.zarr") for h in plan.hands}
+    grasps = {}
+    for h in plan.hands:
+        try:
+            grasps[h] = read_grasps(_pair_dir(plan, oname, h) / "grasps.zarr")
+        except (KeyError, ValueError, OSError) as exc:
+            raise NgDataError(f"{_pair_dir(plan, oname, h)}: the sampled grasps cannot be read ({type(exc).__name__}: "
+                              f"{exc}); delete that folder and run the build again to sample them anew") from None
     hand_points = []
     for h, g in grasps.items():
         hand = load_hand(h)
@@ -579,6 +598,14 @@ def check_store_compatible(plan: BuildPlan, store: Path, sources: dict[str, dict
         diff = _setting_differences(attrs.get("settings") or {}, plan.settings())
         raise StoreError(f"{store}: built with other settings ({'; '.join(diff[:3]) or 'build_key differs'}"
                          f"{'; ...' if len(diff) > 3 else ''}); {again}")
+    new = [o for o in sources if o not in (attrs.get("objects") or [])]
+    if new and attrs.get("complete") is True:
+        from ngdata.store import validate
+
+        problems = validate(store, mesh_check=False)
+        if problems:
+            raise StoreError(f"{store}: does not validate, so it is not extended by {new} ({len(problems)} "
+                             f"problem(s); first: {problems[0]}); {again}")
     for label, src in sources.items():
         if label in root and root[label].attrs.get("layout_done"):
             grp = root[label]
@@ -608,6 +635,18 @@ def _store_done(root, objects: list[str]) -> bool:
     return True
 
 
+def _check_built(store: Path) -> None:
+    """Validate the store before it is marked complete: a build whose settings produced data that
+    breaks an invariant fails here (the store stays incomplete, and says why) instead of passing
+    it on."""
+    from ngdata.store import validate
+
+    problems = [p for p in validate(store) if not p.startswith("/: root attribute complete")]
+    if problems:
+        raise NgDataError(f"{store}: the built store does not validate ({len(problems)} problem(s); first: "
+                          f"{problems[0]}); it is left incomplete")
+
+
 def _group_digests(grp, specs) -> dict:
     return {name: digest(grp[name]) for name in specs}
 
@@ -630,6 +669,12 @@ def run_build(plan: BuildPlan, config: dict | None = None, show_progress: bool =
     store = out / "dataset.zarr"
     if out.exists() and not out.is_dir():
         raise NgDataError(f"out={plan.out}: is a file, not a folder")
+    from ngdata.paths import enclosing_store
+
+    inside = enclosing_store(out)
+    if inside is not None:
+        raise NgDataError(f"out={plan.out}: inside the dataset store {inside}; name the folder that holds "
+                          "dataset.zarr, or another folder")
     existing = check_store_compatible(plan, store, sources)
     t_start = time.time()
     if existing is not None and _store_done(_open_store(store, "r"), plan.objects):
@@ -655,10 +700,14 @@ def run_build(plan: BuildPlan, config: dict | None = None, show_progress: bool =
     summaries = {f"{o}/{h}": json.loads((_pair_dir(plan, o, h) / "summary.json").read_text()) for o, h in pairs}
 
     # 2. layout
+    previous = store.with_name(store.name + ".previous")
     if plan.build.overwrite and store.exists():
         import shutil
 
-        shutil.rmtree(store)
+        if previous.exists():
+            shutil.rmtree(previous)
+        store.rename(previous)  # kept until the new store is complete
+        log.warning("build.overwrite: the old store is kept at %s until this build completes", previous)
     if store.exists():
         root = _open_store(store, "r+")
         objects = list(root.attrs.get("objects") or [])
@@ -701,16 +750,18 @@ def run_build(plan: BuildPlan, config: dict | None = None, show_progress: bool =
     stats = {}
     for o in objects:
         og = root[o]
+        built_now = o in plan.objects or "sha256" not in og.attrs
         stats[o] = {"hands": {}, "normalisation": {**og.attrs["normalisation"], "scale_m": og.attrs["scale_m"]}}
-        if o in plan.objects or "sha256" not in og.attrs:
-            og.attrs["sha256"] = _group_digests(og, OBJECT_SPECS)
+        if built_now:
+            og.attrs["sha256"] = {**_group_digests(og, OBJECT_SPECS), "@attrs": attrs_digest(dict(og.attrs), OBJECT_ATTRS)}
         for h in plan.hands:
             hg = og[h]
-            s = hand_statistics(hg)
-            s["license"] = hg.attrs["license"]
-            hg.attrs["statistics"] = {k: v for k, v in s.items() if k != "license"}
-            if o in plan.objects or "sha256" not in hg.attrs:
-                hg.attrs["sha256"] = _group_digests(hg, HAND_SPECS)
+            if built_now or "statistics" not in hg.attrs:  # (the objects of earlier builds are not read again)
+                hg.attrs["statistics"] = hand_statistics(hg)
+            s = {**hg.attrs["statistics"], "license": hg.attrs["license"]}
+            if built_now:
+                hg.attrs["sha256"] = {**_group_digests(hg, HAND_SPECS),
+                                      "@attrs": attrs_digest(dict(hg.attrs), HAND_ATTRS)}
             stats[o]["hands"][h] = s
     provenance = {"created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "git_revision": _git_revision(),
                   "packages": _package_versions()}
@@ -719,10 +770,16 @@ def run_build(plan: BuildPlan, config: dict | None = None, show_progress: bool =
     summary = _summary(out, store, root, stats, n_left, time.time() - t_start, t_grasps, t_scenes, timings,
                        summaries, workers)
     root.attrs.update({"provenance": provenance, "build_seconds": summary["seconds"], "statistics": stats})
+    root.attrs["sha256"] = {"@attrs": attrs_digest(dict(root.attrs), ROOT_ATTRS)}
+    _check_built(store)
     zarr.consolidate_metadata(zarr.storage.LocalStore(str(store)))
     root = _open_store(store, "r+")
     root.attrs["complete"] = True
     zarr.consolidate_metadata(zarr.storage.LocalStore(str(store)))
+    if previous.exists():
+        import shutil
+
+        shutil.rmtree(previous)
     (out / "build_summary.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
 

@@ -10,7 +10,8 @@ class UnknownNameError(NgDataError):
 
     def __init__(self, kind: str, name: str, valid: list[str]):
         self.kind, self.name, self.valid = kind, name, list(dict.fromkeys(valid))  # each name once
-        super().__init__(f"unknown {kind} {name!r}; valid {kind}s: {', '.join(self.valid)}")
+        noun, sep, where = kind.partition(" in ")  # "object in /path/store.zarr": "valid objects in ..."
+        super().__init__(f"unknown {kind} {name!r}; valid {noun}s{sep}{where}: {', '.join(self.valid)}")
 
 
 class AssetError(NgDataError):

@@ -22,7 +22,29 @@ def check_out_dir(path: str | os.PathLike, what: str = "out") -> Path:
         raise NgDataError(f"{what}={path}: {q} is a file, not a folder")
     if not os.access(q, os.W_OK | os.X_OK):
         raise NgDataError(f"{what}={path}: cannot write in {q} (permission denied)")
+    store = enclosing_store(p)
+    if store is not None:
+        raise NgDataError(f"{what}={path}: inside the dataset store {store}; a store holds only its own "
+                          "files (write elsewhere)")
     return p
+
+
+def enclosing_store(path: str | os.PathLike) -> Path | None:
+    """The ngdata dataset store (a folder whose zarr.json says ``"schema": "ngdata.dataset"``) that
+    ``path`` is or lies inside, or None."""
+    import json
+
+    p = Path(os.fspath(path)).expanduser().absolute()
+    for q in (p, *p.parents):
+        meta = q / "zarr.json"
+        if meta.is_file():
+            try:
+                doc = json.loads(meta.read_text())
+            except (OSError, ValueError):
+                continue
+            if isinstance(doc, dict) and (doc.get("attributes") or {}).get("schema") == "ngdata.dataset":
+                return q
+    return None
 
 
 def check_input_exists(path: str | os.PathLike, what: str) -> Path:

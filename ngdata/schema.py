@@ -17,6 +17,7 @@ attribute (so arrays swapped with each other, or edited and re-checksummed, are 
 from __future__ import annotations
 
 import hashlib
+import json
 from dataclasses import dataclass
 
 import numpy as np
@@ -148,6 +149,33 @@ def digest(array, read=None) -> str:
     for i in range(0, shape[0], step):
         h.update(np.ascontiguousarray(read(array, slice(i, i + step)), dtype=le).tobytes())
     return h.hexdigest()
+
+
+#: The attributes each kind of group's ``sha256["@attrs"]`` digest covers (those that decide how its
+#: arrays are read: an edit to one of them is caught like an edit to an array).
+ROOT_ATTRS = ("schema", "schema_version", "data_version", "objects", "hands", "seed", "build_key", "settings")
+OBJECT_ATTRS = ("object", "source", "source_sha256", "hands", "offset_m", "scale_m", "normalisation", "alpha",
+                "alpha_unit", "alpha_m", "dims", "build_key", "unit")
+HAND_ATTRS = ("hand", "joint_names", "link_names", "dims", "split_counts")
+
+
+def attrs_digest(attrs: dict, keys: tuple[str, ...]) -> str:
+    """SHA-256 of the canonical JSON of ``attrs``' values for ``keys`` (absent keys as null)."""
+    doc = {k: attrs.get(k) for k in keys}
+    return hashlib.sha256(json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def codec_problem(array) -> str | None:
+    """What differs between ``array``'s codec chain and the schema's (bytes, little-endian where the
+    dtype has more than one byte; zstd level 0; crc32c), or None."""
+    chain = [c.to_dict() for c in getattr(array.metadata, "codecs", ())]
+    names = [c.get("name") for c in chain]
+    if names != ["bytes", "zstd", "crc32c"]:
+        return f"codecs {names}, the schema says ['bytes', 'zstd', 'crc32c'] (the crc32c is each chunk's checksum)"
+    endian = (chain[0].get("configuration") or {}).get("endian")
+    if np.dtype(array.dtype).itemsize > 1 and endian != "little":
+        return f"bytes codec endian {endian!r}, the schema says 'little'"
+    return None
 
 
 def version_tuple(text) -> tuple[int, ...] | None:

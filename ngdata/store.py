@@ -34,11 +34,16 @@ import numpy as np
 
 from ngdata.errors import NgDataError, UnknownNameError
 from ngdata.schema import (
+    HAND_ATTRS,
     HAND_SPECS,
+    OBJECT_ATTRS,
     OBJECT_SPECS,
+    ROOT_ATTRS,
     SCHEMA,
     SCHEMA_VERSION,
     ArraySpec,
+    attrs_digest,
+    codec_problem,
     digest,
     version_tuple,
 )
@@ -51,6 +56,7 @@ warnings.filterwarnings("ignore", message=r"Object at .* is not recognized as a 
 warnings.filterwarnings("ignore", message=r"Consolidated metadata is currently not part", category=UserWarning)
 
 MANIFEST = "MANIFEST.sha256"
+_VERIFIED: set = set()  # (store, object) of the objects ObjectData.verify passed in this process
 SPLITS = ("train", "test", "unused")
 
 
@@ -61,16 +67,22 @@ class StoreError(NgDataError):
 _DAMAGED = "the store is damaged; `ngdata validate` lists every problem"
 
 
-def child(group, name: str, where: str):
-    """``group[name]`` (an array or a group), with a missing or unreadable member as a StoreError
-    naming it (zarr raises KeyError, JSON and value errors of several kinds)."""
+def child(group, name: str, where: str, kind: str | None = None):
+    """``group[name]``, with a missing or unreadable member, or one of the wrong ``kind`` (``array``
+    or ``group``), as a StoreError naming it (zarr raises KeyError, JSON and value errors)."""
+    import zarr
+
     at = f"{where}/{name}" if where else name
     try:
-        return group[name]
+        member = group[name]
     except KeyError:
         raise StoreError(f"{at}: missing from the store; {_DAMAGED}") from None
     except Exception as exc:  # noqa: BLE001 - invalid zarr.json: JSONDecodeError, ValueError, TypeError...
         raise StoreError(f"{at}: unreadable metadata ({type(exc).__name__}: {exc}); {_DAMAGED}") from None
+    if kind is not None and not isinstance(member, zarr.Array if kind == "array" else zarr.Group):
+        raise StoreError(f"{at}: a {'group' if kind == 'array' else 'array'} where the schema has "
+                         f"{'an array' if kind == 'array' else 'a group'}; {_DAMAGED}")
+    return member
 
 
 def read(array, index, where: str) -> np.ndarray:
@@ -110,6 +122,9 @@ def check_schema(attrs: dict, path) -> None:
         raise StoreError(f"{path}: not an ngdata dataset (root attribute schema={attrs.get('schema')!r}, "
                          f"expected {SCHEMA!r})")
     found = str(attrs.get("schema_version", "?"))
+    if version_tuple(found) is None or len(version_tuple(found)) != 3:
+        raise StoreError(f"{path}: root attribute schema_version is {attrs.get('schema_version')!r}, not a "
+                         "version (like 1.1.0)")
     if found.split(".")[0] != SCHEMA_VERSION.split(".")[0]:
         raise StoreError(f"{path}: schema version {found} cannot be read by this ngdata (reads "
                          f"{SCHEMA_VERSION.split('.')[0]}.x); rebuild the dataset or install a matching ngdata")
@@ -138,7 +153,7 @@ class HandData:
         self.attrs = dict(group.attrs)
 
     def _arr(self, name: str):
-        return child(self.group, name, f"{self.object}/{self.name}")
+        return child(self.group, name, f"{self.object}/{self.name}", "array")
 
     def __len__(self) -> int:
         return int(self._arr("split").shape[0])
@@ -155,7 +170,13 @@ class HandData:
         """Any per-hand array (see :data:`ngdata.schema.HAND_SPECS`), optionally one scene or a slice."""
         if name not in HAND_SPECS:
             raise UnknownNameError("hand array", name, list(HAND_SPECS))
-        return read(self._arr(name), index, f"{self.object}/{self.name}/{name}")
+        arr = self._arr(name)
+        if not isinstance(index, slice):
+            if isinstance(index, bool) or not isinstance(index, int | np.integer):
+                raise StoreError(f"{self.object}/{self.name}/{name}: scene index {index!r} is not a whole number")
+            if not 0 <= index < arr.shape[0]:
+                raise StoreError(f"{self.object}/{self.name}: scene {index} out of range 0..{arr.shape[0] - 1}")
+        return read(arr, index, f"{self.object}/{self.name}/{name}")
 
     def split_indices(self, split: str) -> np.ndarray:
         if split not in SPLITS:
@@ -195,9 +216,10 @@ class HandData:
 class ObjectData:
     """One object's group: its normalisation, its fixed point set and its hands."""
 
-    def __init__(self, group, name: str):
+    def __init__(self, group, name: str, root_attrs: dict | None = None, store_path: str | Path | None = None):
         self.group, self.name = group, name
         self.attrs = dict(group.attrs)
+        self.root_attrs, self.store_path = root_attrs or {}, store_path
 
     @property
     def hands(self) -> list[str]:
@@ -205,11 +227,39 @@ class ObjectData:
 
     @property
     def offset_m(self) -> np.ndarray:
-        return np.asarray(self.attrs["offset_m"], float)
+        """(3,) metres: the centre of the normalisation (object frame)."""
+        v = self.attrs.get("offset_m")
+        try:
+            a = np.asarray(v, np.float64)
+        except (TypeError, ValueError):
+            a = np.zeros(0)
+        if a.shape != (3,) or not np.isfinite(a).all():
+            raise StoreError(f"{self.name}: attribute offset_m is {v!r}, expected 3 finite numbers; {_DAMAGED}")
+        return a
 
     @property
     def scale_m(self) -> float:
-        return float(self.attrs["scale_m"])
+        """Metres per normalised unit (> 0)."""
+        v = self.attrs.get("scale_m")
+        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v) or v <= 0:
+            raise StoreError(f"{self.name}: attribute scale_m is {v!r}, expected a positive number; {_DAMAGED}")
+        return float(v)
+
+    def verify(self) -> None:
+        """Check this object's arrays against the schema and their digests (every chunk read, so
+        CRC-checked), and its attributes against their digests: what a reader that loads a whole
+        object (training) runs first. Raises StoreError at the first problem."""
+        if not has_checksums(self.root_attrs):
+            return  # (open_dataset warned that a store of this schema cannot be verified)
+        key = (str(Path(self.store_path).resolve()), self.name)  # once per process and object
+        if key in _VERIFIED:
+            return
+        problems = _object_problems(self)
+        if not problems:
+            _VERIFIED.add(key)
+        if problems:
+            more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+            raise StoreError(f"{problems[0]}{more}; {_DAMAGED}")
 
     @property
     def normalisation(self) -> dict:
@@ -244,7 +294,7 @@ class ObjectData:
     def hand(self, name: str) -> HandData:
         if name not in self.hands:
             raise UnknownNameError(f"hand in {self.name}", name, self.hands)
-        return HandData(child(self.group, name, self.name), self.name, name)
+        return HandData(child(self.group, name, self.name, "group"), self.name, name)
 
 
 class Dataset:
@@ -266,7 +316,7 @@ class Dataset:
     def object(self, name: str) -> ObjectData:
         if name not in self.objects:
             raise UnknownNameError(f"object in {self.path}", name, self.objects)
-        return ObjectData(child(self.root, name, ""), name)
+        return ObjectData(child(self.root, name, "", "group"), name, self.attrs, self.path)
 
     def scenes(self, object_name: str, split: str = "train", hands: list[str] | None = None) -> list[tuple[str, int]]:
         """(hand, index) of every scene of ``object_name`` in ``split``, hands in store order."""
@@ -299,6 +349,10 @@ def open_dataset(path: str | Path, allow_incomplete: bool = False, verify: bool 
     value); each chunk's CRC32C is checked whenever it is read. ``verify=False`` skips the first two
     and says so in the log. :func:`validate` checks everything (digests, invariants, meshes).
     """
+    if isinstance(path, bytes):
+        path = os.fsdecode(path)
+    if not isinstance(path, str | os.PathLike):
+        raise StoreError(f"open_dataset: path {path!r} is a {type(path).__name__}, expected a str or a Path")
     path = Path(path)
     if verify and path.is_file() and zipfile.is_zipfile(path):
         problems = _check_manifest(path)
@@ -309,7 +363,10 @@ def open_dataset(path: str | Path, allow_incomplete: bool = False, verify: bool 
     if not verify:
         log.info("%s: opened without verifying its manifest or chunks (verify=False)", path)
     elif has_checksums(ds.attrs):
-        missing = missing_chunks(ds, store_keys(path))
+        keys, links = _listing(path)
+        if links:
+            raise StoreError(f"{path}: {links[0]} is a symbolic link (a store holds its own files); {_DAMAGED}")
+        missing = missing_chunks(ds, keys)
         if missing:
             more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
             raise StoreError(f"{path}: {missing[0]}{more}; {_DAMAGED}")
@@ -377,39 +434,87 @@ def _check_manifest(path: Path) -> list[str]:
 
 def store_keys(path: Path) -> set[str]:
     """Every file of a store (folder or zip), as posix paths relative to its root."""
+    return _listing(path)[0]
+
+
+def _listing(path: Path) -> tuple[set[str], list[str]]:
+    """(every file, every symbolic link) of a store, as posix paths relative to its root; links are
+    not followed."""
     path = Path(path)
     if path.is_file():
         with zipfile.ZipFile(path) as z:
-            return set(z.namelist())
-    return {p.relative_to(path).as_posix() for p in path.rglob("*") if p.is_file()}
+            return {n for n in z.namelist() if not n.endswith("/")}, []
+    keys, links = set(), []
+    for dirpath, dirnames, filenames in os.walk(path):
+        for n in (*dirnames, *filenames):
+            full = Path(dirpath) / n
+            rel = full.relative_to(path).as_posix()
+            if full.is_symlink():
+                links.append(rel)
+            elif n in filenames:
+                keys.add(rel)
+    return keys, sorted(links)
 
 
 def _groups(ds: Dataset):
     """(prefix, group, specs) of every object and hand group the root lists (schema order)."""
     for oname in ds.objects:
-        og = child(ds.root, oname, "")
+        og = child(ds.root, oname, "", "group")
         yield oname, og, OBJECT_SPECS
-        for hname in og.attrs.get("hands", []):
-            yield f"{oname}/{hname}", child(og, hname, oname), HAND_SPECS
+        hands = og.attrs.get("hands", [])
+        for hname in hands if isinstance(hands, list) else []:
+            yield f"{oname}/{hname}", child(og, str(hname), oname, "group"), HAND_SPECS
 
 
 def missing_chunks(ds: Dataset, keys: set[str]) -> list[str]:
     """'<array>: chunk <key> is missing' for every expected chunk of every array that is not in
     ``keys`` (a chunk that is absent reads as the fill value, so absence is damage). In a store
     whose build has not finished, only the chunks of laid-out objects and of done scenes are expected."""
-    out = []
+    return _expected_files(ds, keys)[0]
+
+
+def _expected_files(ds: Dataset, keys: set[str]) -> tuple[list[str], set[str]]:
+    """(the missing-chunk messages, every file the schema expects: metadata, chunks, the card)."""
+    out, expected = [], {"zarr.json", "README.md", "preview.png", MANIFEST}
     for prefix, grp, specs in _groups(ds):
-        if not ds.complete and not grp.attrs.get("layout_done", "/" in prefix):
-            continue
+        expected.add(f"{prefix}/zarr.json")
+        laid_out = ds.complete or grp.attrs.get("layout_done", "/" in prefix)
         done = None
-        if not ds.complete and specs is HAND_SPECS:
-            done = read(child(grp, "scene_done", prefix), slice(None), f"{prefix}/scene_done")
+        if laid_out and not ds.complete and specs is HAND_SPECS:
+            done = read(child(grp, "scene_done", prefix, "array"), slice(None), f"{prefix}/scene_done")
         for name, spec in specs.items():
-            arr = child(grp, name, prefix)
+            if not laid_out and name not in grp:
+                continue
+            arr = child(grp, name, prefix, "array")
+            expected.add(f"{prefix}/{name}/zarr.json")
             ks = spec.chunk_keys(tuple(arr.shape))
+            expected.update(f"{prefix}/{name}/{k}" for k in ks)
+            if not laid_out:
+                continue
             if done is not None and spec.per_scene:
                 ks = [k for k, d in zip(ks, done, strict=True) if d]
             out += [f"{prefix}/{name}: chunk {k} is missing" for k in ks if f"{prefix}/{name}/{k}" not in keys]
+    return out, expected
+
+
+def _root_problems(ds: Dataset) -> list[str]:
+    """The root attributes' types and consistency, and their digest."""
+    a, out = ds.attrs, []
+    objects, hands = a.get("objects"), a.get("hands")
+    for key, v in (("objects", objects), ("hands", hands)):
+        if not isinstance(v, list) or not v or not all(isinstance(x, str) and x for x in v):
+            out.append(f"/: root attribute {key} is {v!r}, expected a list of names")
+        elif len(set(v)) != len(v):
+            out.append(f"/: root attribute {key} names {sorted({x for x in v if v.count(x) > 1})} more than once")
+    for key in ("data_version", "seed"):
+        v = a.get(key)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            out.append(f"/: root attribute {key} is {v!r}, expected a whole number >= 0")
+    if out:
+        return out
+    recorded = a.get("sha256")
+    if not isinstance(recorded, dict) or recorded.get("@attrs") != attrs_digest(a, ROOT_ATTRS):
+        out.append(f"/: root attributes ({', '.join(ROOT_ATTRS)}) differ from their recorded digest (edited)")
     return out
 
 
@@ -417,10 +522,12 @@ def validate(path: str | Path, mesh_check: bool = True, mesh_samples: int = 512)
     """Every broken invariant of a store, as messages naming the array (empty list: valid).
 
     Checks, in order: a zip's manifest; the schema and root attributes; every array's dtype, shape,
-    chunks, fill value and checksum codec against :mod:`ngdata.schema`; that every chunk exists;
-    every array's SHA-256 digest (which reads, and so CRC-checks, every chunk); the invariants of
-    the values (:func:`_hand_invariants`); and, with ``mesh_check``, a sample of scenes against the
-    meshes (SDF signs, cloud and object points on their surfaces, joints within their limits).
+    chunks, fill value and codecs against :mod:`ngdata.schema`; that every chunk exists and no
+    other file does (nor a symbolic link); every array's SHA-256 digest (which reads, and so
+    CRC-checks, every chunk) and each group's attributes' digest; the invariants of the values
+    (:func:`_hand_invariants`); and, with ``mesh_check``, a sample of scenes against the meshes
+    (SDF signs, cloud and object points on their surfaces, joints within their limits, the hand's
+    joint and link names).
     """
     path = Path(path)
     if not path.exists():
@@ -442,32 +549,47 @@ def validate(path: str | Path, mesh_check: bool = True, mesh_samples: int = 512)
         problems.append(f"/: schema version {ds.attrs.get('schema_version')} predates chunk checksums and "
                         f"digests ({SCHEMA_VERSION} has them): rebuild the store to verify it")
         return problems
-    objects = ds.attrs.get("objects")
-    if not isinstance(objects, list) or not objects or not all(isinstance(o, str) for o in objects):
-        return [*problems, f"/: root attribute objects is {objects!r}, expected a list of object names"]
+    root_problems = _root_problems(ds)
+    if root_problems:
+        return [*problems, *root_problems]
     try:
-        problems += missing_chunks(ds, store_keys(path))
+        keys, links = _listing(path)
+        missing, expected = _expected_files(ds, keys)
     except StoreError as exc:
         return [*problems, str(exc)]
+    problems += [f"{k}: a symbolic link (a store holds its own files)" for k in links]
+    problems += missing
+    extra = sorted(keys - expected)
+    if extra:
+        problems.append(f"{extra[0]}: a file the schema does not know{f' (and {len(extra) - 1} more)' if len(extra) > 1 else ''}")
     for oname in ds.objects:
         try:
-            problems += _validate_object(ds, oname, mesh_check and not problems, mesh_samples)
+            obj = ObjectData(child(ds.root, oname, "", "group"), oname)
+            found = _object_problems(obj, root_hands=ds.attrs["hands"])
+            if mesh_check and not problems and not found:
+                found += _mesh_checks(obj, mesh_samples)
+            problems += found
         except StoreError as exc:
             problems.append(str(exc))
     return problems
 
 
+def _dims_problem(dims, keys: str, prefix: str) -> str | None:
+    if not isinstance(dims, dict) or any(k not in dims for k in keys):
+        return f"{prefix}: attribute dims is {dims!r}, expected whole numbers for {', '.join(keys)}"
+    bad = {k: v for k, v in dims.items() if isinstance(v, bool) or not isinstance(v, int) or v < 0}
+    if bad:
+        return f"{prefix}: attribute dims has {bad}, expected whole numbers >= 0"
+    return None
+
+
 def _check_specs(grp, specs: dict[str, ArraySpec], dims: dict, prefix: str) -> list[str]:
-    """dtype, shape, chunks, fill value and the CRC32C codec of each array against its spec."""
+    """dtype, shape, chunks, fill value and the codec chain of each array against its spec."""
     out = []
     for name, spec in specs.items():
-        arr = child(grp, name, prefix)
+        arr = child(grp, name, prefix, "array")
         at = f"{prefix}/{name}"
-        try:
-            shape = spec.resolve(dims)
-        except (KeyError, TypeError, ValueError):
-            out.append(f"{prefix}: attribute dims {dims!r} lacks the dims of {name} {spec.shape_text}")
-            continue
+        shape = spec.resolve(dims)
         if np.dtype(arr.dtype) != np.dtype(spec.dtype):
             out.append(f"{at}: dtype {arr.dtype}, the schema says {spec.dtype}")
         if tuple(arr.shape) != shape:
@@ -477,37 +599,44 @@ def _check_specs(grp, specs: dict[str, ArraySpec], dims: dict, prefix: str) -> l
         fill = np.asarray(arr.fill_value).item() if arr.fill_value is not None else None
         if fill != spec.fill or type(fill) is not type(np.asarray(spec.fill, spec.dtype).item()):
             out.append(f"{at}: fill value {fill!r}, the schema says {spec.fill!r}")
-        codecs = [type(c).__name__ for c in getattr(arr.metadata, "codecs", ())]
-        if "Crc32cCodec" not in codecs:
-            out.append(f"{at}: codecs {codecs} lack the crc32c checksum")
+        codec = codec_problem(arr)
+        if codec:
+            out.append(f"{at}: {codec}")
     return out
 
 
-def _check_digests(grp, specs: dict[str, ArraySpec], prefix: str) -> list[str]:
-    """Each array's digest against the group's ``sha256`` attribute (catches arrays swapped with
-    each other, and edits whose chunks were re-checksummed)."""
+def _check_digests(grp, specs: dict[str, ArraySpec], prefix: str, attr_keys: tuple[str, ...]) -> list[str]:
+    """Each array's digest, and the group's attributes' digest, against the group's ``sha256``
+    attribute (catches arrays swapped with each other, edits whose chunks were re-checksummed, and
+    edited attributes)."""
     recorded = grp.attrs.get("sha256")
     if not isinstance(recorded, dict):
         return [f"{prefix}: attribute sha256 (the arrays' digests) is missing"]
     out = []
+    if recorded.get("@attrs") != attrs_digest(dict(grp.attrs), attr_keys):
+        out.append(f"{prefix}: attributes ({', '.join(attr_keys)}) differ from their recorded digest (edited)")
     for name in specs:
         at = f"{prefix}/{name}"
-        d = digest(child(grp, name, prefix), read=lambda a, i, at=at: read(a, i, at))
+        d = digest(child(grp, name, prefix, "array"), read=lambda a, i, at=at: read(a, i, at))
         if recorded.get(name) != d:
             out.append(f"{at}: contents differ from its recorded SHA-256 digest (edited, swapped or damaged)")
     return out
 
 
-def _validate_object(ds: Dataset, oname: str, mesh_check: bool, mesh_samples: int) -> list[str]:
-    og = child(ds.root, oname, "")
-    dims = og.attrs.get("dims")
-    if not isinstance(dims, dict):
-        return [f"{oname}: attribute dims is missing"]
-    out = _check_specs(og, OBJECT_SPECS, dims, oname)
+def _object_problems(obj: ObjectData, root_hands: list[str] | None = None) -> list[str]:
+    """Schema, digests and invariants of one object group and its hand groups."""
+    oname, og = obj.name, obj.group
+    problem = _dims_problem(og.attrs.get("dims"), "P", oname)
+    if problem:
+        return [problem]
+    out = _check_specs(og, OBJECT_SPECS, og.attrs["dims"], oname)
     if out:
         return out
-    out += _check_digests(og, OBJECT_SPECS, oname)
-    obj = ObjectData(og, oname)
+    out += _check_digests(og, OBJECT_SPECS, oname, OBJECT_ATTRS)
+    try:
+        obj.scale_m, obj.offset_m  # noqa: B018 - their checks
+    except StoreError as exc:
+        out.append(str(exc).split("; the store")[0])
     pts, nrm = obj.points, obj.normals
     out += _unit_rows(nrm, f"{oname}/object_normals")
     if not np.isfinite(pts).all():
@@ -516,29 +645,43 @@ def _validate_object(ds: Dataset, oname: str, mesh_check: bool, mesh_samples: in
         out.append(f"{oname}/object_points: points outside the unit sphere (max norm "
                    f"{np.linalg.norm(pts, axis=1).max():.3f}); normalised points lie inside it")
     hands = og.attrs.get("hands")
-    if not isinstance(hands, list) or not hands:
+    if not isinstance(hands, list) or not hands or not all(isinstance(h, str) for h in hands):
         return [*out, f"{oname}: attribute hands is {hands!r}, expected a list of hand names"]
-    cache: dict = {}  # the object mesh, loaded (and repaired) once for all its hands
-    for hname in hands:
-        h = HandData(child(og, hname, oname), oname, hname)
+    if root_hands is not None and hands != root_hands:
+        out.append(f"{oname}: attribute hands {hands} differs from the root's {root_hands}")
+    groups = {k for k, _ in og.members(max_depth=0)}
+    extra = sorted(groups - set(hands) - set(OBJECT_SPECS))
+    if extra:
+        out.append(f"{oname}/{extra[0]}: a member the schema does not know (not in attribute hands)")
+    for hname in dict.fromkeys(hands):
+        h = HandData(child(og, hname, oname, "group"), oname, hname)
         pre = f"{oname}/{hname}"
-        hdims = h.attrs.get("dims")
-        if not isinstance(hdims, dict):
-            out.append(f"{pre}: attribute dims is missing")
+        problem = _dims_problem(h.attrs.get("dims"), "GDPNMV", pre)
+        if problem:
+            out.append(problem)
             continue
+        hdims = h.attrs["dims"]
         problems = _check_specs(h.group, HAND_SPECS, hdims, pre)
-        if int(hdims.get("P", -1)) != len(pts):
-            problems.append(f"{pre}: dims P={hdims.get('P')} but {oname}/object_points has {len(pts)} points")
-        if int(hdims.get("D", -1)) != len(h.attrs.get("joint_names", [])):
-            problems.append(f"{pre}: dims D={hdims.get('D')} but attribute joint_names has "
-                            f"{len(h.attrs.get('joint_names', []))} joints")
+        if hdims["P"] != len(pts):
+            problems.append(f"{pre}: dims P={hdims['P']} but {oname}/object_points has {len(pts)} points")
+        names = h.attrs.get("joint_names")
+        if not isinstance(names, list) or len(names) != hdims["D"]:
+            problems.append(f"{pre}: attribute joint_names {names!r} does not name dims D={hdims['D']} joints")
+        if h.attrs.get("hand") != hname:
+            problems.append(f"{pre}: attribute hand is {h.attrs.get('hand')!r}, the group is {hname!r}")
         if problems:
             out += problems
             continue
-        problems = _check_digests(h.group, HAND_SPECS, pre) + _hand_invariants(h, hdims)
-        out += problems
-        if mesh_check and not problems and not out:
-            out += _mesh_check(obj, h, mesh_samples, cache)
+        out += _check_digests(h.group, HAND_SPECS, pre, HAND_ATTRS) + _hand_invariants(h, hdims)
+    return out
+
+
+def _mesh_checks(obj: ObjectData, n: int) -> list[str]:
+    """:func:`_mesh_check` for each hand of an object (the object mesh loaded once)."""
+    cache: dict = {}
+    out = []
+    for hname in obj.hands:
+        out += _mesh_check(obj, obj.hand(hname), n, cache)
     return out
 
 
@@ -607,9 +750,9 @@ def _hand_invariants(h: HandData, dims: dict) -> list[str]:
         ext, K = h.array("camera_extrinsics", i), h.array("camera_intrinsics", i)
         N = len(val)
         inside = (val < 0).any(axis=1)
-        n_obj = int((lab[:n] == 0).sum())
         checks = {
-            "contact_map": (not (np.isfinite(cm).all() and cm.min() > 0 and cm.max() <= 1), "values outside (0, 1]"),
+            "contact_map": (not (np.isfinite(cm).all() and cm.min() >= 0 and 0 < cm.max() <= 1),
+                            "values outside [0, 1], or none above 0"),
             "sdf_xyz": (not np.isfinite(xyz).all() or np.abs(xyz).max() > 2, "non-finite or beyond |x| = 2"),
             "sdf_value": (not np.isfinite(val).all() or not (inside[: N // 2].all() and not inside[N // 2:].any()),
                           "non-finite, or not the inside half then the outside half"),
@@ -618,7 +761,7 @@ def _hand_invariants(h: HandData, dims: dict) -> list[str]:
             "cloud_normals": (np.any(np.abs(np.linalg.norm(nrm[:n], axis=1) - 1) > 1e-3)
                               or np.abs(nrm[n:]).max(initial=0) > 0, "not unit vectors, or padding rows not zero"),
             "cloud_labels": (not ((lab[:n] >= 0) & (lab[:n] <= n_links)).all() or not (lab[n:] == -1).all()
-                             or n_obj == 0, f"outside 0..{n_links}, no object point, or padding not -1"),
+                             , f"outside 0..{n_links}, or padding not -1"),
             "cloud_camera": (not ((cam[:n] >= 0) & (cam[:n] < V)).all() or not (cam[n:] == -1).all(),
                              f"outside 0..{V - 1}, or padding not -1"),
             "camera_extrinsics": (not rigid_mask(ext).all(), "not finite rigid transforms"),
@@ -648,6 +791,12 @@ def _mesh_check(obj: ObjectData, h: HandData, n: int, cache: dict) -> list[str]:
         log.warning("%s: mesh check skipped (%s)", pre, exc)
         return []
     bad = []
+    model = {"joint_names": list(hand.joint_names), "link_names": list(hand.mesh_links)}
+    for key, want in model.items():
+        if h.attrs.get(key) != want:
+            bad.append(f"{pre}: attribute {key} {h.attrs.get(key)!r} differs from the hand model's {want!r}")
+    if bad:
+        return bad  # the stored values cannot be compared with this hand model
     if "object_points" not in cache:
         cache["object_points"] = True
         d = np.abs(mesh.signed_distance(obj.to_metres(obj.points[:n])))

@@ -75,6 +75,7 @@ def load_scenes(dataset, object_name: str, split: str = "train", hands: list[str
 
     ds = dataset if isinstance(dataset, Dataset) else open_dataset(dataset)
     obj = ds.object(object_name)  # UnknownNameError lists the store's objects
+    obj.verify()  # schema, digests and attributes of everything read below (StoreError names a problem)
     hands = list(hands or obj.hands)
     xyz, sdf, contact, hand_ids, idx = [], [], [], [], []
     for k, h in enumerate(hands):

@@ -52,7 +52,7 @@ def _digests_again(group) -> None:
     """Record a group's digests again (an edit that also re-records them: the invariants must catch it)."""
     from ngdata.schema import HAND_SPECS, digest
 
-    group.attrs["sha256"] = {n: digest(group[n]) for n in HAND_SPECS}
+    group.attrs["sha256"] = {**group.attrs["sha256"], **{n: digest(group[n]) for n in HAND_SPECS}}
 
 
 def _edit(store: Path, hand: str, fn) -> None:
@@ -171,6 +171,43 @@ def _swap_scenes(g):
 def _eps_above_linf(g):
     e = g["epsilon_linf"][...]
     g["epsilon_l1"][...] = e * 2
+
+
+def p_group_attr(group, key, value):
+    def f(out):
+        s = _store(out)
+        g = zarr.open_group(str(s), mode="r+", use_consolidated=False)
+        (g[group] if group else g).attrs[key] = value
+        return {"store": s}
+    return f
+
+
+def p_symlink_chunk(out):
+    s = _store(out)
+    c = s / "cracker_box/fetch/contact_map/c/1/0"
+    c.unlink()
+    c.symlink_to("../2/0")
+    return {"store": s}
+
+
+def p_stray(out):
+    s = _store(out)
+    (s / "stray.bin").write_bytes(b"x")
+    return {"store": s, "target": out / "p.zip"}
+
+
+def p_array_as_group(out):
+    s = _store(out)
+    shutil.rmtree(s / "cracker_box/fetch/q")
+    zarr.open_group(str(s), mode="r+", use_consolidated=False)["cracker_box/fetch"].create_group("q")
+    return {"store": s}
+
+
+def p_bad_old_chunk(out):
+    d = p_build_dir(out)
+    c = d["store"] / "cracker_box/fetch/contact_map/c/1/0"
+    c.write_bytes(c.read_bytes()[:50])
+    return d
 
 
 def p_zip(tamper):
@@ -311,7 +348,7 @@ CASES = [
     Case("NaN in T_base, digests re-recorded", "silent", p_values("panda", _nan_T), V, 1,
          ["cracker_box/panda/T_base: not a finite rigid transform (scenes [2])"]),
     Case("zeroed contact map, digests re-recorded", "silent", p_values("fetch", _zero_contact), V, 1,
-         ["cracker_box/fetch/contact_map: values outside (0, 1] (first in scene 1)"]),
+         ["cracker_box/fetch/contact_map: values outside [0, 1], or none above 0 (first in scene 1)"]),
     Case("cloud labels beyond the links", "silent", p_values("fetch", _wrong_labels), V, 1,
          ["cracker_box/fetch/cloud_labels: outside 0.."]),
     Case("epsilon_l1 above epsilon_linf", "silent", p_values("barrett", _eps_above_linf), V, 1,
@@ -330,6 +367,42 @@ CASES = [
          ["schema version 2.0.0 cannot be read"]),
     Case("schema before checksums", "silent", p_root_attr("schema_version", "1.0.0"), V, 1,
          ["predates chunk checksums"]),
+    Case("a hand dropped from an object's hands", "silent", p_group_attr("cracker_box", "hands", ["fetch"]), V, 1,
+         ["cracker_box: attributes", "differ from their recorded digest"]),
+    Case("a hand listed twice", "silent", p_group_attr("cracker_box", "hands", ["fetch", "fetch", "panda", "barrett"]),
+         V, 1, ["cracker_box: attribute hands", "differs from the root's"]),
+    Case("link names swapped", "silent", p_group_attr("cracker_box/fetch", "link_names",
+                                                      ["robot0:gripper_link", "robot0:l_gripper_finger_link",
+                                                       "robot0:r_gripper_finger_link"]), V, 1,
+         ["cracker_box/fetch: attributes"]),
+    Case("root hands as a string", "silent", p_group_attr("", "hands", "fetch,panda"), V, 1,
+         ["/: root attribute hands is 'fetch,panda'"]),
+    Case("root seed edited", "silent", p_group_attr("", "seed", 7), V, 1, ["/: root attributes", "recorded digest"]),
+    Case("offset_m edited", "silent", p_group_attr("cracker_box", "offset_m", [0.1, 0.1, 0.1]), V, 1,
+         ["cracker_box: attributes", "recorded digest"]),
+    Case("scale_m a string, opened", "traceback", p_group_attr("cracker_box", "scale_m", "abc"), I, 2,
+         ["cracker_box: attribute scale_m is 'abc', expected a positive number"]),
+    Case("dims with a string", "traceback", p_group_attr("cracker_box/fetch", "dims",
+                                                         {"G": 4, "D": "abc", "P": 2048, "N": 4000, "M": 4000, "V": 12}),
+         V, 1, ["cracker_box/fetch: attribute dims has {'D': 'abc'}"]),
+    Case("an array replaced by a group", "traceback", p_array_as_group, V, 1,
+         ["cracker_box/fetch/q: a group where the schema has an array"]),
+    Case("schema_version not a version", "misleading", p_root_attr("schema_version", "1.1.0-hacked"), I, 2,
+         ["schema_version is '1.1.0-hacked', not a version"]),
+    Case("a chunk replaced by a link to another", "silent", p_symlink_chunk, I, 2,
+         ["cracker_box/fetch/contact_map/c/1/0 is a symbolic link"]),
+    Case("a stray file in the store", "silent", p_stray, V, 1, ["stray.bin: a file the schema does not know"]),
+    Case("pack a store with a stray file", "damage", p_stray, ["ngdata", "pack", "{store}", "{target}"], 2,
+         ["stray.bin: a file the schema does not know"], extra={"absent": "target"}),
+    Case("big-endian codec, digests intact", "silent", p_meta("cracker_box/fetch/sdf_value", "codecs", [
+        {"name": "bytes", "configuration": {"endian": "big"}},
+        {"name": "zstd", "configuration": {"level": 0, "checksum": False}}, {"name": "crc32c"}]), V, 1,
+         ["cracker_box/fetch/sdf_value: bytes codec endian 'big'"]),
+    Case("training on a big-endian codec edit", "silent", p_meta("cracker_box/fetch/sdf_value", "codecs", [
+        {"name": "bytes", "configuration": {"endian": "big"}},
+        {"name": "zstd", "configuration": {"level": 0, "checksum": False}}, {"name": "crc32c"}]),
+         ["ngmodel", "train", "dataset={store}", "experiment=smoke", "out={store}.train"], 2,
+         ["ngmodel train: error:", "bytes codec endian 'big'"]),
     # data damaged before: now refused before anything is written
     Case("build with another seed into a complete store", "damage", p_build_dir, [*B, "seed=1"], 2,
          ["seed: 0 in the store, 1 in this build"], keep="store"),
@@ -345,6 +418,28 @@ CASES = [
     Case("build into a store whose hand group is gone", "damage",
          lambda out: (lambda d: (shutil.rmtree(d["store"] / "cracker_box/panda"), d)[1])(p_build_dir(out)),
          B, 2, ["lacks the arrays of hand(s) ['panda']"], keep="store"),
+    Case("build out= the store itself", "damage", p_build_dir, ["ngdata", "build", "out={store}", *TINY], 2,
+         ["inside the dataset store"], keep="store"),
+    Case("sample out= inside a store", "damage", p_build_dir,
+         ["ngdata", "sample", "object=cracker_box", "hand=fetch", "n=2", "out={store}/cracker_box/run"], 2,
+         ["inside the dataset store"], keep="store"),
+    Case("train out= inside a store", "damage", p_build_dir,
+         ["ngmodel", "train", "dataset={store}", "experiment=smoke", "out={store}/run"], 2,
+         ["inside the dataset store"], keep="store"),
+    Case("build.overwrite with render.size=1", "damage", p_build_dir, [*B, "render.size=1", "build.overwrite=true"],
+         2, ["render.size=1: must be a whole number >= 8"], keep="store"),
+    Case("build.overwrite whose data breaks an invariant", "damage", p_build_dir,
+         [*B, "contact.alpha=1e-30", "build.overwrite=true"], 2,
+         ["the built store does not validate", "contact_map"], extra={"previous": "store"}),
+    Case("extend a store whose old object is damaged", "damage", p_bad_old_chunk,
+         [*B[:3], "objects=[soup_can]", *TINY[1:]], 2, ["does not validate, so it is not extended"], keep="store"),
+    Case("build with seed=-1", "traceback", p_build_dir, [*B, "seed=-1"], 2, ["seed=-1: must be a whole number >= 0"],
+         keep="store"),
+    Case("build with sampler.max_candidates=0", "misleading", p_build_dir, [*B, "sampler.max_candidates=0"], 2,
+         ["sampler.max_candidates=0"], keep="store"),
+    Case("the same object twice", "misleading", p_missing,
+         ["ngdata", "build", "out={store}.out", "objects=[cracker_box,003_cracker_box]"], 2,
+         ["names the object 'cracker_box' a second time"]),
     Case("pack onto an existing file", "damage", p_pack_existing, ["ngdata", "pack", "{store}", "{target}"], 2,
          ["already exists; pass --overwrite"], keep="target"),
     Case("pack a damaged store", "damage", p_pack_damaged, ["ngdata", "pack", "{store}", "{target}"], 2,
@@ -408,6 +503,9 @@ def test_hostile_input(case: Case, corpus_dir: Path):
         assert w in error_lines[0] or w in err, f"{w!r} not in:\n{err}"
     if keep is not None:
         assert _tree(names[case.keep]) == keep, f"{case.keep} changed"
+    if case.extra.get("previous"):  # an overwrite that failed: the old store is kept beside
+        kept = Path(str(names[case.extra["previous"]]) + ".previous")
+        assert _tree(kept) == _tree(corpus_dir / "tiny" / "dataset.zarr")
     if case.extra.get("absent"):
         assert not Path(names[case.extra["absent"]]).exists()
         assert not list(Path(names[case.extra["absent"]]).parent.glob("*.partial"))

@@ -95,7 +95,7 @@ def test_validate_catches_wrong_sdf_signs(tiny_store, tmp_path):
     g["sdf_value"][0] = v[:, ::-1]  # columns swapped: still inside-then-outside, signs disagree with the meshes
     from ngdata.schema import digest
 
-    g.attrs["sha256"] = {n: digest(g[n]) for n in HAND_SPECS}  # even with the digests recorded again
+    g.attrs["sha256"] = {**g.attrs["sha256"], **{n: digest(g[n]) for n in HAND_SPECS}}  # even re-recorded
     problems = validate(bad)
     assert any(p.startswith("cracker_box/fetch/sdf_value") and "signs" in p for p in problems)
 
