@@ -145,8 +145,7 @@ class BuildPlan:
             raise NgDataError(f"seed={self.seed}: must be a whole number >= 0")
         if not (isinstance(self.render.size, int) and self.render.size >= 8):
             raise NgDataError(f"render.size={self.render.size}: must be a whole number >= 8 (pixels)")
-        if not (isinstance(self.sampler.max_candidates, int) and self.sampler.max_candidates >= 1):
-            raise NgDataError(f"sampler.max_candidates={self.sampler.max_candidates}: must be a whole number >= 1")
+        self.sampler.check()
         positive = {"render.views": self.render.views, "render.size": self.render.size,
                     "render.cloud_points": self.render.cloud_points, "contact.points": self.contact.points,
                     "sdf.num_samples": self.sdf.num_samples, "build.workers": self.build.workers,
