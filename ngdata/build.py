@@ -95,7 +95,8 @@ class BuildPlan:
     """Everything that decides the dataset (with the code version)."""
 
     out: str = "outputs/datasets/paper"
-    objects: list[str] = field(default_factory=lambda: ["cracker_box"])
+    objects: list[str] = field(default_factory=lambda: ["cracker_box"])  # YCB names or ids, or mesh files
+    object_unit: str = "m"  # the unit of the mesh files in objects= (m, cm, mm); YCB objects are in metres
     hands: list[str] = field(default_factory=lambda: ["fetch", "panda", "barrett", "allegro", "human"])
     grasps_per_hand: int = 60
     train_per_hand: int = 50
@@ -135,6 +136,10 @@ class BuildPlan:
             raise NgDataError(f"contact.alpha_unit={self.contact.alpha_unit!r}: use m or normalised")
         if self.sdf.method not in ("mesh", "pointcloud"):
             raise NgDataError(f"sdf.method={self.sdf.method!r}: use mesh or pointcloud")
+        from ngdata.objects import UNITS
+
+        if self.object_unit not in UNITS:
+            raise NgDataError(f"object_unit={self.object_unit!r}: use {', '.join(UNITS)}")
         if self.normalisation not in ("object", "scene"):
             raise NgDataError(f"normalisation={self.normalisation!r}: use object or scene")
         if not self.radius_factor >= 1:
@@ -225,15 +230,16 @@ def _sample_pair(plan: BuildPlan, obj: str, hand: str, source: dict, threads: in
     os.environ["NGDATA_THREADS"] = str(threads)
     _quiet_logs()
     summary = run_sample(source["load"], hand, plan.grasps_per_hand, pair_seed(plan, obj, hand),
-                         _pair_dir(plan, obj, hand), plan.sampler, plan.physics, select_metric=plan.select_metric,
-                         sheet=False, show_progress=False)
+                         _pair_dir(plan, obj, hand), plan.sampler, plan.physics, object_unit=source["unit"],
+                         select_metric=plan.select_metric, sheet=False, show_progress=False)
     (_pair_dir(plan, obj, hand) / "source.json").write_text(json.dumps(source))  # last: the pair is done
     return summary
 
 
-def object_sources(objects: list[str]) -> dict[str, dict]:
+def object_sources(objects: list[str], unit: str = "m") -> dict[str, dict]:
     """label -> {"load": what load_object takes, "source": ycb:<id> or the path, "sha256": the file's
-    digest (None for YCB objects)} for a build's ``objects=`` (YCB names or ids, or mesh files).
+    digest, "unit": the file's unit (both None for YCB objects)} for a build's ``objects=`` (YCB
+    names or ids, or mesh files in ``unit``).
     Refuses unknown names, missing files and two objects with the same label, before any work."""
     from ngdata.config import object_label
     from ngdata.errors import UnknownNameError
@@ -244,14 +250,14 @@ def object_sources(objects: list[str]) -> dict[str, dict]:
         name = str(name)
         yid = resolve_ycb(name) if not Path(name).suffix else None
         if yid is not None:
-            label, src = object_label(yid), {"load": yid, "source": f"ycb:{yid}", "sha256": None}
+            label, src = object_label(yid), {"load": yid, "source": f"ycb:{yid}", "sha256": None, "unit": None}
         elif Path(name).suffix or "/" in name:
             f = Path(name)
             if not f.is_file():
                 raise NgDataError(f"objects: mesh file {name!r} does not exist" if not f.exists()
                                   else f"objects: {name!r} is not a file")
             label = object_label(name)
-            src = {"load": name, "source": name, "sha256": hashlib.sha256(f.read_bytes()).hexdigest()}
+            src = {"load": name, "source": name, "sha256": hashlib.sha256(f.read_bytes()).hexdigest(), "unit": unit}
         else:
             raise UnknownNameError("object", name, [r["name"] for r in list_objects()])
         if label in out and out[label]["source"] == src["source"]:
@@ -285,7 +291,7 @@ def _layout_object(root, plan: BuildPlan, oname: str, source: dict) -> dict:
     from ngdata.hands import load_hand
     from ngdata.sample_app import read_grasps
 
-    obj = _cached("object", source["load"])
+    obj = _cached("object", source["load"], source["unit"])
     grasps = {}
     for h in plan.hands:
         try:
@@ -306,7 +312,8 @@ def _layout_object(root, plan: BuildPlan, oname: str, source: dict) -> dict:
                "hand_points_outside": points_outside_unit_sphere(all_hand, offset, scale)}
     pts_m, nrm = object_point_set(obj, plan.contact.points, seed=int(name_seed(plan.seed, oname, "points")[1] % 2**31))
     alpha_m = plan.contact.alpha if plan.contact.alpha_unit == "m" else plan.contact.alpha * scale
-    result = {"offset": offset, "scale": scale, "alpha_m": alpha_m, "points_m": pts_m, "load": source["load"]}
+    result = {"offset": offset, "scale": scale, "alpha_m": alpha_m, "points_m": pts_m, "load": source["load"],
+              "unit": source["unit"]}
     if oname in root:
         if root[oname].attrs.get("layout_done"):  # (compatibility was checked before the build began)
             return result
@@ -341,7 +348,7 @@ def _layout_object(root, plan: BuildPlan, oname: str, source: dict) -> dict:
         for name, spec in HAND_SPECS.items():
             create_array(hg, spec, dims, small.get(name))
     grp.attrs.update({
-        "object": oname, "source": obj.source, "source_sha256": source["sha256"], "unit": None,
+        "object": oname, "source": obj.source, "source_sha256": source["sha256"], "unit": source["unit"],
         "hands": list(plan.hands), "offset_m": offset.tolist(), "scale_m": scale,
         "normalisation": {"rule": plan.normalisation, "radius_factor": plan.radius_factor, "margin": plan.margin,
                           **outside},
@@ -358,13 +365,13 @@ def _layout_object(root, plan: BuildPlan, oname: str, source: dict) -> dict:
 _CACHE: dict = {}
 
 
-def _cached(kind: str, name: str):
+def _cached(kind: str, name: str, unit: str | None = None):
     from ngdata.hands import load_hand
     from ngdata.objects import load_object
 
-    key = (kind, name)
+    key = (kind, name, unit)
     if key not in _CACHE:
-        _CACHE[key] = load_object(name) if kind == "object" else load_hand(name)
+        _CACHE[key] = load_object(name, unit=unit) if kind == "object" else load_hand(name)
     return _CACHE[key]
 
 
@@ -377,7 +384,7 @@ def build_scene(plan: BuildPlan, oname: str, hname: str, i: int, T_base: np.ndar
     from ngdata.sdf_samples import pointcloud_sdf, sample_scene_sdf
     from ngdata.views import render_views
 
-    obj, hand = _cached("object", layout["load"]), _cached("hand", hname)
+    obj, hand = _cached("object", layout["load"], layout["unit"]), _cached("hand", hname)
     rng = np.random.default_rng(name_seed(plan.seed, oname, hname, i, "scene"))
     offset, scale = np.asarray(layout["offset"]), float(layout["scale"])
     t = {}
@@ -539,7 +546,7 @@ def write_card(store: Path, plan: BuildPlan, stats: dict, provenance: dict, prev
     return text
 
 
-def _preview(store: Path, plan: BuildPlan, oname: str, load: str) -> str | None:
+def _preview(store: Path, plan: BuildPlan, oname: str, load: str, unit: str | None) -> str | None:
     """preview.png: the first scene of each hand on the object ``oname``."""
     try:
         from ngdata.render import save_png
@@ -549,7 +556,7 @@ def _preview(store: Path, plan: BuildPlan, oname: str, load: str) -> str | None:
         tiles = []
         for h in plan.hands:
             hg = grp[h]
-            tiles.append(grasp_view(_cached("object", load), _cached("hand", h), hg["T_base"][0], hg["q"][0],
+            tiles.append(grasp_view(_cached("object", load, unit), _cached("hand", h), hg["T_base"][0], hg["q"][0],
                                     size=240))
         save_png(np.concatenate(tiles, axis=1), store / "preview.png")
         return "preview.png"
@@ -662,7 +669,7 @@ def run_build(plan: BuildPlan, config: dict | None = None, show_progress: bool =
     from joblib import Parallel, delayed
 
     plan.check()
-    sources = object_sources(list(plan.objects))
+    sources = object_sources(list(plan.objects), plan.object_unit)
     plan = replace(plan, objects=list(sources))  # store groups use the labels (the caller's plan is kept)
     out = Path(plan.out)
     store = out / "dataset.zarr"
@@ -764,7 +771,8 @@ def run_build(plan: BuildPlan, config: dict | None = None, show_progress: bool =
             stats[o]["hands"][h] = s
     provenance = {"created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "git_revision": _git_revision(),
                   "packages": _package_versions()}
-    preview = _preview(store, plan, objects[0], _source_of(root, objects[0], sources))
+    load, unit = _source_of(root, objects[0], sources)
+    preview = _preview(store, plan, objects[0], load, unit)
     write_card(store, plan, stats, provenance, preview)
     summary = _summary(out, store, root, stats, n_left, time.time() - t_start, t_grasps, t_scenes, timings,
                        summaries, workers)
@@ -783,12 +791,13 @@ def run_build(plan: BuildPlan, config: dict | None = None, show_progress: bool =
     return summary
 
 
-def _source_of(root, oname: str, sources: dict[str, dict]) -> str:
-    """What load_object takes for a store object (this build's source, else the recorded one)."""
+def _source_of(root, oname: str, sources: dict[str, dict]) -> tuple[str, str | None]:
+    """What load_object takes for a store object, and its unit (this build's source, else the
+    recorded one)."""
     if oname in sources:
-        return sources[oname]["load"]
+        return sources[oname]["load"], sources[oname]["unit"]
     src = str(root[oname].attrs.get("source", oname))
-    return src.split(":", 1)[1] if src.startswith("ycb:") else src
+    return (src.split(":", 1)[1] if src.startswith("ycb:") else src), root[oname].attrs.get("unit")
 
 
 def _summary(out: Path, store: Path, root, stats: dict, n_left: int, seconds: float, t_grasps: float,

@@ -237,7 +237,8 @@ def check_unit(extent_m: float, unit: str, label: str) -> None:
     # of the units that give a plausible size, suggest the one nearest a typical 10 cm object
     fits = sorted((u for u, s in UNITS.items() if MIN_EXTENT_M <= raw * s <= MAX_EXTENT_M),
                   key=lambda u: abs(np.log(raw * UNITS[u] / 0.1)))
-    hint = f"; did you mean unit={fits[0]!r}?" if fits and fits[0] != unit else ""
+    hint = (f"; did you mean unit={fits[0]!r}? (`ngdata sample object.unit={fits[0]}`, "
+            f"`ngdata build object_unit={fits[0]}`)" if fits and fits[0] != unit else "")
     raise NgDataError(
         f"object {label!r}: largest extent is {extent_m:.4g} m with unit={unit!r}, outside the "
         f"plausible range [{MIN_EXTENT_M}, {MAX_EXTENT_M}] m{hint}"

@@ -276,6 +276,9 @@ def p_mesh(kind):
         elif kind == "random":
             p = out / "random.ply"
             p.write_bytes(np.random.default_rng(0).bytes(4096))
+        elif kind == "mm":
+            p = out / "mm_box.stl"
+            trimesh.creation.box((60.0, 60.0, 110.0)).export(p)
         elif kind == "overlap":
             a = trimesh.creation.box((0.1, 0.06, 0.04))
             b = trimesh.creation.box((0.06, 0.1, 0.04))
@@ -437,6 +440,9 @@ CASES = [
          keep="store"),
     Case("build with sampler.max_candidates=0", "misleading", p_build_dir, [*B, "sampler.max_candidates=0"], 2,
          ["sampler.max_candidates=0"], keep="store"),
+    Case("a mesh in millimetres", "misleading", p_mesh("mm"),
+         ["ngdata", "build", "out={mesh}.out", "objects=[{mesh}]", *TINY[1:]], 2,
+         ["mm_box.stl", "object_unit=mm"]),
     Case("the same object twice", "misleading", p_missing,
          ["ngdata", "build", "out={store}.out", "objects=[cracker_box,003_cracker_box]"], 2,
          ["names the object 'cracker_box' a second time"]),
