@@ -37,7 +37,7 @@ def _train_app(argv: list[str]) -> int:
     from ngdata.config import CONF_DIR, rewrite_object_override
     from ngdata.paths import check_input_exists, check_out_dir
     from ngmodel.config import register_configs
-    from ngmodel.train import format_metrics, run_train
+    from ngmodel.train import check_train_conf, format_metrics, run_train
 
     register_configs()
 
@@ -58,9 +58,10 @@ def _train_app(argv: list[str]) -> int:
         if HydraConfig.get().mode == RunMode.MULTIRUN and str(cfg.trainer.strategy).startswith("ddp"):
             # each DDP process re-runs the command: under -m every one would start the whole sweep
             raise NgDataError("-m (a sweep) with trainer.strategy=ddp: run one ngmodel train per object")
+        conf = check_train_conf(OmegaConf.to_object(cfg))  # the settings before the paths: no folder made
         check_out_dir(cfg.out)
         check_input_exists(cfg.dataset, "dataset")
-        metrics = run_train(OmegaConf.to_object(cfg))
+        metrics = run_train(conf)
         if metrics.get("global_rank", 0) == 0:
             print(format_metrics(metrics))
 

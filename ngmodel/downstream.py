@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from ngdata.pick import PickSettings, pick_simulator, place_on_table, stable_poses
-from ngmodel.errors import NgModelError
+from ngmodel.errors import NgModelError, require, require_number
 from ngmodel.infer import InferConf, infer_latents, sdf_samples_from_cloud
 from ngmodel.metrics import l1_distances
 from ngmodel.pose import (
@@ -79,6 +79,25 @@ class TransferConf:
     pick: PickSettings = field(default_factory=PickSettings)
     seed: int = 0
 
+    def check(self) -> TransferConf:
+        """Refuse settings that make no sense, and queries given in a way that would be ignored, before the
+        checkpoint is loaded (one line naming the setting)."""
+        require_number("top", self.top, 1, whole=True)
+        require_number("query_points", self.query_points, 10, whole=True)
+        require_number("stable_poses", self.stable_poses, 1, whole=True)
+        require_number("clearance_m", self.clearance_m)
+        require_number("seed", self.seed, 0, whole=True)
+        self.infer.check()
+        given = [k for k in ("source", "cloud", "hand_mesh") if getattr(self, k)]
+        if len(given) > 1:
+            raise NgModelError(f"{' and '.join(given)} given: a query is one of source, cloud or hand_mesh")
+        if self.object_pose and not (self.cloud or self.hand_mesh):
+            raise NgModelError(f"object_pose={self.object_pose} "
+                               + (f"with source={self.source}: a store grasp is in the object frame already; "
+                                  if self.source else "without a query: ")
+                               + "object_pose places a cloud= or hand_mesh= query (drop it)")
+        return self
+
 
 @dataclass
 class PoseRunConf:
@@ -124,6 +143,28 @@ class PoseRunConf:
     # (pose_<name>.json)
     pose: PoseConf = field(default_factory=PoseConf)
     pick: PickSettings = field(default_factory=PickSettings)
+
+    def check(self) -> PoseRunConf:
+        """Refuse settings no pose run can use (a zero-pixel image, a negative noise, a camera at the object's
+        centre, ...) before the checkpoint is loaded, with one line naming the setting."""
+        require_number("poses", self.poses, 1, whole=True)
+        require_number("seed", self.seed, 0, whole=True)
+        require_number("depth_noise_m", self.depth_noise_m, 0)
+        require_number("camera_distance_m", self.camera_distance_m, 0, low_open=True)
+        require_number("camera_elevation_deg", self.camera_elevation_deg, 0, 90, low_open=True)
+        require_number("image_size", self.image_size, 16, whole=True)
+        require_number("xy_range_m", self.xy_range_m, 0)
+        require_number("stable_poses", self.stable_poses, 1, whole=True)
+        require_number("rest_tilt_deg", self.rest_tilt_deg, 0, 90)
+        require_number("clearance_m", self.clearance_m)
+        require_number("rest_poses", self.rest_poses, 1, whole=True)
+        require_number("twin_fallback_max_ratio", self.twin_fallback_max_ratio, 1)
+        require_number("figures", self.figures, 0, whole=True)
+        home = list(self.home_m)
+        require(len(home) == 3 and all(isinstance(x, int | float) and np.isfinite(x) for x in home), "home_m", home,
+                "must be the gripper's position, 3 numbers in metres")
+        self.pose.check()
+        return self
 
 
 def _setup(checkpoint: str, dataset: str | None, out: str | None):
@@ -201,6 +242,7 @@ def run_transfer(conf: TransferConf) -> dict:
     from ngdata.physics import object_mass
     from ngmodel.data import load_scenes
 
+    conf.check()
     if conf.source or conf.cloud or conf.hand_mesh:
         return transfer_query(conf)
     t0 = time.time()
@@ -327,10 +369,76 @@ def mesh_query_cloud(hand_mesh, object_mesh, T_frame_object: np.ndarray, n: int,
             np.concatenate([np.zeros(n, int), np.ones(n, int)]))
 
 
-def _query_cloud(conf: TransferConf, obj) -> tuple[np.ndarray, np.ndarray, np.ndarray, str, dict | None]:
+def read_query_cloud(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The labelled cloud of a transfer query (``cloud=PATH``, an .npz): points (N, 3) and normals (N, 3),
+    finite, the normals of unit length, and labels (N,) whole numbers, 0 object and > 0 hand, at least one
+    hand point. Anything else is refused naming the file and what is wrong."""
+    what = f"cloud={path}"
+    if not Path(path).is_file():
+        raise NgModelError(f"{what}: no such file")
+    try:
+        data = np.load(path, allow_pickle=False)
+    except (ValueError, OSError, EOFError) as e:
+        raise NgModelError(f"{what}: not a NumPy .npz file ({_first_line(e)}); expected arrays points (N, 3), "
+                           "normals (N, 3), labels (N,)") from None
+    if not isinstance(data, np.lib.npyio.NpzFile):
+        raise NgModelError(f"{what}: a single array, not an .npz; save it with "
+                           "np.savez(FILE, points=points, normals=normals, labels=labels)")
+    for key in ("points", "normals", "labels"):
+        if key not in data:
+            raise NgModelError(f"{what}: missing array {key!r} (need points, normals, labels; it has "
+                               f"{', '.join(data.files) or 'no arrays'})")
+    try:
+        pts, nrm, lab = (np.asarray(data[k]) for k in ("points", "normals", "labels"))
+    except (ValueError, OSError, EOFError) as e:
+        raise NgModelError(f"{what}: an array cannot be read ({_first_line(e)})") from None
+    for key, a in (("points", pts), ("normals", nrm), ("labels", lab)):
+        if a.dtype.kind not in "biuf":
+            raise NgModelError(f"{what}: {key} holds {a.dtype} values, not numbers")
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise NgModelError(f"{what}: points has shape {pts.shape}; expected (N, 3), metres")
+    n = len(pts)
+    if n < 10:
+        raise NgModelError(f"{what}: {n} points; at least 10 are needed to infer a latent code")
+    if nrm.shape != pts.shape:
+        raise NgModelError(f"{what}: normals has shape {nrm.shape}; expected {pts.shape}, one per point")
+    if lab.shape != (n,):
+        raise NgModelError(f"{what}: labels has shape {lab.shape}; expected ({n},), one per point")
+    pts, nrm, lab = pts.astype(float), nrm.astype(float), lab.astype(float)
+    for key, a in (("points", pts), ("normals", nrm), ("labels", lab)):
+        bad = ~np.isfinite(a).reshape(n, -1).all(axis=1)
+        if bad.any():
+            raise NgModelError(f"{what}: {key} of {int(bad.sum())} of the {n} points are not finite (NaN or "
+                               f"infinite; the first: point {int(np.flatnonzero(bad)[0])})")
+    length = np.linalg.norm(nrm, axis=1)
+    off = np.abs(length - 1.0) > NORMAL_TOLERANCE
+    if off.any():
+        raise NgModelError(f"{what}: {int(off.sum())} of the {n} normals are not of unit length (lengths "
+                           f"{length.min():.3g} to {length.max():.3g}); normalise them")
+    if (lab != np.round(lab)).any() or (lab < 0).any():
+        bad = lab[(lab != np.round(lab)) | (lab < 0)]
+        raise NgModelError(f"{what}: labels must be whole numbers, 0 for the object and > 0 for the hand "
+                           f"({len(bad)} of the {n} are not, e.g. {bad[0]:g})")
+    if not (lab > 0).any():
+        raise NgModelError(f"{what}: no hand point (label > 0): a query is a grasp, the hand's surface and the "
+                           "object's (label 0)")
+    return pts, nrm, lab.astype(np.int64)
+
+
+#: How far a query normal's length may be from 1.
+NORMAL_TOLERANCE = 0.05
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return (text.splitlines()[0] if text else type(exc).__name__)[:160]
+
+
+def _query_cloud(conf: TransferConf, obj, T: np.ndarray, cloud=None
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str, dict | None]:
     """The query's labelled cloud in the object frame (metres), what it was made from, and how to draw
-    it (None: a cloud is not drawn)."""
-    T = load_object_pose(conf.object_pose) if conf.object_pose else np.eye(4)
+    it (None: a cloud is not drawn). ``T``: the object's pose in the query's frame; ``cloud``: the cloud
+    file's arrays (:func:`read_query_cloud`), read here where not given."""
     if conf.hand_mesh:
         import trimesh
 
@@ -343,33 +451,26 @@ def _query_cloud(conf: TransferConf, obj) -> tuple[np.ndarray, np.ndarray, np.nd
             raise NgModelError(f"hand_mesh={conf.hand_mesh}: not a mesh file trimesh can read ({e})") from None
         if len(getattr(mesh, "faces", ())) == 0:
             raise NgModelError(f"hand_mesh={conf.hand_mesh}: no triangles in the file")
-        if conf.query_points < 10:
-            raise NgModelError(f"query_points={conf.query_points}: sample at least 10 points of each surface")
         pts, nrm, lab = mesh_query_cloud(mesh, obj.load_object().mesh, T, conf.query_points, conf.seed)
         hand_o = mesh.copy().apply_transform(np.linalg.inv(T))  # the hand in the object frame, to draw
         return pts, nrm, lab, f"hand mesh {conf.hand_mesh}", {"mesh": hand_o, "label": "query: hand mesh"}
-    if not Path(conf.cloud).is_file():
-        raise NgModelError(f"cloud={conf.cloud}: no such file")
-    data = np.load(conf.cloud)
-    for key in ("points", "normals", "labels"):
-        if key not in data:
-            raise NgModelError(f"cloud={conf.cloud}: missing array {key!r} (need points, normals, labels)")
-    pts, nrm = to_object_frame(np.asarray(data["points"], float), np.asarray(data["normals"], float), T)
-    return pts, nrm, np.asarray(data["labels"]), f"cloud {conf.cloud}", None
+    pts, nrm, lab = cloud if cloud is not None else read_query_cloud(conf.cloud)
+    pts, nrm = to_object_frame(pts, nrm, T)
+    return pts, nrm, lab, f"cloud {conf.cloud}", None
 
 
 def transfer_query(conf: TransferConf) -> dict:
     """Rank the target hand's training grasps for one demonstration: a store grasp (``source``), a
     labelled cloud (``cloud``) or a posed hand mesh (``hand_mesh``), the last two in the object frame
     or with the object's pose in their frame (``object_pose``)."""
+    conf.check()
+    T_query = load_object_pose(conf.object_pose) if conf.object_pose else np.eye(4)
+    cloud = read_query_cloud(conf.cloud) if conf.cloud else None  # a bad file refused before the model loads
     ckpt, module, ds, obj, train, hands, folder = _setup(conf.checkpoint, conf.dataset, conf.out)
     if conf.target not in hands:
         raise NgModelError(f"target={conf.target!r}: the model was trained on hands {', '.join(hands)}")
-    given = [k for k in ("source", "cloud", "hand_mesh") if getattr(conf, k)]
-    if len(given) > 1:
-        raise NgModelError(f"{' and '.join(given)} given: a query is one of source, cloud or hand_mesh")
     if conf.cloud or conf.hand_mesh:
-        pts_m, nrm, lab, label, view = _query_cloud(conf, obj)
+        pts_m, nrm, lab, label, view = _query_cloud(conf, obj, T_query, cloud)
         what = "hand_mesh" if conf.hand_mesh else "cloud"
         pts = obj.to_normalised(pts_m)
         if np.abs(pts).max() > 1.5:
@@ -629,7 +730,6 @@ def _estimate(ctx: _PoseContext, module, obj, points_w: np.ndarray, eye_m, conf:
 def pose_query(conf: PoseRunConf) -> dict:
     """The pose of one observed cloud (``conf.cloud``): baseline and with contact, and the grasp the
     with-contact pose leaves to execute (``T_world_base`` and joint values); ``pose_<name>.json``."""
-    ckpt, module, ds, obj, train, hands, folder = _setup(conf.checkpoint, conf.dataset, conf.out)
     file = Path(conf.cloud)
     if not file.is_file():
         raise NgModelError(f"cloud={conf.cloud}: no such file")
@@ -644,8 +744,16 @@ def pose_query(conf: PoseRunConf) -> dict:
     if "points" not in data:
         raise NgModelError(f"cloud={conf.cloud}: missing array 'points' (N, 3), metres in the table's frame "
                            f"(it has {', '.join(data.files) or 'no arrays'})")
+    points = np.asarray(data["points"])
+    if points.dtype.kind not in "biuf" or points.ndim != 2 or points.shape[1] != 3:
+        raise NgModelError(f"cloud={conf.cloud}: points of shape {points.shape} ({points.dtype}); expected (N, 3) "
+                           "numbers, metres in the table's frame")
+    if not np.isfinite(points).all():
+        raise NgModelError(f"cloud={conf.cloud}: {int((~np.isfinite(points)).any(axis=1).sum())} of its "
+                           f"{len(points)} points are not finite (NaN or infinite)")
+    ckpt, module, ds, obj, train, hands, folder = _setup(conf.checkpoint, conf.dataset, conf.out)
     ctx = _pose_context(conf, module, obj, train, hands, np.random.default_rng(conf.seed))
-    points_w = check_cloud(np.asarray(data["points"], float), ctx.radius)
+    points_w = check_cloud(points.astype(float), ctx.radius)
     low = float(points_w[:, 2].min())
     if not -0.02 <= low <= 2 * ctx.radius:
         raise NgModelError(f"cloud={conf.cloud}: its lowest point is at z = {low:.3f} m, but the object rests on the "
@@ -697,12 +805,11 @@ def run_pose(conf: PoseRunConf) -> dict:
     from ngdata.physics import object_mass
     from ngdata.views import render_partial
 
+    conf.check()
     if conf.cloud:
         return pose_query(conf)
     t_start = time.time()
     ckpt, module, ds, obj, train, hands, folder = _setup(conf.checkpoint, conf.dataset, conf.out)
-    if conf.poses < 1:
-        raise NgModelError(f"poses={conf.poses}: need at least one")
     rng = np.random.default_rng(conf.seed)
     ctx = _pose_context(conf, module, obj, train, hands, rng)
     mesh = ctx.om.mesh

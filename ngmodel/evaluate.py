@@ -7,6 +7,7 @@ alongside), ``codes_test.pt`` (the inferred codes) and ``fig/*.png``.
 
 from __future__ import annotations
 
+import errno
 import json
 import logging
 import time
@@ -134,6 +135,12 @@ def read_torch_file(path: str | Path, what: str = "checkpoint") -> dict:
         obj = torch.load(p, map_location="cpu", weights_only=False)
     except (pickle.UnpicklingError, zipfile.BadZipFile, *_UNREADABLE) as exc:
         raise NgModelError(f"{what}={path}: not a {what}: torch cannot read it ({_reason(exc)})") from None
+    except OSError as exc:
+        if exc.filename is not None and exc.errno is not None and exc.errno != errno.EINVAL:
+            raise  # the OS's own reason for that file (permission denied, ...), named by the CLI boundary
+        # a truncated zip: torch's reader fails with "[Errno 22] Invalid argument" and no file name
+        raise NgModelError(f"{what}={path}: not a {what}: torch cannot read it (truncated or damaged: "
+                           f"{_reason(exc)})") from None
     if not isinstance(obj, dict):
         raise NgModelError(f"{what}={path}: not a {what}: it holds a {type(obj).__name__}, not a saved dict")
     return obj
@@ -149,7 +156,7 @@ def load_model(path: Path):
 
     try:
         module = NeuralGrasps.load_from_checkpoint(str(path), map_location="cpu")
-    except (pickle.UnpicklingError, zipfile.BadZipFile, *_UNREADABLE) as exc:
+    except (pickle.UnpicklingError, zipfile.BadZipFile, OSError, *_UNREADABLE) as exc:
         ck = read_torch_file(path, "checkpoint")  # refuses a file torch cannot read
         hp = ck.get("hyper_parameters")
         if "state_dict" not in ck or not isinstance(hp, dict) or "conf" not in hp:
@@ -158,8 +165,19 @@ def load_model(path: Path):
                                f"hyper_parameters; its keys: {keys})") from None
         raise NgModelError(f"checkpoint={path}: not a usable checkpoint: its weights do not fit the model its "
                            f"settings describe ({type(exc).__name__}: {_reason(exc)})") from None
+    check_finite_weights(module, path)
     module.eval()
     return module
+
+
+def check_finite_weights(module, path) -> None:
+    """A checkpoint whose weights hold NaN or infinity (a diverged training run) predicts nothing usable:
+    refused, naming the first such tensor."""
+    for name, t in module.state_dict().items():
+        if torch.is_tensor(t) and t.is_floating_point() and not bool(torch.isfinite(t).all()):
+            bad = int((~torch.isfinite(t)).sum())
+            raise NgModelError(f"checkpoint={path}: not a usable checkpoint: {name} holds {bad} non-finite "
+                               f"(NaN or infinite) of its {t.numel()} values (did the training diverge?)")
 
 
 def check_model_matches(module, ds, object_name: str, train_labels: list[str], path) -> None:
@@ -232,10 +250,18 @@ def zero_level_meshes(module, z: torch.Tensor, grid: int, bf16: bool | None = No
     step = 2.0 / (grid - 1)
     for c in range(2):
         vol = f[..., c]
+        if not np.isfinite(vol).all():
+            raise NgModelError(f"the decoded {('object', 'hand')[c]} SDF has non-finite values on "
+                               f"{int((~np.isfinite(vol)).sum())} of {vol.size} grid points: the model or its "
+                               "code holds NaN or infinity, and the field has no zero level")
         if vol.min() >= 0 or vol.max() <= 0:
             meshes.append(None)
             continue
-        v, fc, _, _ = marching_cubes(vol, level=0.0, spacing=(step, step, step))
+        try:
+            v, fc, _, _ = marching_cubes(vol, level=0.0, spacing=(step, step, step))
+        except (RuntimeError, ValueError) as exc:  # "No surface found at the given iso value"
+            raise NgModelError(f"the decoded {('object', 'hand')[c]} SDF has no zero level on the {grid}^3 "
+                               f"grid ({exc})") from None
         meshes.append(trimesh.Trimesh(v - 1.0, fc, process=False))
     return meshes
 
@@ -316,6 +342,7 @@ def evaluate(conf: EvalConf) -> dict:
     from ngmodel.data import load_scenes
 
     t_start = time.time()
+    conf.infer.check()  # infer.lr=0, infer.samples=0, ...: before the checkpoint is loaded
     device = resolve_device(conf.device)
     if device.type == "cpu":
         tune_allocator()  # the 1M-query forward passes allocate activation-sized buffers per chunk

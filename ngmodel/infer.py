@@ -47,6 +47,19 @@ class InferConf:
     seed: int = 0
     progress: bool = True  # a progress bar over the iterations (stderr), where stderr is a terminal
 
+    def check(self, prefix: str = "infer") -> InferConf:
+        """Refuse settings no inference runs with (one line naming ``infer.KEY``), before any work."""
+        from ngmodel.errors import require, require_number
+
+        require_number(f"{prefix}.iterations", self.iterations, 0, whole=True)
+        require_number(f"{prefix}.lr", self.lr, 0, low_open=True)
+        require_number(f"{prefix}.samples", self.samples, 1, whole=True)
+        require_number(f"{prefix}.decay_at", self.decay_at, 0, low_open=True)
+        require_number(f"{prefix}.init_samples", self.init_samples, 1, whole=True)
+        require_number(f"{prefix}.seed", self.seed, 0, whole=True)
+        require(self.init in ("random", "train"), f"{prefix}.init", self.init, "expected 'random' or 'train'")
+        return self
+
 
 @torch.no_grad()
 def best_training_codes(module: NeuralGrasps, xyz: torch.Tensor, sdf: torch.Tensor, samples: int,

@@ -95,6 +95,29 @@ class PoseConf:
     bf16: bool | None = None
     seed: int = 0
 
+    def check(self, prefix: str = "pose") -> PoseConf:
+        """Refuse settings no pose search runs with (one line naming ``pose.KEY``), before any work."""
+        from ngmodel.errors import require, require_number
+
+        for key in ("max_points", "top_k", "restarts", "grid_points", "contact_points", "scene_points"):
+            require_number(f"{prefix}.{key}", getattr(self, key), 1, whole=True)
+        for key in ("iterations", "contact_iterations", "twin_iterations", "seed"):
+            require_number(f"{prefix}.{key}", getattr(self, key), 0, whole=True)
+        for key in ("lr", "threshold", "contact_match_m", "domain_radius", "twin_lr_factor"):
+            require_number(f"{prefix}.{key}", getattr(self, key), 0, low_open=True)
+        for key in ("contact_weight", "contact_guard", "table_weight", "silhouette_weight", "silhouette_tolerance"):
+            require_number(f"{prefix}.{key}", getattr(self, key), 0)
+        require_number(f"{prefix}.grid_deg", self.grid_deg, 0, 360, low_open=True)
+        require_number(f"{prefix}.rest_yaw_deg", self.rest_yaw_deg, 0, 360, low_open=True)
+        require_number(f"{prefix}.contact_min_phi", self.contact_min_phi, 0, 1)
+        require_number(f"{prefix}.twin_tolerance", self.twin_tolerance, 1)
+        shifts = list(self.depth_shifts)
+        require(len(shifts) > 0 and all(isinstance(x, int | float) and np.isfinite(x) for x in shifts),
+                f"{prefix}.depth_shifts", shifts, "must be a non-empty list of finite numbers (object radii)")
+        require(self.code in ("random", "typical"), f"{prefix}.code", self.code, "expected 'random' or 'typical'")
+        require(self.init in ("grid", "rest", "auto"), f"{prefix}.init", self.init, "expected 'grid', 'rest' or 'auto'")
+        return self
+
 
 @dataclass
 class Scene:

@@ -185,6 +185,53 @@ def find_results(paths: list[str | Path]) -> list[Path]:
     return sorted(set(found))
 
 
+def read_json_file(path: str | Path, what: str) -> dict:
+    """A JSON object from ``path`` (``what`` says which file, e.g. "an evaluation's results.json"), or an
+    :class:`NgModelError` naming the file and what is wrong (not JSON, truncated, not an object)."""
+    import json
+
+    from ngmodel.errors import NgModelError
+
+    try:
+        doc = json.loads(Path(path).read_text())
+    except UnicodeDecodeError:
+        raise NgModelError(f"{path}: not {what}: not text (binary or damaged)") from None
+    except json.JSONDecodeError as e:
+        raise NgModelError(f"{path}: not valid JSON, truncated or damaged ({e.msg} at line {e.lineno}, column "
+                           f"{e.colno})") from None
+    if not isinstance(doc, dict):
+        raise NgModelError(f"{path}: not {what}: it holds a JSON {type(doc).__name__}, not an object")
+    return doc
+
+
+def check_results(doc: dict, path: Path) -> bool:
+    """Whether ``doc`` (a ``results.json``) is an evaluation with Table 1 rows (True) or an evaluation
+    folder's stand-in beside downstream results (False: only ``object``); anything else is refused
+    naming the file and the field."""
+    from ngmodel.errors import NgModelError
+
+    if not isinstance(doc.get("object"), str) or not doc["object"]:
+        raise NgModelError(f"{path}: not an evaluation results.json of `ngmodel eval`: 'object' is "
+                           f"{doc.get('object')!r}, not an object's name")
+    if "test" not in doc:
+        if not any((path.parent / name).exists() for name in (*POSE_FILES, "transfer.json")):
+            raise NgModelError(f"{path}: not an evaluation results.json of `ngmodel eval`: no 'test' rows (and no "
+                               "pose.json or transfer.json beside it)")
+        return False
+    for key in ("test", "train", "oracle", "paper"):
+        value = doc.get(key)
+        if key in ("test", "train") and not isinstance(value, dict):
+            raise NgModelError(f"{path}: not an evaluation results.json of `ngmodel eval`: {key!r} is "
+                               f"{type(value).__name__}, not the table's row (metric -> value)")
+        if isinstance(value, dict):
+            bad = [k for k in COLUMNS if value.get(k) is not None and not isinstance(value.get(k), int | float)]
+            if bad:
+                raise NgModelError(f"{path}: {key}.{bad[0]} is {value[bad[0]]!r}, not a number")
+        elif value is not None:
+            raise NgModelError(f"{path}: {key!r} is {type(value).__name__}, not the table's row (metric -> value)")
+    return True
+
+
 def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     """One Table 1 over several evaluations (a multirun over objects): per object our test row, the
     exact-SDF row, the paper's row and our train row; written as ``table.md``, ``table.csv`` and ``table.tex``.
@@ -194,11 +241,12 @@ def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     import json
 
     found = find_results(paths)
-    results = [json.loads(Path(f).read_text()) for f in found]
-    labels = evaluation_labels([Path(f).parent for f in found], [r.get("object", "?") for r in results])
+    results = [read_json_file(f, "an evaluation's results.json") for f in found]
+    evaluations = [check_results(r, Path(f)) for r, f in zip(results, found, strict=True)]
+    labels = evaluation_labels([Path(f).parent for f in found], [r["object"] for r in results])
     rows = []
-    for r, label in zip(results, labels, strict=True):
-        if "test" not in r or "object" not in r:  # a downstream results file, not an evaluation
+    for r, label, is_eval in zip(results, labels, evaluations, strict=True):
+        if not is_eval:  # a folder of downstream results (pose.json, transfer.json), no Table 1 rows
             continue
         rows += table_rows(r, label)
     if len(set(labels)) > len(set(r.get("object") for r in results)):
@@ -383,7 +431,6 @@ def downstream_rows(results_files: list[Path], labels: list[str] | None = None
     ``object``, its ``label`` (``labels[i]``, one per file, :func:`evaluation_labels`, or else the
     object) and, for pose, its ``estimator`` (older files, which do not record it, came from the grid).
     Third, the ``transfer.json`` contents as loaded, for :func:`pooled_transfer_matrix`."""
-    import json
 
     pose, transfer, runs = [], [], []
     for i, f in enumerate(results_files):
@@ -391,7 +438,7 @@ def downstream_rows(results_files: list[Path], labels: list[str] | None = None
         for name in POSE_FILES:
             if not (folder / name).exists():
                 continue
-            p = json.loads((folder / name).read_text())
+            p = read_json_file(folder / name, "the results of `ngmodel pose`")
             s = p["summary"]
             row = {"object": p["object"], "label": labels[i] if labels else p["object"],
                    "estimator": p.get("config", {}).get("estimator", "grid"), "trials": s["trials"],
@@ -400,7 +447,7 @@ def downstream_rows(results_files: list[Path], labels: list[str] | None = None
                 row[m] = (s.get("baseline", {}).get(m), s.get("contact", {}).get(m))
             pose.append(row)
         if (folder / "transfer.json").exists():
-            t = json.loads((folder / "transfer.json").read_text())
+            t = read_json_file(folder / "transfer.json", "the results of `ngmodel transfer`")
             runs.append(t)
             h = t.get("headline")
             if h:

@@ -80,6 +80,66 @@ class TrainConf:
     diagnose: DiagnoseConf = field(default_factory=DiagnoseConf)
 
 
+def check_train_conf(cfg: TrainConf) -> TrainConf:
+    """Refuse training settings that make no sense (``latent.dim=0``, a negative learning rate, a dropout
+    of 1, ...) before any work, with one line naming the setting. (The store-dependent ones, such as
+    ``data.samples`` above what the store holds per scene, are looked at once the store is open.)"""
+    from ngmodel.errors import require, require_number
+
+    require_number("seed", cfg.seed, 0, 2**32 - 1, whole=True)  # Lightning draws a random seed outside that
+    d, m, lat, loss, opt, t = cfg.data, cfg.model, cfg.latent, cfg.loss, cfg.optim, cfg.trainer
+    require_number("latent.dim", lat.dim, 1, whole=True)
+    require_number("latent.sigma", lat.sigma, 0, low_open=True)
+    if lat.max_norm is not None:
+        require_number("latent.max_norm", lat.max_norm, 0, low_open=True)
+    require(_is_int(d.samples) and d.samples >= 2 and d.samples % 2 == 0, "data.samples", d.samples,
+            "must be an even number >= 2 (half inside, half outside)")
+    require_number("data.scenes_per_batch", d.scenes_per_batch, 1, whole=True)
+    require_number("data.far_share", d.far_share, 0, 1)
+    require_number("data.far_distance", d.far_distance, 0, low_open=True)
+    require_number("model.layers", m.layers, 1, whole=True)
+    require_number("model.width", m.width, 1, whole=True)
+    require(0 <= m.dropout < 1 if isinstance(m.dropout, int | float) else False, "model.dropout", m.dropout,
+            "must be a probability in [0, 1)")
+    require_number("model.dropout_layers", m.dropout_layers, 0, whole=True)
+    bad_skip = [k for k in m.skip if not (_is_int(k) and 0 <= k < m.layers)]
+    require(not bad_skip, "model.skip", list(m.skip), f"hidden layers are 0..{m.layers - 1}")
+    require_number("model.object_layers", m.object_layers, 1, whole=True)
+    require_number("model.object_width", m.object_width, 1, whole=True)
+    require_number("loss.delta", loss.delta, 0, low_open=True)
+    for key in ("weight_object", "weight_hand", "triplet_weight", "prior_weight"):
+        require_number(f"loss.{key}", getattr(loss, key), 0)
+    require_number("loss.triplets", loss.triplets, 0, whole=True)
+    if loss.margin_scale is not None:
+        require_number("loss.margin_scale", loss.margin_scale, 0, low_open=True)
+    require_number("optim.lr_decoder", opt.lr_decoder, 0, low_open=True)
+    require_number("optim.lr_codes", opt.lr_codes, 0, low_open=True)
+    require_number("optim.step_epochs", opt.step_epochs, 1, whole=True)
+    require_number("optim.gamma", opt.gamma, 0, low_open=True)
+    require_number("trainer.max_epochs", t.max_epochs, 1, whole=True)
+    require_number("trainer.checkpoint_every", t.checkpoint_every, 1, whole=True)
+    require_number("trainer.log_every_n_steps", t.log_every_n_steps, 1, whole=True)
+    require_number("trainer.num_nodes", t.num_nodes, 1, whole=True)
+    require_number("trainer.progress_every", t.progress_every, 1, whole=True)
+    require(_is_int(t.max_steps) and (t.max_steps == -1 or t.max_steps >= 1), "trainer.max_steps", t.max_steps,
+            "must be -1 (no limit: max_epochs) or a whole number >= 1")
+    if t.threads is not None:
+        require_number("trainer.threads", t.threads, 1, whole=True)
+    return cfg
+
+
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def warn_capped_samples(cfg: TrainConf, stored: int) -> None:
+    """``data.samples`` above the SDF samples the store holds per scene: each epoch takes all of them (the
+    draw is capped), which a WARNING says with both numbers."""
+    if cfg.data.samples > stored:
+        log.warning("data.samples=%d: the store holds %d SDF samples per scene; each epoch takes all %d",
+                    cfg.data.samples, stored, stored)
+
+
 def module_conf(cfg: TrainConf) -> dict:
     model = asdict(cfg.model)
     model["latent_dim"] = cfg.latent.dim
@@ -158,6 +218,7 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
     """Train (or resume); returns the metrics (also ``<out>/metrics.json``)."""
     import lightning as L
 
+    check_train_conf(cfg)
     if cfg.trainer.sync_batchnorm and cfg.trainer.accelerator == "cpu":
         raise NgModelError("trainer.sync_batchnorm=true: torch's SyncBatchNorm runs on GPUs only; set it false "
                            "(each process normalises by its own slice) or use model.norm=weight|none")
@@ -173,6 +234,7 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
     dm = GraspDataModule(cfg.dataset, object_name, cfg.data, seed=cfg.seed)
     dm.setup()  # errors about the store, the object or a hand come here, before any training
     table = dm.table
+    warn_capped_samples(cfg, table.xyz.shape[1])
     conf = module_conf(cfg)
     labels = table.labels()
     resume = resolve_resume(cfg)

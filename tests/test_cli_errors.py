@@ -44,7 +44,31 @@ def bad(tmp_path_factory):
     (d / "afile").write_text("a file, not a folder\n")
     (d / "notzip.zip").write_text("not a zip\n")
     _grasps_without_q(d / "noq" / "grasps.zarr")
+    big = d / "big.ckpt"
+    torch.save({"state_dict": {"w": torch.randn(100_000)}}, big)
+    (d / "cut.ckpt").write_bytes(big.read_bytes()[:20000])  # a truncated download
+    _query_clouds(d)
+    for name, text in (("fields", '{"object": 5, "rows": "x"}'), ("cut", '{"object": "cracker_box", "test": {')):
+        (d / "tables" / name / "run" / "eval").mkdir(parents=True)
+        (d / "tables" / name / "run" / "eval" / "results.json").write_text(text)
     return d
+
+
+def _query_clouds(d):
+    """Transfer queries (labelled clouds) that are wrong in one way each."""
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    pts = rng.uniform(-0.05, 0.05, (50, 3))
+    nrm = pts / np.linalg.norm(pts, axis=1, keepdims=True)
+    lab = np.r_[np.zeros(25, int), np.ones(25, int)]
+    nan = pts.copy()
+    nan[7] = np.nan
+    for name, arrays in (("nan", dict(points=nan)), ("labels", dict(labels=np.full(50, -7))),
+                         ("flat", dict(points=pts[:, :2], normals=nrm[:, :2])),
+                         ("none", dict(points=pts[:0], normals=nrm[:0], labels=lab[:0])),
+                         ("long", dict(normals=3 * nrm)), ("nohand", dict(labels=0 * lab))):
+        np.savez(d / f"{name}.npz", **{"points": pts, "normals": nrm, "labels": lab, **arrays})
 
 
 def _grasps_without_q(path):
@@ -168,6 +192,42 @@ IN_PROCESS_CASES = [
     ("hand-png-not-png", "ngdata", ["hand", "panda", "--png", "{d}/hand.jpg"], 2, ["--png {d}/hand.jpg", "ending .png"]),
     ("grasp-sheet-no-q", "ngdata", ["grasp-sheet", "{d}/noq"], 2, ["ngdata grasp-sheet: error: {d}/noq/grasps.zarr",
                                                                    "missing array 'q'"]),
+    ("transfer-nan-cloud", "ngmodel", ["transfer", "checkpoint={d}/rand.ckpt", "cloud={d}/nan.npz", "execute=false"], 2,
+     ["ngmodel transfer: error: cloud={d}/nan.npz: points of 1 of the 50 points are not finite"]),
+    ("transfer-negative-labels", "ngmodel", ["transfer", "checkpoint={d}/rand.ckpt", "cloud={d}/labels.npz"], 2,
+     ["cloud={d}/labels.npz: labels must be whole numbers, 0 for the object and > 0 for the hand"]),
+    ("transfer-2d-cloud", "ngmodel", ["transfer", "checkpoint={d}/rand.ckpt", "cloud={d}/flat.npz"], 2,
+     ["cloud={d}/flat.npz: points has shape (50, 2); expected (N, 3)"]),
+    ("transfer-empty-cloud", "ngmodel", ["transfer", "checkpoint={d}/rand.ckpt", "cloud={d}/none.npz"], 2,
+     ["cloud={d}/none.npz: 0 points; at least 10"]),
+    ("transfer-long-normals", "ngmodel", ["transfer", "checkpoint={d}/rand.ckpt", "cloud={d}/long.npz"], 2,
+     ["cloud={d}/long.npz: 50 of the 50 normals are not of unit length"]),
+    ("transfer-no-hand", "ngmodel", ["transfer", "checkpoint={d}/rand.ckpt", "cloud={d}/nohand.npz"], 2,
+     ["cloud={d}/nohand.npz: no hand point"]),
+    ("transfer-negative-top", "ngmodel", ["transfer", "checkpoint={d}/rand.ckpt", "source=human:3", "top=-3"], 2,
+     ["ngmodel transfer: error: top=-3: must be a whole number >= 1"]),
+    ("transfer-pose-with-source", "ngmodel", ["transfer", "checkpoint={d}/rand.ckpt", "source=human:3",
+                                              "object_pose={d}/afile"], 2,
+     ["object_pose={d}/afile with source=human:3: a store grasp is in the object frame already"]),
+    ("pose-image-size", "ngmodel", ["pose", "checkpoint={d}/rand.ckpt", "image_size=0"], 2,
+     ["ngmodel pose: error: image_size=0: must be a whole number >= 16"]),
+    ("pose-negative-noise", "ngmodel", ["pose", "checkpoint={d}/rand.ckpt", "depth_noise_m=-1"], 2,
+     ["depth_noise_m=-1.0: must be a finite number >= 0"]),
+    ("pose-camera-at-centre", "ngmodel", ["pose", "checkpoint={d}/rand.ckpt", "camera_distance_m=0"], 2,
+     ["camera_distance_m=0.0: must be a finite number > 0"]),
+    ("eval-truncated-checkpoint", "ngmodel", ["eval", "checkpoint={d}/cut.ckpt"], 2,
+     ["ngmodel eval: error: checkpoint={d}/cut.ckpt: not a checkpoint: torch cannot read it (truncated"]),
+    ("eval-zero-lr", "ngmodel", ["eval", "checkpoint={d}/rand.ckpt", "infer.lr=0"], 2,
+     ["ngmodel eval: error: infer.lr=0.0: must be a finite number > 0"]),
+    ("train-zero-latent", "ngmodel", ["train", "latent.dim=0"], 2, ["ngmodel train: error: latent.dim=0: must be a "
+                                                                   "whole number >= 1"]),
+    ("train-odd-samples", "ngmodel", ["train", "data.samples=3"], 2, ["data.samples=3: must be an even number"]),
+    ("train-dropout-one", "ngmodel", ["train", "model.dropout=1.0"], 2, ["model.dropout=1.0: must be a probability"]),
+    ("table-not-results", "ngmodel", ["table", "{d}/tables/fields", "out={d}/table"], 2,
+     ["ngmodel table: error: {d}/tables/fields/run/eval/results.json: not an evaluation results.json",
+      "'object' is 5"]),
+    ("table-truncated-results", "ngmodel", ["table", "{d}/tables/cut", "out={d}/table"], 2,
+     ["{d}/tables/cut/run/eval/results.json: not valid JSON, truncated or damaged"]),
     ("sample-negative-seed", "ngdata", ["sample", "seed=-1", "out={d}/s"], 2, ["ngdata sample: error: seed=-1"]),
     ("sample-no-candidates", "ngdata", ["sample", "sampler.max_candidates=0", "out={d}/s"], 2,
      ["sampler.max_candidates=0: must be a whole number >= 1"]),

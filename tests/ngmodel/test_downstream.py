@@ -68,8 +68,8 @@ def test_transfer_query_ranks_the_target_hand_and_bad_requests_are_named(smoke_r
     with pytest.raises(NgDataError, match="human"):
         run_transfer(_transfer(smoke_run, tmp_path, source="human:0"))
     bad = tmp_path / "cm.npz"
-    np.savez(bad, points=np.random.default_rng(0).normal(size=(200, 3)) * 10.0, normals=np.ones((200, 3)),
-             labels=np.zeros(200, int))
+    np.savez(bad, points=np.random.default_rng(0).normal(size=(200, 3)) * 10.0, normals=np.ones((200, 3)) / 3 ** 0.5,
+             labels=np.arange(200) % 2)
     with pytest.raises(NgModelError, match="expected metres"):
         run_transfer(_transfer(smoke_run, tmp_path, cloud=str(bad)))
 

@@ -94,6 +94,26 @@ def test_a_checkpoint_of_another_store_is_refused(smoke_run, tmp_path, tiny_stor
         evaluate(_conf(tmp_path / "missing"))
 
 
+def test_non_finite_weights_and_truncated_checkpoints_are_refused_at_load(smoke_run, tmp_path):
+    from ngmodel.evaluate import load_model, zero_level_meshes
+
+    final = smoke_run / "checkpoints" / "final.ckpt"
+    ck = torch.load(final, weights_only=False)
+    name = next(k for k, v in ck["state_dict"].items() if v.is_floating_point() and v.numel() > 1)
+    ck["state_dict"][name] = torch.full_like(ck["state_dict"][name], float("nan"))
+    torch.save(ck, tmp_path / "nan.ckpt")
+    with pytest.raises(NgModelError, match=rf"checkpoint=.*nan.ckpt: not a usable checkpoint: {name} holds .* "
+                                           r"non-finite"):
+        load_model(tmp_path / "nan.ckpt")
+    (tmp_path / "cut.ckpt").write_bytes(final.read_bytes()[:20000])
+    with pytest.raises(NgModelError, match=r"checkpoint=.*cut.ckpt: not a checkpoint: torch cannot read it"):
+        load_model(tmp_path / "cut.ckpt")
+    module = load_model(final)
+    z = torch.full_like(module.codes.weight[0].detach(), float("nan"))  # a field without a zero level
+    with pytest.raises(NgModelError, match="object SDF has non-finite values"):
+        zero_level_meshes(module, z, 8)
+
+
 def test_train_init_starts_from_the_training_code_that_explains_the_samples(smoke_run):
     """Samples decoded from training code k are fitted exactly by code k: init=train must pick it."""
     from ngmodel.evaluate import load_model

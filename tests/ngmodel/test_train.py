@@ -153,6 +153,33 @@ def test_bad_inputs_fail_before_training(tiny_store, tmp_path):
         run_train(_smoke(tiny_store, tmp_path / "ok", "latent.dim=32", "resume=last"))
 
 
+@pytest.mark.parametrize("override, words", [
+    ("latent.dim=0", "latent.dim=0: must be a whole number >= 1"), ("latent.sigma=0", "latent.sigma=0.0: must be"),
+    ("data.samples=0", "data.samples=0: must be an even number >= 2"), ("model.skip=[40]", "model.skip=[40]"),
+    ("optim.lr_codes=-1", "optim.lr_codes=-1.0"), ("trainer.max_steps=0", "trainer.max_steps=0"),
+    ("seed=-1", "seed=-1: must be a whole number >= 0"), ("data.far_share=2", "data.far_share=2.0"),
+])
+def test_nonsensical_settings_are_refused_before_any_work(tmp_path, override, words):
+    from ngmodel.train import check_train_conf
+
+    cfg = _smoke(tmp_path / "nowhere.zarr", tmp_path / "out", override)
+    with pytest.raises(NgModelError, match=words.replace("[", r"\[").replace("]", r"\]")):
+        run_train(cfg)
+    assert not (tmp_path / "out").exists()
+    check_train_conf(_smoke(tmp_path / "nowhere.zarr", tmp_path / "out"))  # the smoke settings pass
+
+
+def test_more_samples_than_the_store_holds_is_a_warning_naming_both(tmp_path, caplog):
+    from ngmodel.train import warn_capped_samples
+
+    cfg = _smoke(tmp_path / "nowhere.zarr", tmp_path / "out", "data.samples=10000000")
+    warn_capped_samples(cfg, 4000)
+    assert "data.samples=10000000: the store holds 4000 SDF samples per scene; each epoch takes all 4000" in caplog.text
+    caplog.clear()
+    warn_capped_samples(cfg, 10_000_000)
+    assert caplog.text == ""
+
+
 def test_summary_prints_weighted_loss_terms():
     """The summary shows each term as it enters the total, and labels a raw value with its weight."""
     m = {"object": "cracker_box", "scenes": 9, "hands": ["fetch"], "epochs": 2, "seconds": 1.0,
