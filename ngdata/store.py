@@ -21,6 +21,7 @@ This module is the store's only reader and writer: :func:`open_dataset` (typed a
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import os
@@ -845,6 +846,31 @@ def _mesh_check(obj: ObjectData, h: HandData, n: int, cache: dict) -> list[str]:
 SURFACE_TOL_M = 1e-4
 #: How far a cloud point may lie from the surface its label names (the fused cloud's voxel averaging).
 CLOUD_TOL_M = 3e-3
+
+
+# --------------------------------------------------------------------------------------------- editing
+@contextlib.contextmanager
+def editing(path: str | Path):
+    """Edit a store folder on purpose (re-labelled verdicts, a corrected attribute): yields its root
+    group, open for writing, with every chunk written even where it equals the fill value; on a
+    clean exit every group's digests are recorded again, so the edited store validates. The digests
+    then vouch for the edit: use it only for changes you mean."""
+    import zarr
+
+    path = Path(path)
+    if not path.is_dir():
+        raise StoreError(f"{path}: not a store folder (a packed zip cannot be edited)")
+    check_schema(dict(_open_root(path).attrs), path)
+    root = _open_root(path, mode="r+")
+    with zarr.config.set({"array.write_empty_chunks": True}):
+        yield root
+        ds = Dataset(root, path)
+        for prefix, grp, specs in _groups(ds):
+            keys = HAND_ATTRS if specs is HAND_SPECS else OBJECT_ATTRS
+            grp.attrs["sha256"] = {**{n: digest(child(grp, n, prefix, "array")) for n in specs},
+                                   "@attrs": attrs_digest(dict(grp.attrs), keys)}
+        root.attrs["sha256"] = {"@attrs": attrs_digest(dict(root.attrs), ROOT_ATTRS)}
+        zarr.consolidate_metadata(zarr.storage.LocalStore(str(path)))
 
 
 # --------------------------------------------------------------------------------------------- pack / info

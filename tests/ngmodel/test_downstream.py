@@ -36,7 +36,6 @@ def test_transfer_matrix_executes_every_transferred_grasp(smoke_run, tmp_path):
 def test_transfer_query_ranks_the_target_hand_and_bad_requests_are_named(smoke_run, tiny_store, tmp_path):
     import shutil
 
-    import zarr
 
     r = run_transfer(_transfer(smoke_run, tmp_path, source="barrett:0", target="fetch", top=3))
     d = [g["latent_l1"] for g in r["ranked"]]
@@ -46,11 +45,14 @@ def test_transfer_query_ranks_the_target_hand_and_bad_requests_are_named(smoke_r
     # all hold)
     store = tmp_path / "dropped.zarr"
     shutil.copytree(tiny_store, store)
-    for target in ("fetch", "panda", "barrett"):
-        held_array = zarr.open_group(str(store), mode="r+")["cracker_box"][target]["sim_success"]
-        flags = np.asarray(held_array[...], bool)
-        flags[:2] = False
-        held_array[...] = flags
+    from ngdata.store import editing
+
+    with editing(store) as root:  # a deliberate edit: the store's digests are recorded again
+        for target in ("fetch", "panda", "barrett"):
+            held_array = root["cracker_box"][target]["sim_success"]
+            flags = np.asarray(held_array[...], bool)
+            flags[:2] = False
+            held_array[...] = flags
     dropped = 0
     for target in ("fetch", "panda", "barrett"):
         kw = dict(source="fetch:0", target=target, top=1000, dataset=str(store))

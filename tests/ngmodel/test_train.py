@@ -58,14 +58,16 @@ def test_two_scenes_overfit(tiny_store, tmp_path):
     # two of the barrett scenes: keep the train split to its first two grasps
     store = Path(tmp_path) / "two.zarr"
     shutil.copytree(tiny_store, store)
-    g = zarr.open_group(str(store), mode="r+", use_consolidated=False)["cracker_box/barrett"]
-    split = g["split"][...]
-    train = [i for i in range(len(split)) if split[i] == 0]
-    split[train[2:]] = 2
-    g["split"][...] = split
-    g.attrs["split_counts"] = {"train": 2, "test": int((split == 1).sum()), "unused": int((split == 2).sum())}
+    from ngdata.store import editing
+
+    with editing(store) as root:  # a deliberate edit: the digests are recorded again
+        g = root["cracker_box/barrett"]
+        split = g["split"][...]
+        train = [i for i in range(len(split)) if split[i] == 0]
+        split[train[2:]] = 2
+        g["split"][...] = split
+        g.attrs["split_counts"] = {"train": 2, "test": int((split == 1).sum()), "unused": int((split == 2).sum())}
     cfg.dataset = str(store)
-    zarr.consolidate_metadata(str(store))
     m = run_train(cfg)
     assert m["scenes"] == 2
     assert m["final_losses"]["sdf_object"] < 0.005 and m["final_losses"]["sdf_hand"] < 0.005, m["final_losses"]
