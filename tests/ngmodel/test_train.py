@@ -104,7 +104,11 @@ def test_resume_takes_the_same_next_step(tiny_store, tmp_path):
         assert torch.equal(sa[k], sb[k]), k
 
 
-@pytest.mark.parametrize("experiment", ["none", "smoke", "demo", "cpu", "cpu_fp32", "paper"])
+_HEAVY = pytest.mark.slow  # the 12 x 512 decoders: ~40 s a step here, mostly their end-of-run diagnostics
+
+
+@pytest.mark.parametrize("experiment", ["smoke", "demo", "cpu_fp32", *(pytest.param(e, marks=_HEAVY)
+                                                                       for e in ("none", "cpu", "paper"))])
 @pytest.mark.parametrize("model", ["paper", "authors"])
 def test_every_experiment_composes_and_runs_one_step(tiny_store, tmp_path, experiment, model):
     cfg = _cfg([f"experiment={experiment}", f"model={model}", f"dataset={tiny_store}", f"out={tmp_path}",
@@ -112,6 +116,18 @@ def test_every_experiment_composes_and_runs_one_step(tiny_store, tmp_path, exper
     assert cfg.experiment == experiment and cfg.model.preset == model
     m = run_train(cfg)
     assert m["steps"] == 1
+
+
+@pytest.mark.parametrize("experiment", ["none", "smoke", "demo", "cpu", "cpu_fp32", "paper"])
+@pytest.mark.parametrize("model", ["paper", "authors"])
+def test_every_experiment_composes(tiny_store, tmp_path, experiment, model):
+    """Every (experiment, model) pair composes and passes the settings check (the heavy ones train
+    one step in `make test-slow`)."""
+    from ngmodel.train import check_train_conf
+
+    cfg = _cfg([f"experiment={experiment}", f"model={model}", f"dataset={tiny_store}", f"out={tmp_path}"])
+    assert cfg.experiment == experiment and cfg.model.preset == model
+    check_train_conf(cfg)
 
 
 def test_cpu_fp32_is_the_cpu_schedule_with_a_smaller_decoder():
