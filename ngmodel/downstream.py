@@ -909,6 +909,13 @@ def summarise_pose(trials: list[dict]) -> dict:
         out[f"success_{key}"] = float(np.mean([t.get(f"success_{key}", False) for t in trials]))
         # among the trials where the estimate left a reachable grasp
         out[f"success_{key}_reachable"] = float(np.mean([t[f"success_{key}"] for t in reach])) if reach else float("nan")
+    from ngmodel.metrics import mcnemar_exact
+
+    # paired: baseline and with contact on the same scenes (each trial's one observed cloud)
+    m = mcnemar_exact([t.get("success_baseline", False) for t in trials],
+                      [t.get("success_contact", False) for t in trials]) if trials else None
+    if m is not None:
+        out["mcnemar"] = {"baseline_only": m["a_only"], "contact_only": m["b_only"], "p_value": m["p_value"]}
     secs = [t["seconds_baseline"] + t.get("seconds_contact", 0.0) for t in trials]
     out["seconds_per_trial"] = float(np.mean(secs))
     return out

@@ -93,3 +93,23 @@ def retrieval(z_query: np.ndarray, z_bank: np.ndarray, phi_query: np.ndarray, ph
     sel = m.ravel()
     out["spearman"] = spearman(dz.ravel()[sel], dphi.ravel()[sel]) if sel.sum() > 2 else float("nan")
     return out
+
+
+def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> dict:
+    """McNemar's exact test on paired binary outcomes (the same trials under two methods).
+
+    ``a``, ``b``: (T,) bool, success of method A and of method B on trial t. Only discordant trials
+    count: ``a_only`` (A succeeded, B failed) and ``b_only``; under the null hypothesis that both
+    methods succeed equally often, ``b_only`` ~ Binomial(a_only + b_only, 1/2). Returns the two
+    counts and the two-sided exact p-value, min(1, 2 * P[X <= min(a_only, b_only)]) (1.0 with no
+    discordant trial).
+    """
+    from math import comb
+
+    a, b = np.asarray(a, bool), np.asarray(b, bool)
+    if a.shape != b.shape or a.ndim != 1:
+        raise ValueError(f"mcnemar_exact: paired outcomes of shapes {a.shape} and {b.shape}")
+    a_only, b_only = int((a & ~b).sum()), int((~a & b).sum())
+    n = a_only + b_only
+    tail = sum(comb(n, k) for k in range(min(a_only, b_only) + 1)) / 2**n if n else 1.0
+    return {"a_only": a_only, "b_only": b_only, "p_value": float(min(1.0, 2 * tail))}

@@ -385,6 +385,10 @@ def pose_markdown(results: dict) -> str:
                          ("adds_below_20mm", "ADD-S < 20 mm")):
             c = s.get("contact", {}).get(m)
             md.append(f"| {label} | {_fmt(s['baseline'][m])} | {_fmt(c)} | |")
+    if s.get("mcnemar"):
+        mc = s["mcnemar"]
+        md += ["", f"Paired (the same scenes): {mc['contact_only']} trials succeed with contact only, "
+               f"{mc['baseline_only']} with the baseline only; McNemar's exact test p = {mc['p_value']:.3g}."]
     md += ["", f"Paper (real Fetch, 7 objects x 5 trials): baseline 0.628, with contact 0.857. "
            f"Trials with a reachable grasp: {s['with_grasp']} of {s['trials']}"
            + (f" ({s['twin_used']} through a symmetric twin of the best estimate, the best leaving none)"

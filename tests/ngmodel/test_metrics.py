@@ -77,3 +77,17 @@ def test_latent_gap_is_one_for_queries_drawn_like_the_bank_and_large_off_it():
     off = latent_gap(rng.normal(size=(50, 8)) + 5.0, bank)
     assert off["ratio"] > 3 and off["query_norm"] > off["bank_norm"]
     assert np.isnan(latent_gap(bank[:3], bank[:1])["ratio"])  # one bank code: no leave-one-out distance
+
+
+def test_mcnemar_exact_counts_discordant_pairs_and_gives_the_binomial_p():
+    from ngmodel.metrics import mcnemar_exact
+
+    a = np.array([1, 1, 0, 0, 1, 0, 0, 0, 1, 1], bool)
+    b = np.array([1, 1, 1, 1, 1, 1, 1, 0, 0, 1], bool)
+    m = mcnemar_exact(a, b)  # A only: trial 8; B only: trials 2, 3, 5, 6
+    assert (m["a_only"], m["b_only"]) == (1, 4)
+    assert m["p_value"] == pytest.approx(2 * (1 + 5) / 32)  # 2 * P[X <= 1], X ~ Bin(5, 1/2)
+    assert mcnemar_exact(a, a)["p_value"] == 1.0
+    assert mcnemar_exact(np.zeros(12, bool), np.ones(12, bool))["p_value"] == pytest.approx(2 / 4096)
+    with pytest.raises(ValueError, match="paired outcomes"):
+        mcnemar_exact(a, b[:5])
