@@ -295,7 +295,7 @@ class PartialCloud:
 def render_partial(object_mesh, T_world_object: np.ndarray, camera_distance_m: float = 0.6,
                    elevation_deg: float = 45.0, azimuth_deg: float = 0.0, size: int = 160,
                    fov_deg: float = 45.0, depth_noise_m: float = 0.001, rng: np.random.Generator | None = None,
-                   table_size_m: float = 1.0, renderer: str = "raycast") -> PartialCloud:
+                   table_size_m: float = 1.0, renderer: str = "raycast", sensor=None) -> PartialCloud:
     """Single-view partial cloud of ``object_mesh`` (object frame) placed at ``T_world_object``.
 
     A 1 cm thick table of ``table_size_m`` sits below z = 0; the camera looks at the object's centre
@@ -303,6 +303,9 @@ def render_partial(object_mesh, T_world_object: np.ndarray, camera_distance_m: f
     deviation of Gaussian noise added along each pixel's ray (0 for a noiseless cloud; ``rng`` seeds it).
     ``renderer`` as in :func:`render_views` (``raycast`` by default here, ``raster`` also accepted;
     points ordered row-major by pixel); table points are removed by their label either way.
+    ``sensor``: a :class:`ngdata.sensor.SensorModel` (then ``depth_noise_m`` is unused): the cloud that
+    sensor would give (depth- and angle-dependent noise, quantisation, lost and flying pixels, the
+    segmentation's leftovers of the table; :func:`ngdata.sensor.observe`); ray-cast renderers only.
     """
     import trimesh
 
@@ -318,6 +321,16 @@ def render_partial(object_mesh, T_world_object: np.ndarray, camera_distance_m: f
     eye = centre + camera_distance_m * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
     near, far = 0.05, camera_distance_m + table_size_m
     f = 0.5 * size / np.tan(np.radians(fov_deg) / 2)
+    if sensor is not None:
+        from ngdata.raycast import RayCaster, camera_hits, look_at
+        from ngdata.sensor import observe
+
+        if renderer not in ("raster", "raycast"):
+            raise ValueError(f"render_partial: a sensor model needs renderer raster or raycast, not {renderer!r}")
+        V = look_at(eye, centre, [0, 0, 1])
+        hits = camera_hits(RayCaster([placed, table]), V[None], size, fov_deg, near, far, method=renderer)
+        pts = observe(hits, V, size, fov_deg, 0, sensor, rng if rng is not None else np.random.default_rng(0))
+        return PartialCloud(pts, np.array([f, f, size / 2, size / 2]), V, np.asarray(T_world_object, float))
     if renderer in ("raster", "raycast"):
         from ngdata.raycast import look_at
 

@@ -108,7 +108,12 @@ class PoseRunConf:
     out: str | None = None  # default: <run folder>/eval
     poses: int = 20  # table-top poses (trials) per object
     seed: int = 0
-    depth_noise_m: float = 0.002
+    depth_noise_m: float = 0.002  # observation=clean: Gaussian noise along each ray
+    observation: str = "clean"  # the depth sensor (ngdata.sensor.SENSORS): clean (exact view + depth_noise_m)
+    # or kinect (depth- and angle-dependent noise, quantised disparity, lost and flying pixels, table leftovers)
+    object_scale_sigma: float = 0.0  # the observed object's scale differs from the model's by N(0, sigma^2)
+    object_bump_m: float = 0.0  # ... and its surface by a smooth random field of this amplitude
+    object_bump_wavelength_m: float = 0.05
     camera_distance_m: float = 0.6
     camera_elevation_deg: float = 45.0
     image_size: int = 160
@@ -150,6 +155,13 @@ class PoseRunConf:
         require_number("poses", self.poses, 1, whole=True)
         require_number("seed", self.seed, 0, whole=True)
         require_number("depth_noise_m", self.depth_noise_m, 0)
+        require_number("object_scale_sigma", self.object_scale_sigma, 0)
+        require_number("object_bump_m", self.object_bump_m, 0)
+        require_number("object_bump_wavelength_m", self.object_bump_wavelength_m, 1e-3)
+        if self.observation != "clean":
+            from ngdata.sensor import sensor_model
+
+            sensor_model(self.observation)  # UnknownNameError lists the sensor models
         require_number("camera_distance_m", self.camera_distance_m, 0, low_open=True)
         require_number("camera_elevation_deg", self.camera_elevation_deg, 0, 90, low_open=True)
         require_number("image_size", self.image_size, 16, whole=True)
@@ -511,6 +523,18 @@ def transfer_query(conf: TransferConf) -> dict:
     return out
 
 
+def observed_object(mesh, conf: PoseRunConf):
+    """The object the camera sees and the gripper picks: the model's mesh itself, or (with
+    ``object_scale_sigma`` or ``object_bump_m``) one seeded instance that differs from it
+    (:func:`ngdata.sensor.perturb_mesh`). Returns (mesh, what differs)."""
+    if conf.object_scale_sigma == 0 and conf.object_bump_m == 0:
+        return mesh, {"scale": 1.0, "bump_m": 0.0}
+    from ngdata.sensor import perturb_mesh
+
+    return perturb_mesh(mesh, conf.object_scale_sigma, conf.object_bump_m, conf.object_bump_wavelength_m,
+                        np.random.default_rng([conf.seed, 77]))
+
+
 def _scene_poses(mesh, conf: PoseRunConf, rng: np.random.Generator, graspable=None) -> list[np.ndarray]:
     """``conf.poses`` table-top poses: a resting pose (of the ``conf.stable_poses`` most probable,
     those passing ``graspable(T_world_object)`` if given), a random yaw and a random position."""
@@ -817,12 +841,21 @@ def run_pose(conf: PoseRunConf) -> dict:
     trials, drawn = [], []  # drawn: per trial (k, observed cloud, T_true, T_baseline, T_contact or None)
     # table clearance does not depend on yaw or position: one check per resting pose
     graspable = (lambda T: ctx.choose(T) is not None) if conf.graspable_poses else None
-    sim = pick_simulator(mesh, object_mass(ctx.om), ctx.hand, conf.pick)
+    real, real_info = observed_object(mesh, conf)
+    sensor = None
+    if conf.observation != "clean":
+        from ngdata.sensor import sensor_model
+
+        sensor = sensor_model(conf.observation)
+    sim = pick_simulator(real, object_mass(ctx.om), ctx.hand, conf.pick)
     try:
         for k, T_true in enumerate(tqdm(_scene_poses(mesh, conf, rng, graspable), desc="pose", disable=None)):
-            cloud = render_partial(mesh, T_true, conf.camera_distance_m, conf.camera_elevation_deg, 0.0,
+            if real is not mesh:  # the real object's lowest point onto the table, where the model's was
+                T_true = T_true.copy()
+                T_true[2, 3] -= float((np.asarray(real.vertices) @ T_true[:3, :3].T + T_true[:3, 3])[:, 2].min())
+            cloud = render_partial(real, T_true, conf.camera_distance_m, conf.camera_elevation_deg, 0.0,
                                    conf.image_size, depth_noise_m=conf.depth_noise_m,
-                                   rng=np.random.default_rng([conf.seed, k]))
+                                   rng=np.random.default_rng([conf.seed, k]), sensor=sensor)
             eye = -cloud.extrinsics[:3, :3].T @ cloud.extrinsics[:3, 3]  # camera position (world)
             est = _estimate(ctx, module, obj, cloud.points, eye, conf, [conf.seed, k])
             base, g, refined, matched = est.base, est.g, est.refined, est.matched
@@ -858,7 +891,8 @@ def run_pose(conf: PoseRunConf) -> dict:
     picked = figure_trials(trials, conf.figures)
     figs = [(*drawn[i], _outcome(trials[i])) for i in picked]
     results = {"object": obj.name, "checkpoint": str(ckpt), "trials": trials, "poses": conf.poses,
-               "summary": summarise_pose(trials), "seconds": time.time() - t_start, "config": asdict(conf)}
+               "summary": summarise_pose(trials), "seconds": time.time() - t_start, "config": asdict(conf),
+               "observed_object": real_info}
     (folder / "pose.json").write_text(json.dumps(results, indent=2))
     try:
         from ngmodel.report_figures import pose_figure

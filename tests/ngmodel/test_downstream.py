@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ngdata.errors import NgDataError
+from ngdata.errors import NgDataError, UnknownNameError
 from ngmodel.downstream import PoseRunConf, TransferConf, run_pose, run_transfer
 from ngmodel.errors import NgModelError
 from ngmodel.infer import InferConf
@@ -133,6 +133,20 @@ def test_pose_run_records_errors_and_pick_outcomes(smoke_run, tmp_path):
     assert r["figure"] and Path(r["figure"]).stat().st_size > 0  # a failure here is only a logged warning
     with pytest.raises(NgModelError, match="grasp_hand='human'"):
         run_pose(PoseRunConf(checkpoint=str(smoke_run), out=str(tmp_path), grasp_hand="human"))
+
+
+def test_pose_run_under_the_kinect_model_with_an_object_that_differs(smoke_run, tmp_path):
+    """observation=kinect and a perturbed object instance: the same paired trials, other clouds."""
+    small = PoseConf(iterations=15, contact_iterations=10, restarts=1, grid_deg=90, max_points=200)
+    kw = dict(checkpoint=str(smoke_run), poses=2, figures=0, pose=small)
+    clean = run_pose(PoseRunConf(out=str(tmp_path / "clean"), **kw))
+    real = run_pose(PoseRunConf(out=str(tmp_path / "real"), observation="kinect", object_scale_sigma=0.03,
+                                object_bump_m=0.002, **kw))
+    assert real["observed_object"]["bump_m"] == pytest.approx(0.002) and real["observed_object"]["scale"] != 1.0
+    assert [t["points"] for t in real["trials"]] != [t["points"] for t in clean["trials"]]
+    assert set(real["summary"]["mcnemar"]) == {"baseline_only", "contact_only", "p_value"}
+    with pytest.raises(UnknownNameError, match="valid sensor models"):
+        run_pose(PoseRunConf(out=str(tmp_path / "x"), observation="lidar", **kw))
 
 
 def test_a_pose_query_estimates_one_observed_cloud_and_names_bad_ones(smoke_run, tmp_path):
