@@ -74,8 +74,12 @@ DATA := $(ROOT)/datasets
 RUNS := $(ROOT)/train/$(EXP)
 TABLES := $(ROOT)/table/$(EXP)
 
+# The realistic observation for Table 2 (docs/downstream.md, "What the camera sees"), fixed before any run.
+REAL ?= observation=kinect object_scale_sigma=0.02 object_bump_m=0.002
+
 paper-tables: $(foreach o,$(OBJECTS),$(RUNS)/$(o)/eval/pose.json $(RUNS)/$(o)/eval/pose_grid/pose.json \
-		$(RUNS)/$(o)/eval/transfer.json)
+		$(RUNS)/$(o)/eval/pose_paper/pose.json $(RUNS)/$(o)/eval/pose_paper_real/pose.json \
+		$(RUNS)/$(o)/eval/pose_real/pose.json $(RUNS)/$(o)/eval/transfer.json)
 	$(BIN)/ngmodel table $(foreach o,$(OBJECTS),$(RUNS)/$(o)/eval) out=$(TABLES)
 	@echo "tables: $(TABLES)/table.md"
 
@@ -98,6 +102,16 @@ $(RUNS)/%/eval/pose.json: $(RUNS)/%/eval/results.json | $(STAMP)
 # the same trials with the paper's grid search on the object term alone (ngmodel table shows both)
 $(RUNS)/%/eval/pose_grid/pose.json: $(RUNS)/%/eval/results.json | $(STAMP)
 	$(BIN)/ngmodel pose checkpoint=$(RUNS)/$* poses=$(POSES) estimator=grid out=$(RUNS)/$*/eval/pose_grid
+
+# the paper's method alone, on the clean and on the realistic observation; the tabletop estimator on the realistic one
+$(RUNS)/%/eval/pose_paper/pose.json: $(RUNS)/%/eval/results.json | $(STAMP)
+	$(BIN)/ngmodel pose checkpoint=$(RUNS)/$* poses=$(POSES) estimator=paper out=$(RUNS)/$*/eval/pose_paper
+
+$(RUNS)/%/eval/pose_paper_real/pose.json: $(RUNS)/%/eval/results.json | $(STAMP)
+	$(BIN)/ngmodel pose checkpoint=$(RUNS)/$* poses=$(POSES) estimator=paper $(REAL) out=$(RUNS)/$*/eval/pose_paper_real
+
+$(RUNS)/%/eval/pose_real/pose.json: $(RUNS)/%/eval/results.json | $(STAMP)
+	$(BIN)/ngmodel pose checkpoint=$(RUNS)/$* poses=$(POSES) $(REAL) out=$(RUNS)/$*/eval/pose_real
 
 $(RUNS)/%/eval/transfer.json: $(RUNS)/%/eval/results.json | $(STAMP)
 	$(BIN)/ngmodel transfer checkpoint=$(RUNS)/$*

@@ -104,12 +104,17 @@ def mcnemar_exact(a: np.ndarray, b: np.ndarray) -> dict:
     counts and the two-sided exact p-value, min(1, 2 * P[X <= min(a_only, b_only)]) (1.0 with no
     discordant trial).
     """
-    from math import comb
-
     a, b = np.asarray(a, bool), np.asarray(b, bool)
     if a.shape != b.shape or a.ndim != 1:
         raise ValueError(f"mcnemar_exact: paired outcomes of shapes {a.shape} and {b.shape}")
     a_only, b_only = int((a & ~b).sum()), int((~a & b).sum())
+    return {"a_only": a_only, "b_only": b_only, "p_value": mcnemar_p(a_only, b_only)}
+
+
+def mcnemar_p(a_only: int, b_only: int) -> float:
+    """The two-sided exact McNemar p-value of two discordant counts (see :func:`mcnemar_exact`)."""
+    from math import comb
+
     n = a_only + b_only
     tail = sum(comb(n, k) for k in range(min(a_only, b_only) + 1)) / 2**n if n else 1.0
-    return {"a_only": a_only, "b_only": b_only, "p_value": float(min(1.0, 2 * tail))}
+    return float(min(1.0, 2 * tail))

@@ -214,7 +214,7 @@ def check_results(doc: dict, path: Path) -> bool:
         raise NgModelError(f"{path}: not an evaluation results.json of `ngmodel eval`: 'object' is "
                            f"{doc.get('object')!r}, not an object's name")
     if "test" not in doc:
-        if not any((path.parent / name).exists() for name in (*POSE_FILES, "transfer.json")):
+        if not any(any(path.parent.glob(name)) for name in (*POSE_FILES, "transfer.json")):
             raise NgModelError(f"{path}: not an evaluation results.json of `ngmodel eval`: no 'test' rows (and no "
                                "pose.json or transfer.json beside it)")
         return False
@@ -423,8 +423,8 @@ def _pooled(rows: list[dict], key: str, weight: str) -> float:
     return sum(v * n for v, n in pairs) / w if w else float("nan")
 
 
-POSE_FILES = ("pose.json", "pose_grid/pose.json")  # beside an evaluation's results.json: `ngmodel pose` with
-# the default estimator, and with `estimator=grid out=<eval>/pose_grid` (the Makefile's paper-tables runs both)
+POSE_FILES = ("pose.json", "pose_*/pose.json")  # beside an evaluation's results.json: `ngmodel pose` with the
+# default estimator, and with others (`estimator=grid out=<eval>/pose_grid`, ...: the Makefile's paper-tables)
 
 
 def downstream_rows(results_files: list[Path], labels: list[str] | None = None
@@ -439,14 +439,19 @@ def downstream_rows(results_files: list[Path], labels: list[str] | None = None
     pose, transfer, runs = [], [], []
     for i, f in enumerate(results_files):
         folder = Path(f).parent
-        for name in POSE_FILES:
-            if not (folder / name).exists():
-                continue
-            p = read_json_file(folder / name, "the results of `ngmodel pose`")
+        for path in [q for name in POSE_FILES for q in sorted(folder.glob(name))]:
+            p = read_json_file(path, "the results of `ngmodel pose`")
             s = p["summary"]
+            config = p.get("config", {})
+            est = config.get("estimator", "grid")
+            if config.get("observation", "clean") != "clean" or config.get("object_bump_m") or config.get(
+                    "object_scale_sigma"):
+                est += f", {config.get('observation', 'clean')}"  # the realistic observation: its own rows
+            mc = s.get("mcnemar") or {}
             row = {"object": p["object"], "label": labels[i] if labels else p["object"],
-                   "estimator": p.get("config", {}).get("estimator", "grid"), "trials": s["trials"],
-                   **{k: s[k] for k in SUCCESS_KEYS}}
+                   "estimator": est, "trials": s["trials"], **{k: s[k] for k in SUCCESS_KEYS},
+                   "contact_only": mc.get("contact_only"), "baseline_only": mc.get("baseline_only"),
+                   "mcnemar_p": mc.get("p_value")}
             for m in ("rotation_deg_median", "translation_mm_median", "adds_mm_median"):
                 row[m] = (s.get("baseline", {}).get(m), s.get("contact", {}).get(m))
             pose.append(row)
@@ -520,15 +525,18 @@ def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
                "x 5 trials): baseline 0.628, with contact 0.857.", "",
                "Estimator `tabletop` (the default): starts at the object's resting orientations, with the table and "
                "silhouette terms; `grid`: the paper's grid search on the object term alone (docs/downstream.md).", "",
-               "| object | estimator | " + " | ".join(h for _, h in POSE_COLUMNS) + " |",
-               "|---" * (len(POSE_COLUMNS) + 2) + "|"]
+               "`paper`: the paper's method alone; `, kinect`: under the depth-sensor model with an object "
+               "instance unlike the model. McNemar: the paired exact test of with contact against the baseline "
+               "(trials won by contact only / by the baseline only, p).", "",
+               "| object | estimator | " + " | ".join(h for _, h in POSE_COLUMNS) + " | McNemar |",
+               "|---" * (len(POSE_COLUMNS) + 3) + "|"]
         for est, rows in _by_estimator(pose):
             for r in rows:
                 md.append(f"| {r['label']} | {est} | {r['trials']} | "
-                          + " | ".join(_pair(r[k]) for k, _ in POSE_COLUMNS[1:]) + " |")
+                          + " | ".join(_pair(r[k]) for k, _ in POSE_COLUMNS[1:]) + f" | {_mcnemar_cell(r)} |")
             pooled = [_pooled(rows, k, "trials") for k in SUCCESS_KEYS]
             md.append(f"| {_all_objects(rows)} | {est} | {sum(r['trials'] for r in rows)} | "
-                      + " | ".join(_fmt(v) for v in pooled) + " | | | |")
+                      + " | ".join(_fmt(v) for v in pooled) + f" | | | | {_mcnemar_cell(_pooled_mcnemar(rows))} |")
     if transfer:
         md += ["", "## Human -> Fetch transfer per object", "",
                "Top-1 contact-map similarity of the transferred grasp, the oracle's, their ratio, and execution "
@@ -557,6 +565,22 @@ def pooled_transfer_markdown(pooled: dict) -> str:
     for s in hands:
         md.append(f"| {s} | " + " | ".join(_transfer_cells(pooled, s, oracle=True)) + " |")
     return "\n".join(md) + "\n"
+
+
+def _pooled_mcnemar(rows: list[dict]) -> dict:
+    """The exact test over the trials of several rows (their discordant counts summed)."""
+    from ngmodel.metrics import mcnemar_p
+
+    if any(r.get("contact_only") is None for r in rows):
+        return {}
+    b, c = sum(r["baseline_only"] for r in rows), sum(r["contact_only"] for r in rows)
+    return {"contact_only": c, "baseline_only": b, "mcnemar_p": mcnemar_p(b, c)}
+
+
+def _mcnemar_cell(r: dict) -> str:
+    if r.get("contact_only") is None:
+        return "-"
+    return f"{r['contact_only']} / {r['baseline_only']}, p = {r['mcnemar_p']:.2g}"
 
 
 def _by_estimator(pose: list[dict]) -> list[tuple[str, list[dict]]]:

@@ -33,20 +33,24 @@ def _dry_run(root: Path, *files: str) -> tuple[list[str], str]:
 
 def test_fresh_object_runs_every_step_in_order(tmp_path):
     steps, text = _dry_run(tmp_path)
-    assert steps == ["build", "train", "eval", "pose", "pose", "transfer", "table"]
+    assert steps == ["build", "train", "eval", *["pose"] * 5, "transfer", "table"]
     assert "'objects=[obj]'" in text and "resume=last" not in text
-    assert "estimator=grid out=" in text  # the second pose run: the paper's search, in eval/pose_grid
+    assert "estimator=grid out=" in text  # the second pose run: the grid search, in eval/pose_grid
+    assert "estimator=paper out=" in text  # the paper's method alone, clean and realistic
+    assert text.count("observation=kinect object_scale_sigma=0.02 object_bump_m=0.002") == 2
 
 
 def test_interrupted_training_resumes_and_the_build_is_kept(tmp_path):
     steps, text = _dry_run(tmp_path, "datasets/obj/build_summary.json", "train/x/obj/checkpoints/last.ckpt")
-    assert steps == ["train", "eval", "pose", "pose", "transfer", "table"]
+    assert steps == ["train", "eval", *["pose"] * 5, "transfer", "table"]
     assert "resume=last" in text
 
 
 def test_finished_steps_are_skipped(tmp_path):
     done = ["datasets/obj/build_summary.json", "train/x/obj/checkpoints/final.ckpt",
-            "train/x/obj/eval/results.json", "train/x/obj/eval/pose.json", "train/x/obj/eval/pose_grid/pose.json"]
+            "train/x/obj/eval/results.json", "train/x/obj/eval/pose.json", "train/x/obj/eval/pose_grid/pose.json",
+            "train/x/obj/eval/pose_paper/pose.json", "train/x/obj/eval/pose_paper_real/pose.json",
+            "train/x/obj/eval/pose_real/pose.json"]
     assert _dry_run(tmp_path, *done)[0] == ["transfer", "table"]
     # a newer evaluation makes the downstream results stale
-    assert _dry_run(tmp_path, *done[:2], *done[3:], done[2])[0] == ["pose", "pose", "transfer", "table"]
+    assert _dry_run(tmp_path, *done[:2], *done[3:], done[2])[0] == [*["pose"] * 5, "transfer", "table"]

@@ -91,3 +91,13 @@ def test_mcnemar_exact_counts_discordant_pairs_and_gives_the_binomial_p():
     assert mcnemar_exact(np.zeros(12, bool), np.ones(12, bool))["p_value"] == pytest.approx(2 / 4096)
     with pytest.raises(ValueError, match="paired outcomes"):
         mcnemar_exact(a, b[:5])
+
+
+@pytest.mark.parametrize("a_only,b_only", [(0, 0), (1, 4), (3, 11), (7, 7), (0, 9)])
+def test_mcnemar_p_is_scipys_two_sided_binomial_test(a_only, b_only):
+    from scipy.stats import binomtest
+
+    from ngmodel.metrics import mcnemar_p
+
+    want = binomtest(b_only, a_only + b_only, 0.5).pvalue if a_only + b_only else 1.0
+    assert mcnemar_p(a_only, b_only) == pytest.approx(want)

@@ -388,11 +388,16 @@ def test_the_estimator_presets_set_the_pose_search():
         default = OmegaConf.to_object(compose("pose"))
         grid = OmegaConf.to_object(compose("pose", overrides=["estimator=grid"]))
         mixed = OmegaConf.to_object(compose("pose", overrides=["estimator=grid", "pose.silhouette_weight=2.0"]))
+        paper = OmegaConf.to_object(compose("pose", overrides=["estimator=paper"]))
     assert (default.estimator, default.pose.init, default.snap_to_rest) == ("tabletop", "rest", True)
     assert default.pose.table_weight > 0 and default.pose.silhouette_weight > 0
     assert (grid.estimator, grid.pose.init, grid.snap_to_rest) == ("grid", "grid", False)
     assert grid.pose.table_weight == 0 and grid.pose.silhouette_weight == 0
     assert mixed.pose.silhouette_weight == 2.0 and mixed.pose.init == "grid"  # a preset, then one setting changed
+    # the paper's method alone: grid starts at the cloud's centre, no twins, no snapping, no table, 6-DoF contact
+    assert (paper.estimator, paper.pose.init, paper.pose.depth_shifts, paper.pose.twins) == ("paper", "grid", [0.0], False)
+    assert not (paper.snap_to_rest or paper.rest_on_table or paper.twin_fallback or paper.pose.contact_planar)
+    assert paper.pose.contact_guard == 0 and paper.pose.table_weight == 0 == paper.pose.silhouette_weight
 
 
 def test_each_resting_start_is_a_resting_orientation_standing_on_the_table():
