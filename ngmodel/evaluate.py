@@ -53,6 +53,8 @@ class EvalConf:
     infer: InferConf = field(default_factory=InferConf)
     chamfer: ChamferConf = field(default_factory=ChamferConf)
     ks: list[int] = field(default_factory=lambda: [1, 3, 5, 10])
+    contact_m: float = 0.005  # an object point is in contact where the hand surface is within this (metres)
+    contact_radius_m: float = 0.01  # decoded and true contact points match within this (precision / recall)
     codes: str | None = None  # codes_test.pt (or its eval folder) of an earlier evaluation of the same
     # checkpoint and split: reuse its inferred codes instead of inferring again
     figures: bool = True
@@ -208,6 +210,39 @@ def predict_sdf(module, z: torch.Tensor, xyz: np.ndarray | torch.Tensor, chunk: 
         with autocast_bf16(flag=bf16, device_type=dev.type):
             out.append(module(z[None], x[None, s:s + chunk]).float()[0])
     return torch.cat(out).cpu().numpy() if out else np.zeros((0, 2), np.float32)
+
+
+def contact_agreement(module, z_test: torch.Tensor, zt: np.ndarray, zb: np.ndarray, ht: np.ndarray, hands: list[str],
+                      test, train, obj, conf) -> dict:
+    """Per hand, the mean precision and recall (:func:`ngmodel.metrics.contact_precision_recall`)
+    of the object points the decoded hand surface touches (predicted hand SDF within
+    ``conf.contact_m``) against the true contacts (stored contact map's distance within
+    ``conf.contact_m``) of the nearest training grasp in latent L1 and of the test grasp itself,
+    within ``conf.contact_radius_m``."""
+    from ngmodel.metrics import contact_precision_recall
+
+    pts_n = obj.points
+    pts_m = obj.to_metres(pts_n)
+    alpha_m = float(obj.attrs.get("alpha_m", 0.05))
+    tb = train.contact.numpy()
+    nearest = np.abs(zt[:, None, :] - zb[None, :, :]).sum(-1).argmin(1)
+
+    def true_set(phi: np.ndarray) -> np.ndarray:  # phi = exp(-d / alpha): d <= contact_m
+        return pts_m[-alpha_m * np.log(np.clip(phi, 1e-30, 1.0)) <= conf.contact_m]
+
+    out = {}
+    for h, name in enumerate(hands):
+        rows = []
+        for k in np.flatnonzero(ht == h):
+            d_hand_m = predict_sdf(module, z_test[k], pts_n, bf16=conf.infer.bf16)[:, 1] * obj.scale_m
+            pred = pts_m[d_hand_m <= conf.contact_m]
+            rows.append((*contact_precision_recall(pred, true_set(tb[nearest[k]]), conf.contact_radius_m),
+                         *contact_precision_recall(pred, true_set(test.contact[k].numpy()), conf.contact_radius_m)))
+        a = np.array(rows, float).reshape(-1, 4)
+        mean = [float(np.nanmean(c)) if np.isfinite(c).any() else float("nan") for c in a.T]
+        out[name] = {"precision_nearest": mean[0], "recall_nearest": mean[1], "precision_own": mean[2],
+                     "recall_own": mean[3], "scenes": len(rows)}
+    return out
 
 
 def inside_recalls(module, codes: torch.Tensor, xyz: torch.Tensor, sdf: torch.Tensor, samples: int = 4096,
@@ -422,6 +457,10 @@ def evaluate(conf: EvalConf) -> dict:
     ret_train = retrieval(zb, zb, pb, pb, conf.ks, mask=~np.eye(len(zb), dtype=bool))
     gap = latent_gap(zt, zb)
 
+    # 3b. the contacts the pose task stands on: decoded from each inferred code against the true
+    # contacts of the nearest training grasp (latent L1), and of the test grasp itself
+    contacts = contact_agreement(module, z_test, zt, zb, ht, hands, test, train, obj, conf)
+
     # 4. Chamfer on a few training scenes with their trained codes (the paper's appendix table)
     train_scene = []
     for h, hname in enumerate(hands):
@@ -465,7 +504,7 @@ def evaluate(conf: EvalConf) -> dict:
             **{name: finite_mean([s["surface_l1_mm_hand"] for s in per_scene if s["hand"] == name])
                for name in hands}},
         "retrieval": {"all": ret_all, "other_hands": ret_other, "per_hand": ret_hand, "train": ret_train},
-        "latent_gap": gap,
+        "latent_gap": gap, "contacts": contacts,
         "inside_recall": {"test": inside_recalls(module, z_test, test.xyz, test.sdf, bf16=conf.infer.bf16),
                           "train": inside_recalls(module, z_train, train.xyz, train.sdf, bf16=conf.infer.bf16)},
         "per_scene": per_scene, "inference": {**record["final"], "seconds": t_infer, "scenes": len(test),

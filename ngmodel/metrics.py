@@ -118,3 +118,19 @@ def mcnemar_p(a_only: int, b_only: int) -> float:
     n = a_only + b_only
     tail = sum(comb(n, k) for k in range(min(a_only, b_only) + 1)) / 2**n if n else 1.0
     return float(min(1.0, 2 * tail))
+
+
+def contact_precision_recall(pred_m: np.ndarray, true_m: np.ndarray, radius_m: float) -> tuple[float, float]:
+    """Precision and recall of a predicted set of contact points against a true one, within a
+    distance: precision, the share of predicted points within ``radius_m`` of a true one; recall,
+    the share of true points within ``radius_m`` of a predicted one. (P, 3) and (T, 3) points in
+    metres. An empty prediction has precision NaN (nothing claimed) and recall 0; an empty truth
+    recall NaN and precision 0 (every claim is wrong)."""
+    pred_m, true_m = np.asarray(pred_m, float).reshape(-1, 3), np.asarray(true_m, float).reshape(-1, 3)
+    if len(pred_m) == 0 or len(true_m) == 0:
+        return (float("nan") if len(pred_m) == 0 else 0.0), (float("nan") if len(true_m) == 0 else 0.0)
+    from scipy.spatial import cKDTree
+
+    precision = float(np.mean(cKDTree(true_m).query(pred_m, k=1)[0] <= radius_m))
+    recall = float(np.mean(cKDTree(pred_m).query(true_m, k=1)[0] <= radius_m))
+    return precision, recall

@@ -81,6 +81,24 @@ def _inside_lines(results: dict) -> list[str]:
             "Chamfer distance is defined and the pose task's contact term has nothing to pull on.", ""]
 
 
+def _contact_lines(results: dict) -> list[str]:
+    """The decoded-contacts table of the report (empty for results written before it existed)."""
+    c = results.get("contacts")
+    if not c:
+        return []
+    cfg = results.get("config", {})
+    lines = [f"Contacts decoded from the inferred codes (object points within {1e3 * cfg.get('contact_m', 0.005):g} mm "
+             f"of the decoded hand surface) against the true contacts of the nearest training grasp (latent L1; the "
+             f"grasp the pose task uses) and of the test grasp itself, matched within "
+             f"{1e3 * cfg.get('contact_radius_m', 0.01):g} mm:", "",
+             "| hand | precision, nearest | recall, nearest | precision, own | recall, own | scenes |",
+             "|---|---|---|---|---|---|"]
+    for h, r in c.items():
+        lines.append(f"| {h} | {_fmt(r['precision_nearest'])} | {_fmt(r['recall_nearest'])} | {_fmt(r['precision_own'])} "
+                     f"| {_fmt(r['recall_own'])} | {r['scenes']} |")
+    return [*lines, ""]
+
+
 def _protocol_sentence(results: dict) -> str:
     """What this evaluation's Chamfer and inference were, in one sentence (from its config)."""
     cfg = results.get("config", {})
@@ -137,7 +155,7 @@ def markdown(results: dict) -> str:
     md += ["", f"Rank correlation (Spearman) of latent vs contact-map distances, test vs train: "
                f"{results['retrieval']['all']['spearman']:.3f}.", "",
            *_gap_lines(results),
-           *_inside_lines(results),
+           *_inside_lines(results), *_contact_lines(results),
            _inference_line(results["inference"])]
     figs = results.get("figures", {})
     captions = {"tsne": "Latent codes (t-SNE)", "contact_maps": "Contact maps: ground truth vs predicted",

@@ -29,6 +29,11 @@ def test_report_from_smoke_outputs(smoke_run, tmp_path):
     md = (tmp_path / "report.md").read_text()
     assert "| cracker_box (paper) | 1.33 |" in md and "fig/tsne.png" in md
     assert "\\begin{tabular}" in (tmp_path / "table.tex").read_text()
+    c = saved["contacts"]  # decoded contacts against the nearest training grasp's and the grasp's own
+    assert set(c) == set(saved["hands"]) and sum(v["scenes"] for v in c.values()) == 3
+    for v in c.values():
+        assert all(np.isnan(v[k]) or 0 <= v[k] <= 1 for k in ("precision_nearest", "recall_nearest", "recall_own"))
+    assert "| hand | precision, nearest |" in md
     # the exact SDFs through the same protocol: a floor the model cannot beat by much
     assert "| cracker_box (exact SDF, test) |" in md
     assert 0 < saved["oracle"]["cd_object"] < t["cd_object"] + 1.0

@@ -101,3 +101,14 @@ def test_mcnemar_p_is_scipys_two_sided_binomial_test(a_only, b_only):
 
     want = binomtest(b_only, a_only + b_only, 0.5).pvalue if a_only + b_only else 1.0
     assert mcnemar_p(a_only, b_only) == pytest.approx(want)
+
+
+def test_contact_precision_recall_within_a_radius():
+    from ngmodel.metrics import contact_precision_recall
+
+    true = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.2, 0, 0], [0.3, 0, 0]])
+    pred = np.array([[0.005, 0, 0], [0.1, 0.004, 0], [0.5, 0, 0]])  # two near true points, one far away
+    p, r = contact_precision_recall(pred, true, 0.01)
+    assert (p, r) == (pytest.approx(2 / 3), pytest.approx(2 / 4))
+    p, r = contact_precision_recall(np.zeros((0, 3)), true, 0.01)
+    assert np.isnan(p) and r == 0.0
