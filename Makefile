@@ -75,7 +75,7 @@ RUNS := $(ROOT)/train/$(EXP)
 TABLES := $(ROOT)/table/$(EXP)
 
 # The realistic observation for Table 2 (docs/downstream.md, "What the camera sees"), fixed before any run.
-REAL ?= observation=kinect object_scale_sigma=0.02 object_bump_m=0.002
+REAL ?= observation=kinect object_scale_sigma=0.02 object_bump_m=0.002 rest_by_drop=true
 
 paper-tables: $(foreach o,$(OBJECTS),$(RUNS)/$(o)/eval/pose.json $(RUNS)/$(o)/eval/pose_grid/pose.json \
 		$(RUNS)/$(o)/eval/pose_paper/pose.json $(RUNS)/$(o)/eval/pose_paper_real/pose.json \

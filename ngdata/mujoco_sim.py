@@ -502,3 +502,41 @@ class MujocoPickSimulator:
         self._step(self._steps(s.hold_s))
         now = np.array(d.qpos[self._oq:self._oq + 3])
         return pick_outcome(rest, now, *self._touching(), s)
+
+
+def settle_on_table(mesh, mass_kg: float, T_world_object: np.ndarray, settings=None, drop_m: float = 0.02,
+                    max_seconds: float = 3.0, rest_speed: float = 1e-3) -> np.ndarray:
+    """(4, 4) the pose in which ``mesh`` comes to rest when let go at ``T_world_object`` lifted by
+    ``drop_m`` above the table (z = 0): a free body on a static box, gravity only, stepped until
+    its linear and angular speeds (m/s, rad/s) stay below ``rest_speed`` for 0.2 s or
+    ``max_seconds`` pass. ``settings``: the pick test's (:class:`ngdata.pick.PickSettings`)."""
+    from ngdata.pick import PickSettings
+
+    mujoco = _mujoco()
+    s = settings or PickSettings()
+    spec = mujoco.MjSpec()
+    spec.compiler.degree = False
+    configure(spec, s)
+    spec.worldbody.add_geom(name="table", type=mujoco.mjtGeom.mjGEOM_BOX, size=[1.0, 1.0, 0.02], pos=[0, 0, -0.02],
+                            contype=TABLE_BITS[0], conaffinity=TABLE_BITS[1], condim=4, priority=1,
+                            friction=[s.table_friction, s.spinning_friction, 1e-4])
+    object_body_spec(spec, mesh, mass_kg, s)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    adr = int(model.jnt_qposadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "object_free")])
+    vadr = int(model.jnt_dofadr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, "object_free")])
+    T = np.asarray(T_world_object, float)
+    data.qpos[adr:adr + 3] = T[:3, 3] + [0.0, 0.0, drop_m]
+    data.qpos[adr + 3:adr + 7] = quat_wxyz(T[:3, :3])
+    mujoco.mj_forward(model, data)
+    calm, need = 0, max(1, int(round(0.2 / model.opt.timestep)))
+    for _ in range(int(round(max_seconds / model.opt.timestep))):
+        mujoco.mj_step(model, data)
+        v = data.qvel[vadr:vadr + 6]
+        calm = calm + 1 if max(np.linalg.norm(v[:3]), np.linalg.norm(v[3:])) < rest_speed else 0
+        if calm >= need:
+            break
+    out = np.eye(4)
+    out[:3, :3] = rotation_of(data.qpos[adr + 3:adr + 7])
+    out[:3, 3] = data.qpos[adr:adr + 3]
+    return out

@@ -114,6 +114,10 @@ class PoseRunConf:
     object_scale_sigma: float = 0.0  # the observed object's scale differs from the model's by N(0, sigma^2)
     object_bump_m: float = 0.0  # ... and its surface by a smooth random field of this amplitude
     object_bump_wavelength_m: float = 0.05
+    rest_by_drop: bool = False  # each scene's object is let go tilted by up to drop_tilt_deg off its resting
+    # pose, 2 cm above the table, and the pose it settles in (MuJoCo) is the truth: rests near, not at, the
+    # model's stable poses (false: placed exactly in them)
+    drop_tilt_deg: float = 20.0
     camera_distance_m: float = 0.6
     camera_elevation_deg: float = 45.0
     image_size: int = 160
@@ -158,6 +162,7 @@ class PoseRunConf:
         require_number("object_scale_sigma", self.object_scale_sigma, 0)
         require_number("object_bump_m", self.object_bump_m, 0)
         require_number("object_bump_wavelength_m", self.object_bump_wavelength_m, 1e-3)
+        require_number("drop_tilt_deg", self.drop_tilt_deg, 0)
         if self.observation != "clean":
             from ngdata.sensor import sensor_model
 
@@ -850,9 +855,16 @@ def run_pose(conf: PoseRunConf) -> dict:
     sim = pick_simulator(real, object_mass(ctx.om), ctx.hand, conf.pick)
     try:
         for k, T_true in enumerate(tqdm(_scene_poses(mesh, conf, rng, graspable), desc="pose", disable=None)):
-            if real is not mesh:  # the real object's lowest point onto the table, where the model's was
+            if conf.rest_by_drop:  # let go tilted, above the table: where it settles is the truth
+                from ngdata.mujoco_sim import settle_on_table
+
+                drop_rng = np.random.default_rng([conf.seed, k, 5])
+                T_true = tilted(T_true, drop_rng.uniform(0, 2 * np.pi), np.radians(drop_rng.uniform(0, conf.drop_tilt_deg)))
+            if real is not mesh or conf.rest_by_drop:  # the real object's lowest point onto the table
                 T_true = T_true.copy()
                 T_true[2, 3] -= float((np.asarray(real.vertices) @ T_true[:3, :3].T + T_true[:3, 3])[:, 2].min())
+            if conf.rest_by_drop:
+                T_true = settle_on_table(real, object_mass(ctx.om), T_true, conf.pick)
             cloud = render_partial(real, T_true, conf.camera_distance_m, conf.camera_elevation_deg, 0.0,
                                    conf.image_size, depth_noise_m=conf.depth_noise_m,
                                    rng=np.random.default_rng([conf.seed, k]), sensor=sensor)

@@ -37,7 +37,7 @@ def test_fresh_object_runs_every_step_in_order(tmp_path):
     assert "'objects=[obj]'" in text and "resume=last" not in text
     assert "estimator=grid out=" in text  # the second pose run: the grid search, in eval/pose_grid
     assert "estimator=paper out=" in text  # the paper's method alone, clean and realistic
-    assert text.count("observation=kinect object_scale_sigma=0.02 object_bump_m=0.002") == 2
+    assert text.count("observation=kinect object_scale_sigma=0.02 object_bump_m=0.002 rest_by_drop=true") == 2
 
 
 def test_interrupted_training_resumes_and_the_build_is_kept(tmp_path):

@@ -184,3 +184,18 @@ def test_an_object_of_pieces_is_one_free_body_of_several_geoms():
         geoms = np.flatnonzero(sim.model.geom_bodyid == body)
         assert len(geoms) > 1 and sim.model.body_mass[body] == pytest.approx(400 * L.volume)
         np.testing.assert_allclose(sim.model.body_ipos[body], L.center_mass, atol=1e-9)
+
+
+def test_a_tilted_box_let_go_above_the_table_settles_flat_on_it():
+    from scipy.spatial.transform import Rotation
+
+    from ngdata.mujoco_sim import settle_on_table
+
+    box = trimesh.creation.box((0.1, 0.06, 0.04))
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("x", 20, degrees=True).as_matrix()
+    T[2, 3] = 0.05
+    rest = settle_on_table(box, 0.3, T)
+    v = box.vertices @ rest[:3, :3].T + rest[:3, 3]
+    assert abs(v[:, 2].min()) < 1e-3 and abs(rest[2, 3] - 0.02) < 1e-3  # on its largest face
+    assert abs(rest[:3, 2] @ [0, 0, 1]) > 0.999

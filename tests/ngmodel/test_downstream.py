@@ -141,7 +141,9 @@ def test_pose_run_under_the_kinect_model_with_an_object_that_differs(smoke_run, 
     kw = dict(checkpoint=str(smoke_run), poses=2, figures=0, pose=small)
     clean = run_pose(PoseRunConf(out=str(tmp_path / "clean"), **kw))
     real = run_pose(PoseRunConf(out=str(tmp_path / "real"), observation="kinect", object_scale_sigma=0.03,
-                                object_bump_m=0.002, **kw))
+                                object_bump_m=0.002, rest_by_drop=True, **kw))
+    for t, c in zip(real["trials"], clean["trials"], strict=True):  # dropped: it settles near, not at, the rest
+        assert not np.allclose(t["T_true"], c["T_true"])
     assert real["observed_object"]["bump_m"] == pytest.approx(0.002) and real["observed_object"]["scale"] != 1.0
     assert [t["points"] for t in real["trials"]] != [t["points"] for t in clean["trials"]]
     assert set(real["summary"]["mcnemar"]) == {"baseline_only", "contact_only", "p_value"}
