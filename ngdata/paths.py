@@ -34,8 +34,9 @@ def enclosing_store(path: str | os.PathLike) -> Path | None:
     ``path`` is or lies inside, or None."""
     import json
 
-    p = Path(os.fspath(path)).expanduser().absolute()
-    for q in (p, *p.parents):
+    p = Path(os.fspath(path)).expanduser()
+    real = p.resolve()  # through symbolic links: a link into a store is inside it
+    for q in dict.fromkeys((p.absolute(), *p.absolute().parents, real, *real.parents)):
         meta = q / "zarr.json"
         if meta.is_file():
             try:

@@ -287,13 +287,26 @@ def collision_pieces(mesh, cells, fit_m: float = 0.0, max_pieces: int = 8) -> li
     at least ``CONVEX_VOLUME_RATIO`` x its hull's) is its own single piece: cutting it changes no
     surface, only multiplies the shapes Bullet tests (the human hand's fifteen finger segments: the
     checks took 1.7x as long)."""
-    if mesh.volume >= CONVEX_VOLUME_RATIO * mesh.convex_hull.volume:
-        pieces = [mesh.convex_hull]
-    elif fit_m > 0:
-        pieces = _cached_fitted_pieces(mesh, float(fit_m), int(max_pieces))
-    else:
-        pieces = convex_pieces(mesh, cells)
-    return [simplify_hull(p, HULL_TOLERANCE_M) for p in pieces] if HULL_TOLERANCE_M > 0 else pieces
+    with np.errstate(invalid="ignore", divide="ignore"):  # a flat piece's centre of mass is 0 / 0
+        if mesh.volume >= CONVEX_VOLUME_RATIO * mesh.convex_hull.volume:
+            pieces = [mesh.convex_hull]
+        elif fit_m > 0:
+            pieces = _cached_fitted_pieces(mesh, float(fit_m), int(max_pieces))
+        else:
+            pieces = convex_pieces(mesh, cells)
+        pieces = [simplify_hull(p, HULL_TOLERANCE_M) for p in pieces] if HULL_TOLERANCE_M > 0 else pieces
+    return [p for p in pieces if _has_volume(p)] or pieces
+
+
+def _has_volume(piece, rel: float = 1e-6) -> bool:
+    """A piece that is not flat: its vertices span three dimensions (the smallest singular value of
+    the centred vertices above ``rel`` x the largest). A flat piece (cut where the surface is a
+    sheet: a thin part of the banana) has no volume to collide with, and MuJoCo refuses its hull."""
+    v = np.asarray(piece.vertices, float)
+    if len(v) < 4:
+        return False
+    sv = np.linalg.svd(v - v.mean(axis=0), compute_uv=False)
+    return bool(sv[-1] > rel * sv[0])
 
 
 def object_pieces(mesh, settings) -> list:

@@ -364,9 +364,9 @@ def open_dataset(path: str | Path, allow_incomplete: bool = False, verify: bool 
     if not verify:
         log.info("%s: opened without verifying its manifest or chunks (verify=False)", path)
     elif has_checksums(ds.attrs):
-        keys, links = _listing(path)
-        if links:
-            raise StoreError(f"{path}: {links[0]} is a symbolic link (a store holds its own files); {_DAMAGED}")
+        keys, odd = _listing(path)
+        if odd:
+            raise StoreError(f"{path}: {odd[0]} (a store holds only its own regular files); {_DAMAGED}")
         missing = missing_chunks(ds, keys)
         if missing:
             more = f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
@@ -439,22 +439,27 @@ def store_keys(path: Path) -> set[str]:
 
 
 def _listing(path: Path) -> tuple[set[str], list[str]]:
-    """(every file, every symbolic link) of a store, as posix paths relative to its root; links are
-    not followed."""
+    """(every regular file, every other entry: symbolic links, pipes, devices, sockets) of a store,
+    as posix paths relative to its root (with what each odd entry is); links are not followed."""
+    import stat
+
     path = Path(path)
     if path.is_file():
         with zipfile.ZipFile(path) as z:
             return {n for n in z.namelist() if not n.endswith("/")}, []
-    keys, links = set(), []
+    keys, odd = set(), []
     for dirpath, dirnames, filenames in os.walk(path):
         for n in (*dirnames, *filenames):
             full = Path(dirpath) / n
             rel = full.relative_to(path).as_posix()
-            if full.is_symlink():
-                links.append(rel)
-            elif n in filenames:
+            mode = full.lstat().st_mode
+            if stat.S_ISLNK(mode):
+                odd.append(f"{rel} is a symbolic link")
+            elif stat.S_ISREG(mode):
                 keys.add(rel)
-    return keys, sorted(links)
+            elif not stat.S_ISDIR(mode):
+                odd.append(f"{rel} is not a regular file (a pipe, device or socket)")
+    return keys, sorted(odd)
 
 
 def _groups(ds: Dataset):
@@ -483,11 +488,20 @@ def _expected_files(ds: Dataset, keys: set[str]) -> tuple[list[str], set[str]]:
         done = None
         if laid_out and not ds.complete and specs is HAND_SPECS:
             done = read(child(grp, "scene_done", prefix, "array"), slice(None), f"{prefix}/scene_done")
+        dims = grp.attrs.get("dims")
         for name, spec in specs.items():
             if not laid_out and name not in grp:
                 continue
             arr = child(grp, name, prefix, "array")
             expected.add(f"{prefix}/{name}/zarr.json")
+            try:
+                want = spec.resolve(dims)
+            except (KeyError, TypeError, ValueError):
+                want = None
+            if tuple(arr.shape) != want:  # never enumerate the chunks of an edited shape (10^12 of them)
+                out.append(f"{prefix}/{name}: shape {tuple(arr.shape)}, the schema says {spec.shape_text}"
+                           + (f" = {want}" if want else f" (attribute dims is {dims!r})"))
+                continue
             ks = spec.chunk_keys(tuple(arr.shape))
             expected.update(f"{prefix}/{name}/{k}" for k in ks)
             if not laid_out:
@@ -558,7 +572,7 @@ def validate(path: str | Path, mesh_check: bool = True, mesh_samples: int = 512)
         missing, expected = _expected_files(ds, keys)
     except StoreError as exc:
         return [*problems, str(exc)]
-    problems += [f"{k}: a symbolic link (a store holds its own files)" for k in links]
+    problems += [f"{k} (a store holds only its own regular files)" for k in links]
     problems += missing
     extra = sorted(keys - expected)
     if extra:

@@ -312,3 +312,16 @@ def test_held_grasp_is_the_hand_in_the_frame_of_the_object_where_it_now_is():
     np.testing.assert_allclose(T_held, np.linalg.inv(T_world_object) @ T, atol=1e-6)
     np.testing.assert_allclose(q_held, q_new, atol=1e-9)
     assert q_held.shape == (hand.dof,)
+
+
+def test_flat_collision_pieces_are_dropped():
+    """A piece cut where the surface is a sheet (the banana's tip) has no volume: MuJoCo refuses its
+    hull, so the pieces a body collides as leave it out."""
+    import trimesh
+
+    from ngdata.physics import _has_volume
+
+    flat = trimesh.Trimesh([[0, 0, 0], [0.02, 0, 0], [0, 0.02, 0], [0.02, 0.02, 0]], [[0, 1, 2], [1, 3, 2]],
+                           process=False)
+    assert not _has_volume(flat)
+    assert _has_volume(trimesh.creation.box((0.02, 0.02, 0.0001)))
