@@ -82,6 +82,19 @@ def meta(git_revision: str | None) -> dict:
 # ---------------------------------------------------------------------------------------------- export
 
 
+def load_table(path):
+    """An exported training split (``export``): tensors, plain data and the numpy arrays of ``offset_m``
+    only (``weights_only``: a pickled callable in a file handed over is refused, not run)."""
+    import numpy as np
+    import torch
+
+    core = getattr(np, "_core", None) or np.core
+    allowed = [core.multiarray._reconstruct, core.multiarray.scalar, np.ndarray, np.dtype,
+               *{type(np.dtype(t)) for t in (np.float64, np.float32, np.int64, np.int32, np.bool_)}]
+    with torch.serialization.safe_globals(allowed):
+        return torch.load(path, map_location="cpu", weights_only=True)
+
+
 def export(store: str, object_name: str, out: str) -> None:
     import torch
 
@@ -286,7 +299,7 @@ def run(args, save=lambda result: None) -> dict:
         log(f"paper schedule ({steps} steps of 16 x 20,000 points, {best['variant']}): one object "
             f"{one / 60:.1f} min, seven {PAPER_OBJECTS * one / 3600:.2f} h")
     if args.table and args.train_seconds > 0:
-        doc = torch.load(args.table, weights_only=False)
+        doc = load_table(args.table)
         use_compile = bool(ok) and "compile" in min(ok, key=lambda r: r["ms_per_step"])["variant"]
         out_dir = Path(args.out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)

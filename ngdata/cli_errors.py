@@ -11,6 +11,7 @@ exception                                              exit  line
 Hydra / OmegaConf config error (key, type, override)   2     ``PROG: error: KEY: what is wrong``
 :class:`OSError` (missing file, permission, ...)       2     ``PROG: error: PATH: reason``
 :class:`KeyboardInterrupt`                             130   ``PROG: interrupted``
+:class:`BrokenPipeError` on stdout (``| head``)        141   none (the reader stopped reading: quiet)
 anything else (a bug)                                  1     ``PROG: internal error: Type: message ...``
 =====================================================  ====  ==========================================
 
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import errno
 import functools
+import io
 import os
 import sys
 from collections.abc import Callable
@@ -35,6 +37,13 @@ EXIT_OK = 0
 EXIT_INTERNAL = 1
 EXIT_BAD_INPUT = 2
 EXIT_INTERRUPTED = 130
+#: A command whose stdout reader went away (``ngdata objects --all | head -5``): 128 + SIGPIPE, what a
+#: shell reports for a command killed by SIGPIPE (``yes | head``), and no line.
+EXIT_BROKEN_PIPE = 141
+
+#: The hint for an override Hydra's lexer or parser cannot read (non-ASCII letters, spaces, brackets).
+QUOTE_HINT = ("quote the value, e.g. 'objects=[\"/path with spaces.stl\"]' or 'out=\"/tmp/Коробка\"' "
+              "(single quotes for the shell, double quotes for Hydra)")
 
 #: Lines of OmegaConf's and Hydra's messages that only repeat what the first line says.
 _DETAIL_PREFIXES = ("full_key:", "object_type=", "reference_type=", "See https://hydra.cc")
@@ -80,9 +89,90 @@ def _omegaconf_line(exc) -> str:
     return msg
 
 
+#: The name a write error of the CLI's stdout carries as its file name (what the error line names).
+STDOUT_NAME = "<stdout>"
+
+
+class _NamedStdout(io.TextIOWrapper):
+    """The CLI's stdout: a write or flush that fails without a file name (a full disk ``[Errno 28]``, a
+    broken pipe, an I/O error) names ``<stdout>``, so that the error line says which file failed."""
+
+    def write(self, text):
+        try:
+            return super().write(text)
+        except OSError as exc:
+            raise _name_stdout(exc) from None
+
+    def flush(self):
+        try:
+            return super().flush()
+        except OSError as exc:
+            raise _name_stdout(exc) from None
+
+
+def _name_stdout(exc: OSError) -> OSError:
+    if exc.filename is None:
+        exc.filename = STDOUT_NAME
+    return exc
+
+
+def prepare_streams() -> None:
+    """At a CLI's start: stdout and stderr write a character their encoding lacks as a backslash escape
+    (``PYTHONIOENCODING=ascii`` with a non-ASCII store path or object name) instead of failing, and the
+    process's own stdout becomes a :class:`_NamedStdout` (its write errors name it)."""
+    out = sys.stdout
+    if type(out) is io.TextIOWrapper and out is sys.__stdout__:
+        try:
+            enc, lb, wt = out.encoding, out.line_buffering, out.write_through
+            out.flush()
+            sys.stdout = sys.__stdout__ = _NamedStdout(out.detach(), encoding=enc, errors="backslashreplace",
+                                                       line_buffering=lb, write_through=wt)
+        except (AttributeError, ValueError, OSError):
+            pass
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.reconfigure(errors="backslashreplace")
+        except (AttributeError, ValueError, OSError):  # not a text file of its own (a test's capture, closed)
+            pass
+
+
+def _failing_stream(exc: OSError) -> str | None:
+    """"stdout" where ``exc`` came from writing the CLI's stdout (named so by :class:`_NamedStdout`, or a
+    broken pipe whose reader has gone)."""
+    if exc.filename == STDOUT_NAME:
+        return "stdout"
+    if exc.filename is None and exc.errno == errno.EPIPE and _pipe_reader_gone(sys.stdout):
+        return "stdout"
+    return None
+
+
+def _pipe_reader_gone(stream) -> bool:
+    import select
+
+    try:
+        poller = select.poll()
+        poller.register(stream.fileno(), select.POLLOUT)
+        return any(ev & select.POLLERR for _, ev in poller.poll(0))
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null: the interpreter's flush at exit does not fail on the broken pipe again."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (AttributeError, ValueError, OSError):
+        pass
+
+
 def _os_line(exc: OSError) -> str:
     path = exc.filename
     reason = exc.strerror or str(exc)
+    stream = _failing_stream(exc)
+    if stream is not None:
+        return f"{stream}: {reason} (writing the command's output)"
     if path is None:
         return _one_line(str(exc))
     if exc.errno in (errno.EEXIST, errno.ENOTDIR):
@@ -113,8 +203,13 @@ def describe(exc: BaseException) -> tuple[int, str]:
         from hydra.errors import OverrideParseException
 
         line = _one_line(str(exc))
-        if isinstance(exc, OverrideParseException) and exc.override and exc.override not in line:
-            line = f"override {exc.override!r}: {line}"
+        if isinstance(exc, OverrideParseException):
+            if exc.override and exc.override in line:  # "LexerNoViableAltException: OVERRIDE ^": Hydra's lexer
+                line = ("Hydra cannot read it: a character (a non-ASCII letter, a space, a bracket) its "
+                        "unquoted values do not allow" if "LexerNoViableAlt" in line else line.split(":", 1)[0])
+            if exc.override:
+                line = f"override {exc.override!r}: {line.removesuffix(' ^').removesuffix(', ^')}"
+            line += f"; {QUOTE_HINT}"
         cause = exc.__cause__
         if isinstance(cause, OmegaConfBaseException):
             line += (" " if line.endswith((".", ":")) else ": ") + _omegaconf_line(cause)
@@ -127,10 +222,21 @@ def describe(exc: BaseException) -> tuple[int, str]:
                            f"(set {TRACEBACK_ENV}=1 to see the traceback)")
 
 
+def _broken_stdout(exc: BaseException) -> bool:
+    return isinstance(exc, BrokenPipeError) and _failing_stream(exc) == "stdout"
+
+
 def report(prog: str, exc: BaseException) -> int:
-    """Print ``exc`` as one line on stderr; returns the exit code."""
+    """Print ``exc`` as one line on stderr; returns the exit code. A broken pipe on stdout (its reader
+    stopped reading) ends quietly: no line, exit 141."""
+    if _broken_stdout(exc):
+        _silence_stdout()
+        return EXIT_BROKEN_PIPE
     code, line = describe(exc)
-    sys.stdout.flush()
+    try:
+        sys.stdout.flush()
+    except OSError:  # stdout itself failed (disk full): the line on stderr names it
+        pass
     sys.stderr.write(f"{prog}: {line}\n")  # the CLI's one line (this module is the CLIs' boundary)
     sys.stderr.flush()
     return code
@@ -139,8 +245,11 @@ def report(prog: str, exc: BaseException) -> int:
 def run_guarded(prog: str, fn: Callable[..., int | None], *args, **kwargs) -> int:
     """``fn(*args, **kwargs)`` inside the error boundary: its return value (None: 0), or the exit code of
     the exception it raised, reported as one line (re-raised instead under ``NG_TRACEBACK=1``)."""
+    prepare_streams()
     try:
-        return fn(*args, **kwargs) or EXIT_OK
+        rc = fn(*args, **kwargs) or EXIT_OK
+        sys.stdout.flush()  # a write error of the output's last buffer is reported here, not at exit
+        return rc
     except ReportedError as exc:
         if traceback_wanted():
             raise

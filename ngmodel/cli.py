@@ -37,11 +37,15 @@ def _train_app(argv: list[str]) -> int:
     from ngdata.config import CONF_DIR, rewrite_object_override
     from ngdata.paths import check_input_exists, check_out_dir
     from ngmodel.config import register_configs
-    from ngmodel.train import check_train_conf, format_metrics, run_train
+    from ngmodel.train import check_fresh_out, check_train_conf, format_metrics, run_train
 
     register_configs()
 
     overrides = rewrite_object_override(argv)
+    from ngdata.cli_errors import override_value
+
+    if (out := override_value(overrides, "out")) is not None:  # before Hydra writes .hydra/ into it
+        check_fresh_out(out, override_value(overrides, "resume"))
     _precheck(overrides, inputs=("dataset",))
     argv0 = sys.argv[0]
     status = HydraStatus()
@@ -59,6 +63,7 @@ def _train_app(argv: list[str]) -> int:
             # each DDP process re-runs the command: under -m every one would start the whole sweep
             raise NgDataError("-m (a sweep) with trainer.strategy=ddp: run one ngmodel train per object")
         conf = check_train_conf(OmegaConf.to_object(cfg))  # the settings before the paths: no folder made
+        check_fresh_out(cfg.out, cfg.resume)
         check_out_dir(cfg.out)
         check_input_exists(cfg.dataset, "dataset")
         metrics = run_train(conf)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import errno
 import json
 import logging
+import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -94,21 +95,46 @@ def load_inferred_codes(path: str, labels: list[str]) -> tuple[torch.Tensor, dic
     return saved["codes"], saved.get("record", {"final": {}}), InferConf(**saved["infer"])
 
 
+def _not_regular(q: Path) -> str | None:
+    """What is wrong with ``q`` where a checkpoint file is expected (None: a regular file, or nothing
+    there): a folder, a broken symlink, a device, a pipe or a socket."""
+    import stat
+
+    link = f", a symlink to {os.readlink(q)}" if q.is_symlink() else ""
+    if q.is_symlink() and not q.exists():
+        return f"{q} is a broken symlink (to {os.readlink(q)}, which does not exist)"
+    if not q.exists():
+        return None
+    if q.is_dir():
+        return f"{q} is a folder, not a checkpoint file" + (f" ({link[2:]})" if link else "")
+    if q.is_file():
+        return None
+    mode = q.stat().st_mode
+    kind = ("a character device" if stat.S_ISCHR(mode) else "a block device" if stat.S_ISBLK(mode)
+            else "a named pipe" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "not a file")
+    return f"{q} is not a regular file ({kind}{link})"
+
+
 def resolve_checkpoint(path: str) -> Path:
     """The checkpoint file a ``checkpoint=`` names: a ``.ckpt`` file, a training run folder (its
     ``checkpoints/final.ckpt``, else ``checkpoints/last.ckpt`` of an unfinished run) or its ``checkpoints``
-    folder. Anything else is refused with one line naming the path."""
+    folder. Anything else is refused with one line naming the path (and what is wrong with it: a folder,
+    a device, a broken symlink where the checkpoint file should be)."""
     p = Path(path)
-    if not p.exists():
+    if not p.exists() and not p.is_symlink():
         raise NgModelError(f"checkpoint={path}: not a checkpoint: no such file or folder")
     if p.is_dir():
         for sub in ("checkpoints/final.ckpt", "final.ckpt", "checkpoints/last.ckpt", "last.ckpt"):
+            if wrong := _not_regular(p / sub):
+                raise NgModelError(f"checkpoint={path}: not a checkpoint: {wrong}")
             if (p / sub).is_file():
                 if sub.endswith("last.ckpt"):
                     log.warning("checkpoint=%s: no final.ckpt (training did not finish): using %s", path, p / sub)
                 return p / sub
         raise NgModelError(f"checkpoint={path}: not a checkpoint: a folder without checkpoints/final.ckpt "
                            "or last.ckpt (not a training run folder)")
+    if wrong := _not_regular(p):
+        raise NgModelError(f"checkpoint={path}: not a checkpoint: {wrong}")
     if p.stat().st_size == 0:
         raise NgModelError(f"checkpoint={path}: not a checkpoint: an empty file")
     return p
@@ -118,33 +144,74 @@ def resolve_checkpoint(path: str) -> Path:
 _UNREADABLE = (EOFError, RuntimeError, ValueError, UnicodeDecodeError, AttributeError, ImportError, IndexError,
                KeyError, TypeError)
 
+#: What each kind of file a setting names is, in the refusals (``what`` of :func:`read_torch_file`).
+_KIND = {"checkpoint": "a checkpoint of `ngmodel train`", "resume": "a checkpoint of `ngmodel train`",
+         "codes": "a codes file of `ngmodel eval`"}
+
+#: Where torch's message says it refused a global (a class, a function) of the pickle under ``weights_only``.
+_WEIGHTS_ONLY_REFUSAL = "Weights only load failed"
+
+#: Longest reason quoted from torch (its first sentence; a longer one is cut at a word, with "...").
+_REASON_CHARS = 200
+
 
 def _reason(exc: BaseException) -> str:
+    """The first sentence of ``exc``'s message (never cut inside a word; "..." where shortened)."""
     text = str(exc).strip()
-    return (text.splitlines()[0] if text else type(exc).__name__)[:160]
+    line = text.splitlines()[0].strip() if text else type(exc).__name__
+    for stop in (". ", "! ", "? "):
+        if stop in line:
+            line = line[: line.index(stop) + 1]
+    if len(line) > _REASON_CHARS:
+        line = line[:_REASON_CHARS].rsplit(" ", 1)[0].rstrip(",;:") + " ..."
+    return line
+
+
+def _unreadable(what: str, path, exc: BaseException) -> NgModelError:
+    """The refusal of a file torch cannot read under ``weights_only`` (one line naming the path)."""
+    import zipfile
+
+    text = str(exc)
+    kind = _KIND.get(what, f"a {what}")
+    if _WEIGHTS_ONLY_REFUSAL in text:
+        return NgModelError(f"{what}={path}: not {kind}: it holds Python objects {kind.split(' of ')[0]} does not "
+                            "(refused: loading would run code)")
+    if isinstance(exc, zipfile.BadZipFile) or "zip archive" in text or "central directory" in text:
+        return NgModelError(f"{what}={path}: not {kind}: truncated or damaged (not a complete zip archive)")
+    if isinstance(exc, EOFError) or "truncated" in text.lower():
+        return NgModelError(f"{what}={path}: not {kind}: truncated or damaged (it ends too early)")
+    return NgModelError(f"{what}={path}: not {kind}: torch cannot read it ({_reason(exc)})")
+
+
+def torch_load(path) -> object:
+    """``torch.load`` of a file a user names, on the CPU and with ``weights_only=True``: tensors and plain
+    data only, so that a pickled callable (whose loading would run code) is refused, not run."""
+    return torch.load(path, map_location="cpu", weights_only=True)
 
 
 def read_torch_file(path: str | Path, what: str = "checkpoint") -> dict:
-    """``torch.load`` of a file a setting names (on the CPU), refusing one that is not a saved dict
-    (random bytes, text, an empty or truncated file) with one line naming the path."""
+    """``torch.load`` of a file a setting names (on the CPU, ``weights_only``), refusing one that is not a
+    saved dict (random bytes, text, an empty or truncated file, one holding Python objects beyond tensors
+    and plain data) with one line naming the path."""
     import pickle
     import zipfile
 
     p = Path(path)
     if p.is_dir():
-        raise NgModelError(f"{what}={path}: not a {what}: a folder")
+        raise NgModelError(f"{what}={path}: not {_KIND.get(what, 'a ' + what)}: a folder")
     try:
-        obj = torch.load(p, map_location="cpu", weights_only=False)
+        obj = torch_load(p)
     except (pickle.UnpicklingError, zipfile.BadZipFile, *_UNREADABLE) as exc:
-        raise NgModelError(f"{what}={path}: not a {what}: torch cannot read it ({_reason(exc)})") from None
+        raise _unreadable(what, path, exc) from None
     except OSError as exc:
         if exc.filename is not None and exc.errno is not None and exc.errno != errno.EINVAL:
             raise  # the OS's own reason for that file (permission denied, ...), named by the CLI boundary
         # a truncated zip: torch's reader fails with "[Errno 22] Invalid argument" and no file name
-        raise NgModelError(f"{what}={path}: not a {what}: torch cannot read it (truncated or damaged: "
-                           f"{_reason(exc)})") from None
+        raise NgModelError(f"{what}={path}: not {_KIND.get(what, 'a ' + what)}: truncated or damaged "
+                           "(not a complete zip archive)") from None
     if not isinstance(obj, dict):
-        raise NgModelError(f"{what}={path}: not a {what}: it holds a {type(obj).__name__}, not a saved dict")
+        raise NgModelError(f"{what}={path}: not {_KIND.get(what, 'a ' + what)}: it holds a {type(obj).__name__}, "
+                           "not a saved dict")
     return obj
 
 
@@ -157,7 +224,7 @@ def load_model(path: Path):
     from ngmodel.module import NeuralGrasps
 
     try:
-        module = NeuralGrasps.load_from_checkpoint(str(path), map_location="cpu")
+        module = NeuralGrasps.load_from_checkpoint(str(path), map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, zipfile.BadZipFile, OSError, *_UNREADABLE) as exc:
         ck = read_torch_file(path, "checkpoint")  # refuses a file torch cannot read
         hp = ck.get("hyper_parameters")

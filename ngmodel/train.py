@@ -155,6 +155,17 @@ def resolve_resume(cfg: TrainConf) -> Path | None:
     return path
 
 
+def check_fresh_out(out, resume) -> None:
+    """A new run (no ``resume=``) into a folder that holds a finished run is refused before any work: it
+    would replace that run's final.ckpt and mix two runs' checkpoints and logs in one folder."""
+    if resume:
+        return
+    final = Path(out) / "checkpoints" / "final.ckpt"
+    if final.exists() or final.is_symlink():
+        raise NgModelError(f"out={out} holds a finished run (checkpoints/final.ckpt): use another out=, or "
+                           "resume=last to continue it")
+
+
 def check_checkpoint(path: Path, conf: dict, num_scenes: int, labels: list[str], object_name: str) -> int:
     """Refuse a checkpoint that does not match this run's latent size, scenes or object; returns
     how many epochs it had trained (those a resumed run does not repeat)."""
@@ -223,6 +234,7 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
         raise NgModelError("trainer.sync_batchnorm=true: torch's SyncBatchNorm runs on GPUs only; set it false "
                            "(each process normalises by its own slice) or use model.norm=weight|none")
     out = Path(cfg.out)
+    check_fresh_out(cfg.out, cfg.resume)
     out.mkdir(parents=True, exist_ok=True)
     if cfg.trainer.threads or cfg.trainer.accelerator == "cpu":  # the node's cores shared by its processes
         share = max(1, (os.cpu_count() or 1) // processes_per_node(cfg.trainer))
@@ -255,7 +267,8 @@ def run_train(cfg: TrainConf, callbacks=None) -> dict:
         module.decoder.compile()  # in place: the state_dict keys (and checkpoints) stay those of the plain decoder
     trainer = build_trainer(cfg, out, callbacks)
     t0 = time.time()
-    trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None)
+    trainer.fit(module, datamodule=dm, ckpt_path=str(resume) if resume else None,
+                weights_only=True)  # tensors and plain data only: a pickled callable is refused, not run
     seconds = time.time() - t0
     trainer.save_checkpoint(out / "checkpoints" / "final.ckpt")  # every process calls it; rank 0 writes
     if trainer.global_rank == 0 and cfg.trainer.max_time and trainer.current_epoch < cfg.trainer.max_epochs:

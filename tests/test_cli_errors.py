@@ -47,11 +47,38 @@ def bad(tmp_path_factory):
     big = d / "big.ckpt"
     torch.save({"state_dict": {"w": torch.randn(100_000)}}, big)
     (d / "cut.ckpt").write_bytes(big.read_bytes()[:20000])  # a truncated download
+    (d / "half.ckpt").write_bytes(big.read_bytes()[: big.stat().st_size // 2])  # cut at 50 %
+    _evil(d)
+    (d / "devrun" / "checkpoints").mkdir(parents=True)
+    (d / "devrun" / "checkpoints" / "final.ckpt").symlink_to("/dev/zero")
+    (d / "dirrun" / "checkpoints" / "final.ckpt").mkdir(parents=True)
+    (d / "dev.ckpt").symlink_to("/dev/zero")
     _query_clouds(d)
     for name, text in (("fields", '{"object": 5, "rows": "x"}'), ("cut", '{"object": "cracker_box", "test": {')):
         (d / "tables" / name / "run" / "eval").mkdir(parents=True)
         (d / "tables" / name / "run" / "eval" / "results.json").write_text(text)
     return d
+
+
+class _Payload:
+    """A pickled callable: loading it runs ``touch PWNED`` (what a hostile checkpoint would do)."""
+
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (os.system, (f"touch {self.marker}",))
+
+
+def _evil(d):
+    """Hostile checkpoints whose loading would run code: a raw pickle and a torch zip holding the callable."""
+    import pickle
+
+    import torch
+
+    with open(d / "evil.ckpt", "wb") as f:
+        pickle.dump(_Payload(d / "PWNED"), f)
+    torch.save({"state_dict": {}, "hyper_parameters": _Payload(d / "PWNED")}, d / "evil_zip.ckpt")
 
 
 def _query_clouds(d):
@@ -216,7 +243,25 @@ IN_PROCESS_CASES = [
     ("pose-camera-at-centre", "ngmodel", ["pose", "checkpoint={d}/rand.ckpt", "camera_distance_m=0"], 2,
      ["camera_distance_m=0.0: must be a finite number > 0"]),
     ("eval-truncated-checkpoint", "ngmodel", ["eval", "checkpoint={d}/cut.ckpt"], 2,
-     ["ngmodel eval: error: checkpoint={d}/cut.ckpt: not a checkpoint: torch cannot read it (truncated"]),
+     ["ngmodel eval: error: checkpoint={d}/cut.ckpt: not a checkpoint", "truncated or damaged"]),
+    ("eval-half-checkpoint", "ngmodel", ["eval", "checkpoint={d}/half.ckpt"], 2,
+     ["checkpoint={d}/half.ckpt: not a checkpoint of `ngmodel train`: truncated or damaged (not a complete zip "
+      "archive)"]),
+    ("eval-pickled-callable", "ngmodel", ["eval", "checkpoint={d}/evil.ckpt"], 2,
+     ["checkpoint={d}/evil.ckpt: not a checkpoint of `ngmodel train`: it holds Python objects",
+      "(refused: loading would run code)"]),
+    ("eval-pickled-callable-zip", "ngmodel", ["eval", "checkpoint={d}/evil_zip.ckpt"], 2,
+     ["checkpoint={d}/evil_zip.ckpt", "(refused: loading would run code)"]),
+    ("transfer-pickled-callable", "ngmodel", ["transfer", "checkpoint={d}/evil.ckpt"], 2,
+     ["(refused: loading would run code)"]),
+    ("eval-run-final-dev-zero", "ngmodel", ["eval", "checkpoint={d}/devrun"], 2,
+     ["checkpoint={d}/devrun: not a checkpoint: {d}/devrun/checkpoints/final.ckpt is not a regular file "
+      "(a character device, a symlink to /dev/zero)"]),
+    ("eval-run-final-folder", "ngmodel", ["eval", "checkpoint={d}/dirrun"], 2,
+     ["checkpoint={d}/dirrun: not a checkpoint: {d}/dirrun/checkpoints/final.ckpt is a folder"]),
+    ("eval-dev-zero", "ngmodel", ["eval", "checkpoint={d}/dev.ckpt"], 2, ["is not a regular file (a character device"]),
+    ("build-cyrillic-unquoted", "ngdata", ["build", "objects=[/tmp/Коробка.stl]"], 2,
+     ["override 'objects=[/tmp/Коробка.stl]'", "quote the value", "'objects=[\"/path with spaces.stl\"]'"]),
     ("eval-zero-lr", "ngmodel", ["eval", "checkpoint={d}/rand.ckpt", "infer.lr=0"], 2,
      ["ngmodel eval: error: infer.lr=0.0: must be a finite number > 0"]),
     ("train-zero-latent", "ngmodel", ["train", "latent.dim=0"], 2, ["ngmodel train: error: latent.dim=0: must be a "
@@ -244,6 +289,69 @@ def test_more_bad_inputs_in_one_line(bad, cli, argv, code, words, capsys, monkey
     assert main([a.format(d=bad) for a in argv]) == code
     assert_one_line(capsys.readouterr().err, [w.format(d=bad) for w in words])
     assert (bad / "afile").read_text() == "a file, not a folder\n"  # a refused command changed nothing
+
+
+def test_a_pickled_callable_never_runs(bad, capsys, monkeypatch):
+    """Every command that reads a checkpoint refuses a pickled callable without running it."""
+    from ngmodel.cli import main as ngmodel_main
+
+    monkeypatch.chdir(bad)
+    for argv in (["eval", f"checkpoint={bad}/evil.ckpt"], ["eval", f"checkpoint={bad}/evil_zip.ckpt"],
+                 ["pose", f"checkpoint={bad}/evil_zip.ckpt"], ["eval", f"checkpoint={bad}/rand.ckpt",
+                                                                 f"codes={bad}/evil.ckpt"]):
+        assert ngmodel_main(argv) == 2
+        assert_one_line(capsys.readouterr().err, ["error:"])
+        assert not (bad / "PWNED").exists(), argv
+    from ngmodel.errors import NgModelError
+    from ngmodel.evaluate import read_torch_file
+
+    for what in ("resume", "codes"):
+        with pytest.raises(NgModelError, match="refused: loading would run code"):
+            read_torch_file(bad / "evil_zip.ckpt", what)
+    assert not (bad / "PWNED").exists()
+
+
+def _script(name: str) -> str:
+    import shutil
+    import sys
+    from pathlib import Path
+
+    return str(Path(sys.executable).parent / name) if (Path(sys.executable).parent / name).exists() \
+        else shutil.which(name)
+
+
+def test_an_encoding_without_the_character_escapes_it(tmp_path):
+    """PYTHONIOENCODING=ascii and a non-ASCII path: the one line, the path escaped, no UnicodeEncodeError."""
+    import subprocess
+
+    env = {**os.environ, "PYTHONIOENCODING": "ascii"}
+    proc = subprocess.run([_script("ngdata"), "validate", str(tmp_path / "Коробка.zarr")], capture_output=True,
+                          text=True, env=env, cwd=tmp_path, timeout=300, errors="replace")
+    assert proc.returncode == 2, proc.stderr
+    assert_one_line(proc.stderr, ["\\u041a\\u043e", "no such dataset store"])
+    assert "UnicodeEncodeError" not in proc.stderr
+
+
+def test_a_closed_pipe_ends_quietly_and_a_full_disk_names_stdout(tmp_path):
+    """`| head`: no line, exit 141 (docs/errors.md); stdout on a full disk (/dev/full): the line names stdout."""
+    import subprocess
+
+    prog = ("import sys\nfrom ngdata.cli_errors import run_guarded\n"
+            "def many():\n    for i in range(200000):\n        print('line', i)\n"
+            "sys.exit(run_guarded('prog', many))\n")
+    proc = subprocess.Popen([__import__("sys").executable, "-c", prog], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, cwd=tmp_path)
+    proc.stdout.readline()
+    proc.stdout.close()  # the reader stops, as head does
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == 141, err
+    assert err == "", err
+    if os.path.exists("/dev/full"):
+        with open("/dev/full", "w") as full:
+            proc = subprocess.run([_script("ngdata"), "hands"], stdout=full, stderr=subprocess.PIPE, text=True,
+                                  cwd=tmp_path, timeout=300)
+        assert proc.returncode == 2
+        assert_one_line(proc.stderr, ["ngdata hands: error: stdout: No space left on device"])
 
 
 def test_the_mapping_of_exceptions_to_exit_codes(capsys, monkeypatch):

@@ -111,7 +111,7 @@ def test_non_finite_weights_and_truncated_checkpoints_are_refused_at_load(smoke_
                                            r"non-finite"):
         load_model(tmp_path / "nan.ckpt")
     (tmp_path / "cut.ckpt").write_bytes(final.read_bytes()[:20000])
-    with pytest.raises(NgModelError, match=r"checkpoint=.*cut.ckpt: not a checkpoint: torch cannot read it"):
+    with pytest.raises(NgModelError, match=r"checkpoint=.*cut.ckpt: not a checkpoint.*: truncated or damaged \(not a complete zip archive\)"):
         load_model(tmp_path / "cut.ckpt")
     module = load_model(final)
     z = torch.full_like(module.codes.weight[0].detach(), float("nan"))  # a field without a zero level

@@ -253,3 +253,23 @@ def test_separate_object_net_trains_and_loads(tiny_store, tmp_path):
         out = module(codes, xyz.expand(2, -1, -1))
     torch.testing.assert_close(out[0, :, 0], out[1, :, 0])
     assert (out[0, :, 1] - out[1, :, 1]).abs().max() > 0
+
+
+def test_a_new_run_into_a_finished_run_folder_is_refused(smoke_run, tmp_path, capsys):
+    """out= holding a finished run and no resume=: refused before any work (its final.ckpt kept); the CLI
+    says so in one line before Hydra writes into the folder."""
+    from ngmodel.cli import main as ngmodel_main
+    from ngmodel.errors import NgModelError
+    from ngmodel.train import run_train
+
+    final = smoke_run / "checkpoints" / "final.ckpt"
+    before = (final.stat().st_mtime_ns, final.read_bytes())
+    listing = sorted(p.name for p in smoke_run.iterdir())
+    with pytest.raises(NgModelError, match=r"out=.* holds a finished run \(checkpoints/final.ckpt\): use another "
+                                           r"out=, or resume=last to continue it"):
+        run_train(_smoke("/nowhere.zarr", smoke_run))
+    assert ngmodel_main(["train", f"out={smoke_run}", "dataset=/nowhere.zarr"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"ngmodel train: error: out={smoke_run} holds a finished run" in err, err
+    assert (final.stat().st_mtime_ns, final.read_bytes()) == before
+    assert sorted(p.name for p in smoke_run.iterdir()) == listing  # no .hydra/ written into it
