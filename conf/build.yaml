@@ -17,6 +17,6 @@ hydra:
   sweep:
     dir: outputs/datasets/multirun
     subdir: ${hydra.job.num}
-  output_subdir: .hydra
+  output_subdir: .hydra/${now:%Y-%m-%d_%H-%M-%S}  # one record per run: a refused run never rewrites an earlier one
   job:
     chdir: false

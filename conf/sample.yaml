@@ -18,6 +18,6 @@ hydra:
   sweep:
     dir: outputs/grasps
     subdir: ${object_label:${object.name_or_path}}/${hand.name}
-  output_subdir: .hydra
+  output_subdir: .hydra/${now:%Y-%m-%d_%H-%M-%S}  # one record per run: a refused run never rewrites an earlier one
   job:
     chdir: false

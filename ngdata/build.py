@@ -19,6 +19,7 @@ is interrupted and run again ends with the same store as an uninterrupted one.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import logging
@@ -657,17 +658,38 @@ def _group_digests(grp, specs) -> dict:
     return {name: digest(grp[name]) for name in specs}
 
 
+@contextlib.contextmanager
+def build_lock(out: Path):
+    """Hold ``<out>/.build.lock`` (an exclusive, non-blocking ``flock``) for the whole build: a second
+    build into the same ``out=`` while one runs is refused, instead of the two racing (POSIX only;
+    elsewhere nothing is locked)."""
+    try:
+        import fcntl
+    except ImportError:  # pragma: no cover - not POSIX
+        yield
+        return
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / ".build.lock", "a") as fh:
+        try:
+            fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise NgDataError(f"out={out}: another `ngdata build` is running into this folder; wait for it, or "
+                              "use another out=") from None
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 def run_build(plan: BuildPlan, config: dict | None = None, show_progress: bool = True) -> dict:
     """Run, resume or extend a build; returns the summary (also ``<out>/build_summary.json``).
+    One build at a time per ``out=`` (:func:`build_lock`).
 
     Everything is checked before anything is written: the plan, the objects (names or mesh files)
     and, for an existing store, that it can take this build (:func:`check_store_compatible`). A
     store whose settings match is extended by the objects it lacks; a complete store with nothing
     left to do is not touched.
     """
-    import zarr
-    from joblib import Parallel, delayed
-
     plan.check()
     sources = object_sources(list(plan.objects), plan.object_unit)
     plan = replace(plan, objects=list(sources))  # store groups use the labels (the caller's plan is kept)
@@ -681,6 +703,15 @@ def run_build(plan: BuildPlan, config: dict | None = None, show_progress: bool =
     if inside is not None:
         raise NgDataError(f"out={plan.out}: inside the dataset store {inside}; name the folder that holds "
                           "dataset.zarr, or another folder")
+    with build_lock(out):
+        return _run_build(plan, sources, out, store, config, show_progress)
+
+
+def _run_build(plan: BuildPlan, sources: dict, out: Path, store: Path, config: dict | None,
+               show_progress: bool) -> dict:
+    import zarr
+    from joblib import Parallel, delayed
+
     existing = check_store_compatible(plan, store, sources)
     t_start = time.time()
     if existing is not None and _store_done(_open_store(store, "r"), plan.objects):

@@ -267,6 +267,9 @@ def _sample_app(argv: list[str]) -> int:
     @guard_job("ngdata sample", status)
     def main(cfg: DictConfig) -> None:
         check_out_dir(cfg.out)
+        if (Path(cfg.out) / "grasps.zarr").exists() and not cfg.overwrite:
+            raise NgDataError(f"out={cfg.out}: holds the grasps of an earlier `ngdata sample` (grasps.zarr); "
+                              "use another out=, or overwrite=true to replace them")
         settings = SamplerSettings(**OmegaConf.to_container(cfg.sampler))
         physics = PhysicsSettings(**OmegaConf.to_container(cfg.physics))
         summary = run_sample(cfg.object.name_or_path, cfg.hand.name, cfg.n, cfg.seed, cfg.out, settings, physics,

@@ -63,6 +63,7 @@ class SampleConf:
     out: str = "outputs/grasps/${object_label:${object.name_or_path}}/${hand.name}"
     select_metric: str = "pose"  # pose | position (the paper's)
     sheet: bool = True  # write sheet.png
+    overwrite: bool = False  # replace the grasps an earlier sample wrote to out= (else refused)
     sampler: SamplerSettings = field(default_factory=SamplerSettings)
     physics: PhysicsSettings = field(default_factory=PhysicsSettings)
 

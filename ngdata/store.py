@@ -572,7 +572,8 @@ def validate(path: str | Path, mesh_check: bool = True, mesh_samples: int = 512)
         missing, expected = _expected_files(ds, keys)
     except StoreError as exc:
         return [*problems, str(exc)]
-    problems += [f"{k} (a store holds only its own regular files)" for k in links]
+    if links:  # reading a pipe or a device would block or never end: nothing more is read
+        return [*problems, *(f"{k} (a store holds only its own regular files)" for k in links)]
     problems += missing
     extra = sorted(keys - expected)
     if extra:
@@ -872,9 +873,15 @@ def editing(path: str | Path):
     import zarr
 
     path = Path(path)
+    if not path.exists():
+        raise StoreError(f"{path}: no such dataset store")
     if not path.is_dir():
         raise StoreError(f"{path}: not a store folder (a packed zip cannot be edited)")
     check_schema(dict(_open_root(path).attrs), path)
+    problems = validate(path, mesh_check=False)
+    if problems:  # the edit would record digests over damage
+        raise StoreError(f"{path}: does not validate, so it is not edited ({len(problems)} problem(s); first: "
+                         f"{problems[0]})")
     root = _open_root(path, mode="r+")
     with zarr.config.set({"array.write_empty_chunks": True}):
         yield root
@@ -913,7 +920,10 @@ def pack(path: str | Path, out_zip: str | Path, overwrite: bool = False, mesh_ch
         raise StoreError(f"{path}: does not validate, so it is not packed ({len(problems)} problem(s); "
                          f"first: {problems[0]})")
     files = sorted(p for p in path.rglob("*") if p.is_file())
-    fd, tmp_name = tempfile.mkstemp(dir=out_zip.parent, prefix=f".{out_zip.name}.", suffix=".partial")
+    try:
+        fd, tmp_name = tempfile.mkstemp(dir=out_zip.parent, prefix=f".{out_zip.name}.", suffix=".partial")
+    except OSError as exc:
+        raise StoreError(f"{out_zip}: cannot be written in {out_zip.parent} ({exc.strerror or exc})") from None
     os.close(fd)
     tmp = Path(tmp_name)
     try:
@@ -926,6 +936,11 @@ def pack(path: str | Path, out_zip: str | Path, overwrite: bool = False, mesh_ch
                 z.writestr(rel, data)
             z.writestr(MANIFEST, "\n".join(lines) + "\n")
         os.replace(tmp, out_zip)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        if exc.filename not in (None, str(tmp), tmp):
+            raise
+        raise StoreError(f"{out_zip}: cannot be written ({exc.strerror or exc}); nothing was left there") from None
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise

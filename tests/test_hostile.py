@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import re
 import shutil
 import zipfile
@@ -208,6 +209,20 @@ def p_bad_old_chunk(out):
     c = d["store"] / "cracker_box/fetch/contact_map/c/1/0"
     c.write_bytes(c.read_bytes()[:50])
     return d
+
+
+def p_fifo(out):
+    s = _store(out)
+    c = s / "cracker_box/fetch/q/c/0/0"
+    c.unlink()
+    os.mkfifo(c)
+    return {"store": s}
+
+
+def p_link_into_store(out):
+    d = p_build_dir(out)
+    (out / "link").symlink_to(d["store"] / "cracker_box")
+    return {**d, "link": out / "link"}
 
 
 def p_zip(tamper):
@@ -421,6 +436,17 @@ CASES = [
     Case("build into a store whose hand group is gone", "damage",
          lambda out: (lambda d: (shutil.rmtree(d["store"] / "cracker_box/panda"), d)[1])(p_build_dir(out)),
          B, 2, ["lacks the arrays of hand(s) ['panda']"], keep="store"),
+    Case("a chunk replaced by a named pipe", "silent", p_fifo, V, 1, ["c/0/0 is not a regular file"]),
+    Case("a chunk replaced by a named pipe, opened", "silent", p_fifo, I, 2, ["c/0/0 is not a regular file"]),
+    Case("a shape edited to 10^8", "silent", p_meta("cracker_box/fetch/sim_success", "shape", [10**8]), I, 2,
+         ["cracker_box/fetch/sim_success: shape (100000000,), the schema says (G,)"]),
+    Case("sample out= through a link into a store", "damage", p_link_into_store,
+         ["ngdata", "sample", "object=cracker_box", "hand=fetch", "n=2", "out={link}/run"], 2,
+         ["inside the dataset store"], keep="store"),
+    Case("sample into an earlier sample's out=", "damage",
+         lambda out: (lambda d: {**d, "grasps": d["store"].parent / "work/grasps/cracker_box/fetch"})(p_build_dir(out)),
+         ["ngdata", "sample", "object=cracker_box", "hand=panda", "n=2", "out={grasps}"], 2,
+         ["holds the grasps of an earlier `ngdata sample`", "overwrite=true"], keep="grasps"),
     Case("build out= the store itself", "damage", p_build_dir, ["ngdata", "build", "out={store}", *TINY], 2,
          ["inside the dataset store"], keep="store"),
     Case("sample out= inside a store", "damage", p_build_dir,
@@ -478,11 +504,13 @@ CASES = [
 
 
 def _tree(path: Path) -> dict:
+    """Every file under ``path`` and its SHA-256, but Hydra's own records of each run (``.hydra/<time>/``,
+    ``cli.log``), which a refused Hydra command adds beside what it refused to touch."""
     path = Path(path)
     if path.is_file():
         return {"": hashlib.sha256(path.read_bytes()).hexdigest()}
     return {p.relative_to(path).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(path.rglob("*")) if p.is_file()}
+            for p in sorted(path.rglob("*")) if p.is_file() and ".hydra" not in p.parts and p.name != "cli.log"}
 
 
 @pytest.fixture(scope="module")

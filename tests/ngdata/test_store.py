@@ -387,7 +387,7 @@ def test_pack_refuses_damage_existing_targets_and_cleans_up(tiny_store, tmp_path
         raise OSError(28, "No space left on device")
 
     monkeypatch.setattr(zipfile.ZipFile, "writestr", fail)
-    with pytest.raises(OSError, match="No space left"):
+    with pytest.raises(StoreError, match="taken.zip: cannot be written \\(No space left on device\\)"):
         pack(tiny_store, target, overwrite=True, mesh_check=False)
     assert target.read_bytes() == b"someone's file"  # not replaced, and no partial file left beside it
     assert sorted(p.name for p in tmp_path.iterdir() if p.is_file()) == ["taken.zip"]
@@ -477,3 +477,35 @@ def test_the_format_doc_tables_come_from_the_schema():
 
     doc = (Path(__file__).parents[2] / "docs" / "dataset_format.md").read_text()
     assert markdown_table(OBJECT_SPECS) in doc and markdown_table(HAND_SPECS) in doc
+
+
+def test_a_second_build_into_the_same_out_is_refused_while_one_runs(tmp_path):
+    from ngdata.build import build_lock, run_build
+
+    out = tmp_path / "busy"
+    with build_lock(out):
+        with pytest.raises(NgDataError, match="another `ngdata build` is running into this folder"):
+            run_build(tiny_plan(out), show_progress=False)
+    assert not (out / "dataset.zarr").exists()
+
+
+def test_editing_refuses_damaged_or_missing_stores(tiny_store, tmp_path):
+    from ngdata.store import editing
+
+    with pytest.raises(StoreError, match="no such dataset store"):
+        with editing(tmp_path / "nowhere.zarr"):
+            pass
+    bad = _copy(tiny_store, tmp_path)
+    c = bad / "cracker_box/panda/contact_map/c/1/0"
+    c.write_bytes(c.read_bytes()[:40])
+    before = _tree(bad)
+    with pytest.raises(StoreError, match="does not validate, so it is not edited"):
+        with editing(bad) as root:
+            root["cracker_box/panda"].attrs["note"] = 1
+    assert _tree(bad) == before
+    good = _copy(tiny_store, tmp_path / "g")
+    with pytest.raises(RuntimeError, match="changed my mind"):  # an error inside: no digests recorded
+        with editing(good) as root:
+            root["cracker_box/fetch/sim_success"][0] = not root["cracker_box/fetch/sim_success"][0]
+            raise RuntimeError("changed my mind")
+    assert any("sim_success: contents differ" in p for p in validate(good, mesh_check=False))
