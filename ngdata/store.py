@@ -512,6 +512,32 @@ def _expected_files(ds: Dataset, keys: set[str]) -> tuple[list[str], set[str]]:
     return out, expected
 
 
+def _consolidated_problems(path: Path, keys: set[str]) -> list[str]:
+    """The root zarr.json's consolidated copy of every node's metadata must be that node's own
+    zarr.json (ngdata reads the nodes; a plain ``zarr.open_group`` reads the copy)."""
+    import json
+
+    try:
+        root = json.loads(_read_file(path, "zarr.json"))
+    except (OSError, KeyError, ValueError) as exc:
+        return [f"zarr.json: unreadable ({exc})"]
+    copies = ((root.get("consolidated_metadata") or {}).get("metadata") or {}) if isinstance(root, dict) else {}
+    out = []
+    for node, meta in sorted(copies.items()):
+        name = f"{node}/zarr.json"
+        if name not in keys:
+            continue  # (a missing node is reported as such)
+        try:
+            own = json.loads(_read_file(path, name))
+        except (OSError, KeyError, ValueError):
+            continue  # (reported where the node is read)
+        strip = ("consolidated_metadata",)  # (zarr adds an empty one to each group's copy)
+        if {k: v for k, v in own.items() if k not in strip} != {k: v for k, v in meta.items() if k not in strip}:
+            out.append(f"{node}: the consolidated copy of its metadata in the root zarr.json differs from "
+                       f"{name} (edited)")
+    return out
+
+
 def _root_problems(ds: Dataset) -> list[str]:
     """The root attributes' types and consistency, and their digest."""
     a, out = ds.attrs, []
@@ -574,7 +600,7 @@ def validate(path: str | Path, mesh_check: bool = True, mesh_samples: int = 512)
         return [*problems, str(exc)]
     if links:  # reading a pipe or a device would block or never end: nothing more is read
         return [*problems, *(f"{k} (a store holds only its own regular files)" for k in links)]
-    problems += missing
+    problems += missing + _consolidated_problems(path, keys)
     extra = sorted(keys - expected)
     if extra:
         problems.append(f"{extra[0]}: a file the schema does not know{f' (and {len(extra) - 1} more)' if len(extra) > 1 else ''}")

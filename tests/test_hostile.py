@@ -211,6 +211,15 @@ def p_bad_old_chunk(out):
     return d
 
 
+def p_consolidated(out):
+    s = _store(out)
+    m = s / "zarr.json"
+    doc = json.loads(m.read_text())
+    doc["consolidated_metadata"]["metadata"]["cracker_box"]["attributes"]["offset_m"] = [0.1, 0.1, 0.1]
+    m.write_text(json.dumps(doc))
+    return {"store": s}
+
+
 def p_fifo(out):
     s = _store(out)
     c = s / "cracker_box/fetch/q/c/0/0"
@@ -436,6 +445,8 @@ CASES = [
     Case("build into a store whose hand group is gone", "damage",
          lambda out: (lambda d: (shutil.rmtree(d["store"] / "cracker_box/panda"), d)[1])(p_build_dir(out)),
          B, 2, ["lacks the arrays of hand(s) ['panda']"], keep="store"),
+    Case("the consolidated metadata edited", "silent", p_consolidated, V, 1,
+         ["cracker_box: the consolidated copy of its metadata in the root zarr.json differs"]),
     Case("a chunk replaced by a named pipe", "silent", p_fifo, V, 1, ["c/0/0 is not a regular file"]),
     Case("a chunk replaced by a named pipe, opened", "silent", p_fifo, I, 2, ["c/0/0 is not a regular file"]),
     Case("a shape edited to 10^8", "silent", p_meta("cracker_box/fetch/sim_success", "shape", [10**8]), I, 2,
