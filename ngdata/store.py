@@ -600,7 +600,8 @@ def validate(path: str | Path, mesh_check: bool = True, mesh_samples: int = 512)
         return [*problems, str(exc)]
     if links:  # reading a pipe or a device would block or never end: nothing more is read
         return [*problems, *(f"{k} (a store holds only its own regular files)" for k in links)]
-    problems += missing + _consolidated_problems(path, keys)
+    problems += missing
+    consolidated = _consolidated_problems(path, keys)  # listed last: ngdata reads the nodes themselves
     extra = sorted(keys - expected)
     if extra:
         problems.append(f"{extra[0]}: a file the schema does not know{f' (and {len(extra) - 1} more)' if len(extra) > 1 else ''}")
@@ -613,7 +614,7 @@ def validate(path: str | Path, mesh_check: bool = True, mesh_samples: int = 512)
             problems += found
         except StoreError as exc:
             problems.append(str(exc))
-    return problems
+    return problems + consolidated
 
 
 def _dims_problem(dims, keys: str, prefix: str) -> str | None:
