@@ -45,9 +45,8 @@ from ngdata.schema import (
     ROOT_ATTRS,
     SCHEMA,
     SCHEMA_VERSION,
-    attrs_digest,
     create_array,
-    digest,
+    group_digests,
 )
 from ngdata.sdf_samples import SDFSettings
 from ngdata.store import SPLITS, StoreError, check_schema, has_checksums
@@ -654,10 +653,6 @@ def _check_built(store: Path) -> None:
                           f"{problems[0]}); it is left incomplete")
 
 
-def _group_digests(grp, specs) -> dict:
-    return {name: digest(grp[name]) for name in specs}
-
-
 @contextlib.contextmanager
 def build_lock(out: Path):
     """Hold ``<out>/.build.lock`` (an exclusive, non-blocking ``flock``) for the whole build: a second
@@ -790,15 +785,14 @@ def _run_build(plan: BuildPlan, sources: dict, out: Path, store: Path, config: d
         built_now = o in plan.objects or "sha256" not in og.attrs
         stats[o] = {"hands": {}, "normalisation": {**og.attrs["normalisation"], "scale_m": og.attrs["scale_m"]}}
         if built_now:
-            og.attrs["sha256"] = {**_group_digests(og, OBJECT_SPECS), "@attrs": attrs_digest(dict(og.attrs), OBJECT_ATTRS)}
+            og.attrs["sha256"] = group_digests(og, OBJECT_SPECS, OBJECT_ATTRS)
         for h in plan.hands:
             hg = og[h]
             if built_now or "statistics" not in hg.attrs:  # (the objects of earlier builds are not read again)
                 hg.attrs["statistics"] = hand_statistics(hg)
             s = {**hg.attrs["statistics"], "license": hg.attrs["license"]}
             if built_now:
-                hg.attrs["sha256"] = {**_group_digests(hg, HAND_SPECS),
-                                      "@attrs": attrs_digest(dict(hg.attrs), HAND_ATTRS)}
+                hg.attrs["sha256"] = group_digests(hg, HAND_SPECS, HAND_ATTRS)
             stats[o]["hands"][h] = s
     provenance = {"created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "git_revision": _git_revision(),
                   "packages": _package_versions()}
@@ -808,7 +802,7 @@ def _run_build(plan: BuildPlan, sources: dict, out: Path, store: Path, config: d
     summary = _summary(out, store, root, stats, n_left, time.time() - t_start, t_grasps, t_scenes, timings,
                        summaries, workers)
     root.attrs.update({"provenance": provenance, "build_seconds": summary["seconds"], "statistics": stats})
-    root.attrs["sha256"] = {"@attrs": attrs_digest(dict(root.attrs), ROOT_ATTRS)}
+    root.attrs["sha256"] = group_digests(root, {}, ROOT_ATTRS)
     _check_built(store)
     zarr.consolidate_metadata(zarr.storage.LocalStore(str(store)))
     root = _open_store(store, "r+")

@@ -165,6 +165,12 @@ def attrs_digest(attrs: dict, keys: tuple[str, ...]) -> str:
     return hashlib.sha256(json.dumps(doc, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
 
 
+def group_digests(group, specs: dict[str, ArraySpec], attr_keys: tuple[str, ...]) -> dict:
+    """A group's ``sha256`` attribute: each of its ``specs`` arrays' :func:`digest` and, under
+    ``"@attrs"``, the :func:`attrs_digest` of its ``attr_keys`` (the root has no arrays: ``specs={}``)."""
+    return {**{name: digest(group[name]) for name in specs}, "@attrs": attrs_digest(dict(group.attrs), attr_keys)}
+
+
 def codec_problem(array) -> str | None:
     """What differs between ``array``'s codec chain and the schema's (bytes, little-endian where the
     dtype has more than one byte; zstd level 0; crc32c), or None."""

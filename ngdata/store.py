@@ -46,6 +46,7 @@ from ngdata.schema import (
     attrs_digest,
     codec_problem,
     digest,
+    group_digests,
     version_tuple,
 )
 
@@ -913,11 +914,9 @@ def editing(path: str | Path):
     with zarr.config.set({"array.write_empty_chunks": True}):
         yield root
         ds = Dataset(root, path)
-        for prefix, grp, specs in _groups(ds):
-            keys = HAND_ATTRS if specs is HAND_SPECS else OBJECT_ATTRS
-            grp.attrs["sha256"] = {**{n: digest(child(grp, n, prefix, "array")) for n in specs},
-                                   "@attrs": attrs_digest(dict(grp.attrs), keys)}
-        root.attrs["sha256"] = {"@attrs": attrs_digest(dict(root.attrs), ROOT_ATTRS)}
+        for _, grp, specs in _groups(ds):
+            grp.attrs["sha256"] = group_digests(grp, specs, HAND_ATTRS if specs is HAND_SPECS else OBJECT_ATTRS)
+        root.attrs["sha256"] = group_digests(root, {}, ROOT_ATTRS)
         zarr.consolidate_metadata(zarr.storage.LocalStore(str(path)))
 
 

@@ -94,3 +94,17 @@ def run_json(name: str, *args: str, cwd=None):
     proc = run_script(name, *args, cwd=cwd)
     assert proc.returncode == 0, proc.stderr[-2000:]
     return json.loads(proc.stdout), proc  # json.loads fails on any banner or second document
+
+
+def tampered_zip(src, dst, name: str, mask: int = 1):
+    """A copy of the zip ``src`` at ``dst`` with the last byte of its entry ``name`` XOR-ed with
+    ``mask`` (the zip's own CRCs recomputed: only the store's manifest can tell). Returns ``dst``."""
+    import zipfile
+
+    with zipfile.ZipFile(src) as zin, zipfile.ZipFile(dst, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item.filename)
+            if item.filename == name:
+                data = data[:-1] + bytes([data[-1] ^ mask])
+            zout.writestr(item, data)
+    return dst

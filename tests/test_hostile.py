@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 import zarr
 
-from tests.conftest import run_script
+from tests.conftest import run_script, tampered_zip
 
 #: The tiny store's build settings as ``ngdata build`` overrides (tests/conftest.py ``tiny_plan``).
 TINY = ["objects=[cracker_box]", "hands=[fetch,panda,barrett]", "grasps_per_hand=4", "train_per_hand=3",
@@ -240,14 +240,7 @@ def p_zip(tamper):
 
         z = pack(out.parent / "tiny" / "dataset.zarr", out / "t.zip", mesh_check=False)
         if tamper == "bit":
-            bad = out / "bad.zip"
-            with zipfile.ZipFile(z) as src, zipfile.ZipFile(bad, "w") as dst:
-                for item in src.infolist():
-                    data = src.read(item.filename)
-                    if item.filename == "cracker_box/panda/q/c/0/0":
-                        data = data[:-1] + bytes([data[-1] ^ 4])
-                    dst.writestr(item, data)
-            return {"store": bad}
+            return {"store": tampered_zip(z, out / "bad.zip", "cracker_box/panda/q/c/0/0", mask=4)}
         if tamper == "extra":
             with zipfile.ZipFile(z, "a") as dst:
                 dst.writestr("cracker_box/extra.txt", "hello")

@@ -11,7 +11,7 @@ import zarr
 from ngdata.errors import NgDataError, UnknownNameError
 from ngdata.schema import HAND_SPECS
 from ngdata.store import StoreError, info, open_dataset, pack, validate
-from tests.conftest import tiny_plan
+from tests.conftest import tampered_zip, tiny_plan
 
 
 def _copy(store, tmp_path) -> Path:
@@ -127,13 +127,7 @@ def test_pack_writes_a_zip_that_reads_and_validates(tiny_store, tmp_path):
     b = open_dataset(tiny_store).object("cracker_box").hand("fetch").contact_maps
     np.testing.assert_array_equal(a, b)
     # tamper with one chunk: the manifest catches it
-    tampered = tmp_path / "tampered.zip"
-    with zipfile.ZipFile(z) as src, zipfile.ZipFile(tampered, "w") as dst:
-        for item in src.infolist():
-            data = src.read(item.filename)
-            if item.filename.startswith("cracker_box/fetch/contact_map/c/0"):
-                data = data[:-1] + bytes([data[-1] ^ 1])
-            dst.writestr(item, data)
+    tampered = tampered_zip(z, tmp_path / "tampered.zip", "cracker_box/fetch/contact_map/c/0/0")
     problems = validate(tampered)
     assert problems and problems[0].startswith("cracker_box/fetch/contact_map/c/0") and "SHA-256" in problems[0]
 
@@ -355,13 +349,7 @@ def test_open_dataset_verifies_a_packed_zip(tiny_store, tmp_path, caplog):
     import logging
 
     z = pack(tiny_store, tmp_path / "tiny.zip", mesh_check=False)
-    tampered = tmp_path / "tampered.zip"
-    with zipfile.ZipFile(z) as src, zipfile.ZipFile(tampered, "w") as dst:
-        for item in src.infolist():
-            data = src.read(item.filename)
-            if item.filename == "cracker_box/fetch/epsilon_l1/c/0":
-                data = data[:-1] + bytes([data[-1] ^ 1])
-            dst.writestr(item, data)
+    tampered = tampered_zip(z, tmp_path / "tampered.zip", "cracker_box/fetch/epsilon_l1/c/0")
     with pytest.raises(StoreError, match="differs from its manifest .*epsilon_l1/c/0"):
         open_dataset(tampered)
     with caplog.at_level(logging.INFO, logger="ngdata.store"):
