@@ -70,6 +70,14 @@ EVAL ?= infer.samples=2048
 # shell around the hand (sdf.shell_fraction; docs/training.md, "Deviations"). BUILD= for the paper's.
 BUILD ?= $(if $(filter cpu cpu_fp32,$(EXP)),sdf.shell_fraction=0.25)
 ROOT ?= outputs
+# The build preset (conf/preset/): `paper` is the paper's dataset; `demo` (10 grasps per hand) is the
+# reduced scale that fits all seven objects into a few hours of two CPU cores (docs/results.md says which).
+PRESET ?= paper
+# The pose + pick runs per object (the rules below): tabletop clean, grid clean, paper clean, paper
+# realistic, tabletop realistic.
+POSE_RUNS ?= pose.json pose_grid/pose.json pose_paper/pose.json pose_paper_real/pose.json pose_real/pose.json
+# Training settings beyond the experiment's (e.g. TRAIN=trainer.threads=1 beside `make -j2`).
+TRAIN ?=
 DATA := $(ROOT)/datasets
 RUNS := $(ROOT)/train/$(EXP)
 TABLES := $(ROOT)/table/$(EXP)
@@ -77,9 +85,7 @@ TABLES := $(ROOT)/table/$(EXP)
 # The realistic observation for Table 2 (docs/downstream.md, "What the camera sees"), fixed before any run.
 REAL ?= observation=kinect object_scale_sigma=0.02 object_bump_m=0.002 rest_by_drop=true
 
-paper-tables: $(foreach o,$(OBJECTS),$(RUNS)/$(o)/eval/pose.json $(RUNS)/$(o)/eval/pose_grid/pose.json \
-		$(RUNS)/$(o)/eval/pose_paper/pose.json $(RUNS)/$(o)/eval/pose_paper_real/pose.json \
-		$(RUNS)/$(o)/eval/pose_real/pose.json $(RUNS)/$(o)/eval/transfer.json)
+paper-tables: $(foreach o,$(OBJECTS),$(foreach p,$(POSE_RUNS),$(RUNS)/$(o)/eval/$(p)) $(RUNS)/$(o)/eval/transfer.json)
 	$(BIN)/ngmodel table $(foreach o,$(OBJECTS),$(RUNS)/$(o)/eval) out=$(TABLES)
 	@echo "tables: $(TABLES)/table.md"
 
@@ -87,11 +93,11 @@ paper-tables: $(foreach o,$(OBJECTS),$(RUNS)/$(o)/eval/pose.json $(RUNS)/$(o)/ev
 .SECONDARY:
 
 $(DATA)/%/build_summary.json: | $(STAMP)
-	$(BIN)/ngdata build preset=paper 'objects=[$*]' out=$(DATA)/$* build.workers=$(WORKERS) $(BUILD)
+	$(BIN)/ngdata build preset=$(PRESET) 'objects=[$*]' out=$(DATA)/$* build.workers=$(WORKERS) $(BUILD)
 
 $(RUNS)/%/checkpoints/final.ckpt: $(DATA)/%/build_summary.json | $(STAMP)
 	$(BIN)/ngmodel train experiment=$(EXP) object=$* dataset=$(DATA)/$*/dataset.zarr out=$(RUNS)/$* \
-		trainer.checkpoint_every=5 $(if $(wildcard $(RUNS)/$*/checkpoints/last.ckpt),resume=last)
+		trainer.checkpoint_every=5 $(TRAIN) $(if $(wildcard $(RUNS)/$*/checkpoints/last.ckpt),resume=last)
 
 $(RUNS)/%/eval/results.json: $(RUNS)/%/checkpoints/final.ckpt | $(STAMP)
 	$(BIN)/ngmodel eval checkpoint=$(RUNS)/$* $(EVAL)

@@ -40,6 +40,7 @@ from ngmodel.pose import (
     Scene,
     check_cloud,
     contact_points_world,
+    contact_region,
     estimate_baseline,
     match_contacts,
     pose_errors,
@@ -889,9 +890,11 @@ def run_pose(conf: PoseRunConf) -> dict:
                 trials.append(row)
                 drawn.append((k, cloud.points, T_true, base.T_world_object, None))
                 continue
+            region = contact_region(ctx.phi[g])  # where the executed grasp touches the object
+            row["baseline"] = pose_errors(base.T_world_object, T_true, points_m, ctx.centre, region)
             row.update(grasp=int(ctx.store_idx[g]), contact_points=len(matched), seconds_contact=est.seconds["contact"],
                        contact_kept=refined.contact_kept,
-                       contact=pose_errors(refined.T_world_object, T_true, points_m, ctx.centre),
+                       contact=pose_errors(refined.T_world_object, T_true, points_m, ctx.centre, region),
                        T_contact=refined.T_world_object.tolist())
             for key, T_est in (("baseline", base.T_world_object), ("contact", refined.T_world_object)):
                 r = sim.pick(T_true, T_est @ T_base[g], q[g])
@@ -936,17 +939,50 @@ def _outcome(trial: dict) -> str:
     return f"{b}" if b == c == "no reachable grasp" else f"baseline {b}, with contact {c}"
 
 
+REGION_OFF_MM = 10.0  # a pose this far off at the grasp's contact region (region_adds_mm) is "off there"
+
+
+def failure_cause(trial: dict, key: str) -> str | None:
+    """Why the pick through the ``key`` ("baseline" or "contact") pose failed, None where it held:
+    ``no reachable grasp`` (no grasp clears the table under the estimate); ``fails at the true pose``
+    (the oracle's pick failed too: the scene, not the pose); ``off at the contacts, turned`` / ``off at
+    the contacts, slid`` (the contact region more than :data:`REGION_OFF_MM` from the true surface, the
+    rotation error above / up to 90 degrees); ``near, but <reason>`` (the pose was close where the hand
+    touches and the pick still failed: the simulator's reason)."""
+    if trial.get(f"success_{key}"):
+        return None
+    if trial.get("grasp") is None:
+        return "no reachable grasp"
+    if not trial.get("success_true_pose"):
+        return "fails at the true pose"
+    err = trial.get(key) or {}
+    off = err.get("region_adds_mm")
+    if off is not None and off > REGION_OFF_MM:
+        return "off at the contacts, turned" if err["rotation_deg"] > 90 else "off at the contacts, slid"
+    return f"near, but {trial.get(f'reason_{key}', 'failed')}"
+
+
 def summarise_pose(trials: list[dict]) -> dict:
     out = {"trials": len(trials), "with_grasp": sum(t["grasp"] is not None for t in trials)}
     for key in ("baseline", "contact"):
         errs = [t[key] for t in trials if key in t]
         if errs:
-            a = {m: np.array([e[m] for e in errs]) for m in errs[0]}
+            a = {m: np.array([e[m] for e in errs if m in e]) for m in {m for e in errs for m in e}}
             out[key] = {"rotation_deg_median": float(np.median(a["rotation_deg"])),
                         "translation_mm_median": float(np.median(a["translation_mm"])),
                         "adds_mm_mean": float(a["adds_mm"].mean()), "adds_mm_median": float(np.median(a["adds_mm"])),
                         "adds_below_10mm": float((a["adds_mm"] < 10).mean()),
                         "adds_below_20mm": float((a["adds_mm"] < 20).mean())}
+            for m in ("region_add_mm", "region_adds_mm"):  # at the executed grasp's contact region
+                if len(a.get(m, ())):
+                    out[key][f"{m}_median"] = float(np.median(a[m]))
+    causes: dict[str, dict[str, int]] = {}
+    for key in ("baseline", "contact"):
+        for t in trials:
+            c = failure_cause(t, key)
+            if c is not None:
+                causes.setdefault(key, {})[c] = causes.setdefault(key, {}).get(c, 0) + 1
+    out["failure_causes"] = {k: dict(sorted(v.items(), key=lambda kv: (-kv[1], kv[0]))) for k, v in causes.items()}
     reach = [t for t in trials if t["grasp"] is not None]
     # trials executed through a kept twin, and through a fallback twin (PoseRunConf.twin_fallback)
     out["twin_used"] = sum(t.get("hypothesis", 0) > 0 and not t.get("fallback", False) for t in trials)

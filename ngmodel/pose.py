@@ -576,8 +576,15 @@ def rest_on_table(T_world_object: np.ndarray, object_points_m: np.ndarray, table
     return T
 
 
-def pose_errors(T_est: np.ndarray, T_true: np.ndarray, object_points_m: np.ndarray, centre_m: np.ndarray) -> dict:
-    """Rotation error (deg), centre translation error (mm), ADD and ADD-S (mm) of a pose estimate."""
+def pose_errors(T_est: np.ndarray, T_true: np.ndarray, object_points_m: np.ndarray, centre_m: np.ndarray,
+                region: np.ndarray | None = None) -> dict:
+    """Rotation error (deg), centre translation error (mm), ADD and ADD-S (mm) of a pose estimate.
+
+    ``region`` ((N,) bool over ``object_points_m``), the executed grasp's contact region, adds the error
+    where the hand meets the object: ``region_add_mm``, the mean distance of the region's points under the
+    estimate from where they truly are, and ``region_adds_mm``, the mean distance of the region's points
+    under the estimate from the true object's nearest point (0 where a symmetric twin puts some surface
+    where the hand expects it)."""
     from scipy.spatial import cKDTree
 
     dR = T_est[:3, :3] @ T_true[:3, :3].T
@@ -588,5 +595,20 @@ def pose_errors(T_est: np.ndarray, T_true: np.ndarray, object_points_m: np.ndarr
     pt = object_points_m @ T_true[:3, :3].T + T_true[:3, 3]
     add = float(np.linalg.norm(pe - pt, axis=1).mean())
     adds = float(cKDTree(pe).query(pt)[0].mean())
-    return {"rotation_deg": rot, "translation_mm": 1e3 * float(np.linalg.norm(ce - ct)), "add_mm": 1e3 * add,
-            "adds_mm": 1e3 * adds}
+    out = {"rotation_deg": rot, "translation_mm": 1e3 * float(np.linalg.norm(ce - ct)), "add_mm": 1e3 * add,
+           "adds_mm": 1e3 * adds}
+    if region is not None and np.any(region):
+        out["region_add_mm"] = 1e3 * float(np.linalg.norm(pe[region] - pt[region], axis=1).mean())
+        out["region_adds_mm"] = 1e3 * float(cKDTree(pt).query(pe[region])[0].mean())
+    return out
+
+
+def contact_region(phi: np.ndarray, threshold: float = 0.5, least: int = 16) -> np.ndarray:
+    """(N,) bool: the object points of one grasp's contact map ``phi`` (N,) in [0, 1] at or above
+    ``threshold``; where fewer than ``least`` are, the ``least`` highest (a light touch still has a region)."""
+    phi = np.asarray(phi, float)
+    region = phi >= threshold
+    if region.sum() < least:
+        region = np.zeros(len(phi), bool)
+        region[np.argsort(-phi, kind="stable")[:least]] = True
+    return region

@@ -262,11 +262,14 @@ def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     results = [read_json_file(f, "an evaluation's results.json") for f in found]
     evaluations = [check_results(r, Path(f)) for r, f in zip(results, found, strict=True)]
     labels = evaluation_labels([Path(f).parent for f in found], [r["object"] for r in results])
-    rows = []
+    rows, evals = [], []
     for r, label, is_eval in zip(results, labels, evaluations, strict=True):
         if not is_eval:  # a folder of downstream results (pose.json, transfer.json), no Table 1 rows
             continue
         rows += table_rows(r, label)
+        evals.append((label, r))
+    if len(evals) > 1:
+        rows += mean_rows(evals)
     if len(set(labels)) > len(set(r.get("object") for r in results)):
         log.warning("some objects have several evaluations here; each is a row, and the pooled "
                     "downstream rows count every one of them")
@@ -274,6 +277,8 @@ def join_tables(paths: list[str | Path], out: str | Path) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     write_tables(out, rows)
     md = "\n".join(_table_markdown(rows)) + "\n"
+    if evals:
+        md += "\n" + targets_markdown(evals) + "\n" + retrieval_markdown(evals) + contacts_markdown(evals)
     pose, transfer, transfer_runs = downstream_rows(found, labels)
     pooled = pooled_transfer_matrix(transfer_runs)
     if pose or transfer:  # the evaluations also ran `ngmodel pose` / `ngmodel transfer`
@@ -287,6 +292,117 @@ def join_tables(paths: list[str | Path], out: str | Path) -> Path:
         (out / "table2.tex").write_text(downstream_latex(pose))
     (out / "table.md").write_text(md)
     return out / "table.md"
+
+
+# Table 1's targets (the hand-channel issue): a learned Chamfer within this x the exact-SDF row's, per cell
+HAND_CD_TARGET = 2.0
+OBJECT_CD_TARGET = 1.5
+NEAR_Z_TARGET = 0.95  # Near Z at least this x Near GT
+HANDS_ORDER = ("fetch", "panda", "barrett", "allegro", "human")
+
+
+def _mean(values) -> float:
+    v = [float(x) for x in values if x is not None and float(x) == float(x)]
+    return sum(v) / len(v) if v else float("nan")
+
+
+def mean_rows(evals: list[tuple[str, dict]]) -> list[tuple[str, dict]]:
+    """Table 1's mean rows over the objects (each object weighs the same): ours (test), the exact SDF,
+    the paper (over the objects it has), ours (train)."""
+    n = len(evals)
+    out = [(f"mean of {n} (ours, test)", {c: _mean(r["test"].get(c) for _, r in evals) for c in COLUMNS})]
+    if all(r.get("oracle") for _, r in evals):
+        out.append((f"mean of {n} (exact SDF, test)", {c: _mean(r["oracle"].get(c) for _, r in evals) for c in COLUMNS}))
+    papers = [r["paper"] for _, r in evals if r.get("paper")]
+    if papers:
+        out.append((f"mean of {len(papers)} (paper)", {c: _mean(p.get(c) for p in papers) for c in COLUMNS}))
+    out.append((f"mean of {n} (ours, train)", {c: _mean(r["train"].get(c) for _, r in evals) for c in COLUMNS}))
+    return out
+
+
+def _ratio_cell(ours, ref, target: float) -> tuple[str, bool | None]:
+    """``ours / ref`` as ``1.3x`` (met) or ``**3.1x (+1.1x)**`` (missed by that much beyond the target)."""
+    if ours is None or ref is None or not float(ref) > 0 or float(ours) != float(ours):
+        return "-", None
+    x = float(ours) / float(ref)
+    return (f"{x:.2f}x", True) if x <= target else (f"**{x:.2f}x (+{x - target:.2f})**", False)
+
+
+def targets_markdown(evals: list[tuple[str, dict]]) -> str:
+    """Table 1 against its targets, per object: each learned Chamfer over the exact-SDF row's (object
+    within :data:`OBJECT_CD_TARGET` x, each hand within :data:`HAND_CD_TARGET` x) and Near Z over
+    Near GT (at least :data:`NEAR_Z_TARGET`); a missed cell in bold with how far beyond the target."""
+    md = ["### Table 1 against its targets", "",
+          f"Ours (test) over the exact-SDF row: object within {OBJECT_CD_TARGET}x, each hand within "
+          f"{HAND_CD_TARGET}x; Near Z at least {NEAR_Z_TARGET} x Near GT. A miss is in bold, with how far beyond "
+          "the target it is.", "",
+          "| object | CD obj | " + " | ".join(h.capitalize() if h != "human" else "Human" for h in HANDS_ORDER)
+          + " | Near Z / Near GT |", "|---" * (len(HANDS_ORDER) + 3) + "|"]
+    met = total = 0
+    for label, r in evals:
+        ref = r.get("oracle") or {}
+        cells = [_ratio_cell(r["test"].get("cd_object"), ref.get("cd_object"), OBJECT_CD_TARGET)]
+        cells += [_ratio_cell(r["test"].get(f"cd_{h}"), ref.get(f"cd_{h}"), HAND_CD_TARGET) for h in HANDS_ORDER]
+        nz, ng = r["test"].get("near_z"), r["test"].get("near_gt")
+        if nz is not None and ng:
+            x = float(nz) / float(ng)
+            cells.append((f"{x:.2f}" if x >= NEAR_Z_TARGET else f"**{x:.2f} (-{NEAR_Z_TARGET - x:.2f})**",
+                          x >= NEAR_Z_TARGET))
+        else:
+            cells.append(("-", None))
+        met += sum(ok is True for _, ok in cells)
+        total += sum(ok is not None for _, ok in cells)
+        md.append(f"| {label} | " + " | ".join(c for c, _ in cells) + " |")
+    md += ["", f"{met} of {total} cells meet their target."]
+    return "\n".join(md) + "\n"
+
+
+def retrieval_markdown(evals: list[tuple[str, dict]]) -> str:
+    """Retrieval at K = 1, 3, 5, 10 (test against train, all hands), per object and the mean."""
+    ks = sorted({int(k) for _, r in evals for k in r.get("retrieval", {}).get("all", {}) if str(k).isdigit()})
+    if not ks:
+        return ""
+    keys = ("near_z", "near_gt", "far_z", "far_gt")
+    md = ["### Retrieval at K (test against train, all hands)", "",
+          "Cell: Near Z / Near GT / Far Z / Far GT, each the mean contact-map similarity of the K retrieved "
+          "training grasps.", "", "| object | " + " | ".join(f"K = {k}" for k in ks) + " |", "|---" * (len(ks) + 1) + "|"]
+
+    def cell(ret: dict, k: int) -> str:
+        v = ret.get(str(k)) or ret.get(k) or {}
+        return " / ".join(_fmt(v.get(x)) for x in keys)
+
+    for label, r in evals:
+        md.append(f"| {label} | " + " | ".join(cell(r.get("retrieval", {}).get("all", {}), k) for k in ks) + " |")
+    if len(evals) > 1:
+        mean = {str(k): {x: _mean((r.get("retrieval", {}).get("all", {}).get(str(k)) or {}).get(x) for _, r in evals)
+                         for x in keys} for k in ks}
+        md.append(f"| mean of {len(evals)} | " + " | ".join(cell(mean, k) for k in ks) + " |")
+    return "\n".join(md) + "\n"
+
+
+def contacts_markdown(evals: list[tuple[str, dict]]) -> str:
+    """The contacts decoded from the inferred codes against the true contacts of the nearest training
+    grasp and of the test grasp itself: precision / recall per hand, pooled over the objects by scenes."""
+    per_hand: dict[str, list[dict]] = {}
+    for _, r in evals:
+        for h, c in (r.get("contacts") or {}).items():
+            if isinstance(c, dict) and c.get("scenes"):
+                per_hand.setdefault(h, []).append(c)
+    if not per_hand:
+        return ""
+    cfg = evals[0][1].get("config", {})
+    md = ["", "### Decoded contacts", "",
+          f"Object points within {1e3 * cfg.get('contact_m', 0.005):.0f} mm of the decoded hand surface, against the "
+          f"true contacts matched within {1e3 * cfg.get('contact_radius_m', 0.01):.0f} mm; pooled over the objects "
+          "by test scenes.", "",
+          "| hand | precision, nearest training grasp | recall, nearest | precision, own grasp | recall, own | scenes |",
+          "|---|---|---|---|---|---|"]
+    for h in [h for h in HANDS_ORDER if h in per_hand] + sorted(set(per_hand) - set(HANDS_ORDER)):
+        rows = per_hand[h]
+        md.append(f"| {h} | " + " | ".join(_fmt(_pooled(rows, k, "scenes")) for k in
+                                           ("precision_nearest", "recall_nearest", "precision_own", "recall_own"))
+                  + f" | {sum(r['scenes'] for r in rows)} |")
+    return "\n".join(md) + "\n"
 
 
 def write_report(out: Path, results: dict) -> Path:
@@ -400,9 +516,11 @@ def pose_markdown(results: dict) -> str:
         for m, label in (("rotation_deg_median", "rotation error, median (deg)"),
                          ("translation_mm_median", "translation error, median (mm)"),
                          ("adds_mm_median", "ADD-S, median (mm)"), ("adds_below_10mm", "ADD-S < 10 mm"),
-                         ("adds_below_20mm", "ADD-S < 20 mm")):
+                         ("adds_below_20mm", "ADD-S < 20 mm"),
+                         ("region_add_mm_median", "error at the grasp's contacts, median (mm)"),
+                         ("region_adds_mm_median", "contacts to the true surface, median (mm)")):
             c = s.get("contact", {}).get(m)
-            md.append(f"| {label} | {_fmt(s['baseline'][m])} | {_fmt(c)} | |")
+            md.append(f"| {label} | {_fmt(s['baseline'].get(m))} | {_fmt(c)} | |")
     if s.get("mcnemar"):
         mc = s["mcnemar"]
         md += ["", f"Paired (the same scenes): {mc['contact_only']} trials succeed with contact only, "
@@ -414,9 +532,42 @@ def pose_markdown(results: dict) -> str:
            + (f" ({s['fallback_used']} through a twin beyond the objective's tolerance, no closer one leaving any)"
               if s.get("fallback_used") else "")
            + f"; {s['seconds_per_trial']:.1f} s of pose estimation per trial."]
+    md += _cause_lines(s.get("failure_causes"))
     if results.get("figure"):
         md += ["", "![pose](fig/pose.png)"]
     return "\n".join(md) + "\n"
+
+
+def _pooled_cause_lines(pose: list[dict]) -> list[str]:
+    """Failed picks by cause per estimator, summed over the objects: one column per (estimator, pose)."""
+    groups = [(est, rows) for est, rows in _by_estimator(pose) if any(r.get("failure_causes") for r in rows)]
+    if not groups:
+        return []
+    sums: dict[tuple[str, str], dict[str, int]] = {}
+    for est, rows in groups:
+        for key in ("baseline", "contact"):
+            d = sums.setdefault((est, key), {})
+            for r in rows:
+                for c, n in ((r.get("failure_causes") or {}).get(key) or {}).items():
+                    d[c] = d.get(c, 0) + n
+    names = sorted({c for d in sums.values() for c in d}, key=lambda c: (-sum(d.get(c, 0) for d in sums.values()), c))
+    cols = [(est, key) for est, _ in groups for key in ("baseline", "contact")]
+    return (["", "Failed picks by cause, all objects (ngmodel.downstream.failure_cause; columns: estimator, "
+             "baseline / with contact):", "",
+             "| cause | " + " | ".join(f"{est}, {'base' if key == 'baseline' else 'contact'}" for est, key in cols) + " |",
+             "|---" * (len(cols) + 1) + "|"]
+            + [f"| {c} | " + " | ".join(str(sums[col].get(c, 0)) for col in cols) + " |" for c in names])
+
+
+def _cause_lines(causes: dict | None) -> list[str]:
+    """Markdown table of failed picks by cause (ngmodel.downstream.failure_cause), baseline and with contact."""
+    if not causes:
+        return []
+    names = sorted({c for v in causes.values() for c in v},
+                   key=lambda c: (-sum(v.get(c, 0) for v in causes.values()), c))
+    return (["", "Failed picks by cause (ngmodel.downstream.failure_cause):", "",
+             "| cause | baseline | with contact |", "|---|---|---|"]
+            + [f"| {c} | {causes.get('baseline', {}).get(c, 0)} | {causes.get('contact', {}).get(c, 0)} |" for c in names])
 
 
 def refresh_index(folder: Path) -> Path:
@@ -431,7 +582,8 @@ SUCCESS_KEYS = ("success_baseline", "success_contact", "success_true_pose")
 POSE_COLUMNS = [("trials", "trials"), ("success_baseline", "baseline"), ("success_contact", "with contact"),
                 ("success_true_pose", "true pose"), ("rotation_deg_median", "rot. err. (deg), base / contact"),
                 ("translation_mm_median", "transl. err. (mm), base / contact"),
-                ("adds_mm_median", "ADD-S (mm), base / contact")]
+                ("adds_mm_median", "ADD-S (mm), base / contact"),
+                ("region_adds_mm_median", "at the contacts (mm), base / contact")]
 
 
 def _pooled(rows: list[dict], key: str, weight: str) -> float:
@@ -470,8 +622,9 @@ def downstream_rows(results_files: list[Path], labels: list[str] | None = None
                    "estimator": est, "trials": s["trials"], **{k: s[k] for k in SUCCESS_KEYS},
                    "contact_only": mc.get("contact_only"), "baseline_only": mc.get("baseline_only"),
                    "mcnemar_p": mc.get("p_value")}
-            for m in ("rotation_deg_median", "translation_mm_median", "adds_mm_median"):
+            for m in ("rotation_deg_median", "translation_mm_median", "adds_mm_median", "region_adds_mm_median"):
                 row[m] = (s.get("baseline", {}).get(m), s.get("contact", {}).get(m))
+            row["failure_causes"] = s.get("failure_causes")
             pose.append(row)
         if (folder / "transfer.json").exists():
             t = read_json_file(folder / "transfer.json", "the results of `ngmodel transfer`")
@@ -554,7 +707,9 @@ def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
                           + " | ".join(_pair(r[k]) for k, _ in POSE_COLUMNS[1:]) + f" | {_mcnemar_cell(r)} |")
             pooled = [_pooled(rows, k, "trials") for k in SUCCESS_KEYS]
             md.append(f"| {_all_objects(rows)} | {est} | {sum(r['trials'] for r in rows)} | "
-                      + " | ".join(_fmt(v) for v in pooled) + f" | | | | {_mcnemar_cell(_pooled_mcnemar(rows))} |")
+                      + " | ".join([*(_fmt(v) for v in pooled), *[""] * (len(POSE_COLUMNS) - 4),
+                                    _mcnemar_cell(_pooled_mcnemar(rows))]) + " |")
+        md += _pooled_cause_lines(pose)
     if transfer:
         md += ["", "## Human -> Fetch transfer per object", "",
                "Top-1 contact-map similarity of the transferred grasp, the oracle's, their ratio, and execution "

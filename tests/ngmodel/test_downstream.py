@@ -127,7 +127,10 @@ def test_pose_run_records_errors_and_pick_outcomes(smoke_run, tmp_path):
         assert t["baseline"]["adds_mm"] >= 0 and t["baseline"]["rotation_deg"] <= 180
         if t["grasp"] is not None:
             assert isinstance(t["success_contact"], bool) and "contact" in t
+            assert t["contact"]["region_adds_mm"] <= t["contact"]["region_add_mm"] + 1e-9
     s = r["summary"]
+    failed = sum(not t["success_baseline"] for t in r["trials"])
+    assert sum(s["failure_causes"].get("baseline", {}).values()) == failed
     assert 0 <= s["success_baseline"] <= 1 and 0 <= s["success_true_pose"] <= 1
     assert "pick success" in (tmp_path / "pose.md").read_text()
     assert r["figure"] and Path(r["figure"]).stat().st_size > 0  # a failure here is only a logged warning
@@ -262,6 +265,46 @@ def test_the_pose_summary_counts_kept_twins_and_fallbacks_apart():
     s = summarise_pose([row(0, False, 1), row(1, False, 2), row(2, True, 3), row(0, False, None)])
     assert (s["with_grasp"], s["twin_used"], s["fallback_used"]) == (3, 1, 1)
     assert s["success_baseline"] == 0.75 and s["success_baseline_reachable"] == 1.0
+
+
+def test_each_failed_pick_gets_one_cause_and_the_summary_counts_them():
+    from ngmodel.downstream import failure_cause, summarise_pose
+
+    def row(grasp=1, base=False, true=True, rot=5.0, off=2.0, reason="slipped"):
+        err = {"rotation_deg": rot, "translation_mm": 3.0, "add_mm": 3.0, "adds_mm": 2.0, "region_add_mm": off,
+               "region_adds_mm": off}
+        return {"grasp": grasp, "success_baseline": base, "success_contact": False, "success_true_pose": true,
+                "baseline": err, "contact": err, "reason_baseline": reason, "reason_contact": reason,
+                "seconds_baseline": 1.0, "hypothesis": 0}
+
+    assert failure_cause(row(base=True), "baseline") is None
+    assert failure_cause(row(grasp=None), "baseline") == "no reachable grasp"
+    assert failure_cause(row(true=False, off=50.0), "baseline") == "fails at the true pose"  # the scene first
+    assert failure_cause(row(rot=178.0, off=25.0), "baseline") == "off at the contacts, turned"
+    assert failure_cause(row(rot=4.0, off=25.0), "baseline") == "off at the contacts, slid"
+    assert failure_cause(row(off=4.0, reason="pushed off"), "contact") == "near, but pushed off"
+    s = summarise_pose([row(base=True), row(rot=178.0, off=25.0), row(rot=170.0, off=30.0), row(off=1.0)])
+    assert s["failure_causes"]["baseline"] == {"off at the contacts, turned": 2, "near, but slipped": 1}
+    assert sum(s["failure_causes"]["contact"].values()) == 4  # every failed with-contact pick, once
+    assert s["baseline"]["region_adds_mm_median"] == pytest.approx(13.5)  # of 2, 25, 30, 1
+
+
+def test_the_contact_region_error_is_where_the_hand_touches():
+    from ngmodel.pose import contact_region, pose_errors
+
+    pts = np.array([[0.05, 0, 0], [-0.05, 0, 0], [0, 0.05, 0], [0, -0.05, 0]], float)
+    phi = np.array([1.0, 0.0, 0.0, 0.0])
+    region = contact_region(phi, least=1)
+    assert region.tolist() == [True, False, False, False]
+    assert contact_region(np.zeros(4), least=2).sum() == 2  # a light touch still has a region
+    T = np.eye(4)
+    T[:3, 3] = [0.0, 0.0, 0.01]  # 1 cm up
+    e = pose_errors(T, np.eye(4), pts, np.zeros(3), region)
+    assert e["region_add_mm"] == pytest.approx(10.0) and e["region_adds_mm"] == pytest.approx(10.0)
+    half = np.diag([-1.0, -1.0, 1.0, 1.0])  # a half-turn twin: the region lands on the opposite point
+    e = pose_errors(half, np.eye(4), pts, np.zeros(3), region)
+    assert e["region_add_mm"] == pytest.approx(100.0) and e["region_adds_mm"] == pytest.approx(0.0)
+    assert "region_add_mm" not in pose_errors(T, np.eye(4), pts, np.zeros(3))
 
 
 def test_the_pose_figure_shows_failed_picks_first():

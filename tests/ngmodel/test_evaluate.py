@@ -55,11 +55,18 @@ def test_joined_table_over_evaluations(smoke_run, tmp_path):
     md = join_tables([a, tmp_path / "sweep"], tmp_path / "joined").read_text()
     assert "| cracker_box (ours, test) |" in md and "| soup_can (ours, test) |" in md
     assert "| cracker_box (paper) | 1.33 |" in md and "soup_can (paper)" not in md
-    assert (tmp_path / "joined" / "table.csv").read_text().count("\n") == 1 + 4 + 3  # header; test, exact SDF, (paper), train
+    # header; per object test, exact SDF, (paper), train; the means of test, exact SDF, paper (of 1), train
+    assert (tmp_path / "joined" / "table.csv").read_text().count("\n") == 1 + 4 + 3 + 4
+    assert "| mean of 2 (ours, test) |" in md and "| mean of 1 (paper) | 1.33 |" in md
+    ours, exact = r["test"], r["oracle"]
+    line = next(x for x in md.splitlines() if x.startswith("| soup_can | ") and "x" in x)  # the targets table
+    ratio = ours["cd_object"] / exact["cd_object"]
+    assert (f"| {ratio:.2f}x |" in line) == (ratio <= 1.5), line  # a miss is bold, with its excess
+    assert "cells meet their target" in md and "K = 10" in md and "### Decoded contacts" in md
     from tests.conftest import run_json, run_script
 
     doc, _ = run_json("ngmodel", "table", str(a), str(tmp_path / "sweep"), f"out={tmp_path / 'j3'}", "--json")
-    assert len(doc["table1"]) == 7 and doc["table1"][0]["row"].startswith("cracker_box")
+    assert len(doc["table1"]) == 11 and doc["table1"][0]["row"].startswith("cracker_box")
     proc = run_script("ngmodel", "table", str(tmp_path / "nowhere"), f"out={tmp_path / 'j4'}", "--json")
     assert proc.returncode == 2 and proc.stdout == "" and "nowhere" in proc.stderr
     (tmp_path / "empty").mkdir()
