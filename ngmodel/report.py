@@ -540,8 +540,8 @@ def pose_markdown(results: dict) -> str:
 
 def _pooled_cause_lines(pose: list[dict]) -> list[str]:
     """Failed picks by cause per estimator, summed over the objects: one column per (estimator, pose)."""
-    groups = [(est, rows) for est, rows in _by_estimator(pose) if any(r.get("failure_causes") for r in rows)]
-    if not groups:
+    groups = [(est, rows) for est, rows in _by_estimator(pose) if any(r.get("failure_causes") is not None for r in rows)]
+    if not any(r.get("failure_causes") for _, rows in groups for r in rows):
         return []
     sums: dict[tuple[str, str], dict[str, int]] = {}
     for est, rows in groups:
