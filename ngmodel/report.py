@@ -394,7 +394,7 @@ def contacts_markdown(evals: list[tuple[str, dict]]) -> str:
     md = ["", "### Decoded contacts", "",
           f"Object points within {1e3 * cfg.get('contact_m', 0.005):.0f} mm of the decoded hand surface, against the "
           f"true contacts matched within {1e3 * cfg.get('contact_radius_m', 0.01):.0f} mm; pooled over the objects "
-          "by test scenes.", "",
+          "by test scenes (a precision over the objects where some contact was decoded).", "",
           "| hand | precision, nearest training grasp | recall, nearest | precision, own grasp | recall, own | scenes |",
           "|---|---|---|---|---|---|"]
     for h in [h for h in HANDS_ORDER if h in per_hand] + sorted(set(per_hand) - set(HANDS_ORDER)):
@@ -587,8 +587,9 @@ POSE_COLUMNS = [("trials", "trials"), ("success_baseline", "baseline"), ("succes
 
 
 def _pooled(rows: list[dict], key: str, weight: str) -> float:
-    """Weighted mean of ``key`` over rows (weights ``weight``), NaN where no row has it."""
-    pairs = [(r[key], r[weight]) for r in rows if r.get(key) is not None and r.get(weight)]
+    """Weighted mean of ``key`` over rows (weights ``weight``), skipping rows where it is missing or NaN
+    (e.g. a precision where nothing was decoded); NaN where no row has it."""
+    pairs = [(r[key], r[weight]) for r in rows if r.get(key) is not None and r[key] == r[key] and r.get(weight)]
     w = sum(n for _, n in pairs)
     return sum(v * n for v, n in pairs) / w if w else float("nan")
 

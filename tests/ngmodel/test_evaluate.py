@@ -277,3 +277,22 @@ def test_rescoring_saved_codes_and_the_paper_defaults(smoke_run, tmp_path):
     torch.save(saved, tmp_path / "short.pt")
     with pytest.raises(NgModelError, match="not this split's"):
         evaluate(_conf(smoke_run, out=str(tmp_path / "c"), figures=False, codes=str(tmp_path / "short.pt")))
+
+
+def test_joined_contacts_and_targets_pool_what_is_defined():
+    """A hand with nothing decoded on one object (precision NaN) pools the precision over the others;
+    a target is met up to its bound and missed beyond it, by the excess shown."""
+    from ngmodel.report import contacts_markdown, targets_markdown
+
+    def ev(prec, cd_hand):
+        c = {"precision_nearest": prec, "recall_nearest": 0.5, "precision_own": prec, "recall_own": 0.5, "scenes": 2}
+        row = {"cd_object": 1.5, **{f"cd_{h}": cd_hand for h in ("fetch", "panda", "barrett", "allegro", "human")},
+               "near_z": 0.76, "near_gt": 0.8}
+        return {"contacts": {"fetch": c}, "test": row, "oracle": {k: 1.0 for k in row if k.startswith("cd_")},
+                "config": {"contact_m": 0.005, "contact_radius_m": 0.01}}
+
+    md = contacts_markdown([("a", ev(float("nan"), 2.0)), ("b", ev(0.6, 3.0))])
+    assert "| fetch | 0.60 | 0.50 | 0.60 | 0.50 | 4 |" in md
+    md = targets_markdown([("a", ev(0.6, 2.0)), ("b", ev(0.6, 3.0))])
+    assert "| a | 1.50x | 2.00x | 2.00x | 2.00x | 2.00x | 2.00x | 0.95 |" in md  # every bound is met
+    assert "| b | 1.50x | **3.00x (+1.00)** |" in md and "9 of 14 cells meet their target" in md  # b misses its five hands
