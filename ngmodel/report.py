@@ -538,6 +538,39 @@ def pose_markdown(results: dict) -> str:
     return "\n".join(md) + "\n"
 
 
+def _reach_figures(trials: list[dict]) -> dict:
+    """Per pose run: the trials whose baseline left no reachable grasp, with the median rotation error
+    and ADD-S of their baseline (a half-turn twin reads ~180 degrees at a small ADD-S), and the picks
+    held among the trials that had a grasp."""
+    import numpy as np
+
+    if not trials:  # a summary without its trials: nothing to say
+        return {}
+    none = [t for t in trials if t.get("grasp") is None and "baseline" in t]
+    some = [t for t in trials if t.get("grasp") is not None]
+    return {"no_grasp": len(none),
+            "no_grasp_rotation_deg_median": float(np.median([t["baseline"]["rotation_deg"] for t in none])) if none else None,
+            "no_grasp_adds_mm_median": float(np.median([t["baseline"]["adds_mm"] for t in none])) if none else None,
+            "with_grasp": len(some), "held_baseline_with_grasp": sum(bool(t.get("success_baseline")) for t in some),
+            "held_contact_with_grasp": sum(bool(t.get("success_contact")) for t in some)}
+
+
+def _reach_lines(pose: list[dict]) -> list[str]:
+    """Markdown: per (object, estimator) the trials left without a reachable grasp and how far off
+    their baseline was, and the picks held where a grasp was reachable."""
+    rows = [r for r in pose if r.get("no_grasp") is not None]
+    if not rows:
+        return []
+    return (["", "Trials whose baseline left no reachable grasp (the median rotation error and ADD-S of those "
+             "baselines), and picks held among the trials with a grasp:", "",
+             "| object | estimator | trials | no reachable grasp | their rot. err. (deg) | their ADD-S (mm) | "
+             "held, baseline | held, with contact |", "|---" * 8 + "|"]
+            + [f"| {r['label']} | {r['estimator']} | {r['trials']} | {r['no_grasp']} | "
+               f"{_fmt(r['no_grasp_rotation_deg_median'])} | {_fmt(r['no_grasp_adds_mm_median'])} | "
+               f"{r['held_baseline_with_grasp']} / {r['with_grasp']} | {r['held_contact_with_grasp']} / {r['with_grasp']} |"
+               for est, group in _by_estimator(rows) for r in group])
+
+
 def _pooled_cause_lines(pose: list[dict]) -> list[str]:
     """Failed picks by cause per estimator, summed over the objects: one column per (estimator, pose)."""
     groups = [(est, rows) for est, rows in _by_estimator(pose) if any(r.get("failure_causes") is not None for r in rows)]
@@ -626,6 +659,7 @@ def downstream_rows(results_files: list[Path], labels: list[str] | None = None
             for m in ("rotation_deg_median", "translation_mm_median", "adds_mm_median", "region_adds_mm_median"):
                 row[m] = (s.get("baseline", {}).get(m), s.get("contact", {}).get(m))
             row["failure_causes"] = s.get("failure_causes")
+            row.update(_reach_figures(p.get("trials") or []))
             pose.append(row)
         if (folder / "transfer.json").exists():
             t = read_json_file(folder / "transfer.json", "the results of `ngmodel transfer`")
@@ -710,7 +744,7 @@ def downstream_markdown(pose: list[dict], transfer: list[dict]) -> str:
             md.append(f"| {_all_objects(rows)} | {est} | {sum(r['trials'] for r in rows)} | "
                       + " | ".join([*(_fmt(v) for v in pooled), *[""] * (len(POSE_COLUMNS) - 4),
                                     _mcnemar_cell(_pooled_mcnemar(rows))]) + " |")
-        md += _pooled_cause_lines(pose)
+        md += _pooled_cause_lines(pose) + _reach_lines(pose)
     if transfer:
         md += ["", "## Human -> Fetch transfer per object", "",
                "Top-1 contact-map similarity of the transferred grasp, the oracle's, their ratio, and execution "

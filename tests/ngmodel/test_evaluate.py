@@ -296,3 +296,17 @@ def test_joined_contacts_and_targets_pool_what_is_defined():
     md = targets_markdown([("a", ev(0.6, 2.0)), ("b", ev(0.6, 3.0))])
     assert "| a | 1.50x | 2.00x | 2.00x | 2.00x | 2.00x | 2.00x | 0.95 |" in md  # every bound is met
     assert "| b | 1.50x | **3.00x (+1.00)** |" in md and "9 of 14 cells meet their target" in md  # b misses its five hands
+
+
+def test_the_reach_figures_name_the_twins_that_leave_no_grasp():
+    from ngmodel.report import _reach_figures
+
+    def t(grasp, rot, adds, ok):
+        return {"grasp": grasp, "baseline": {"rotation_deg": rot, "adds_mm": adds}, "success_baseline": ok,
+                "success_contact": ok}
+
+    f = _reach_figures([t(None, 179.0, 2.0, False), t(None, 177.0, 4.0, False), t(3, 1.0, 1.0, True),
+                        t(4, 2.0, 1.5, False)])
+    assert (f["no_grasp"], f["no_grasp_rotation_deg_median"], f["no_grasp_adds_mm_median"]) == (2, 178.0, 3.0)
+    assert (f["held_baseline_with_grasp"], f["with_grasp"]) == (1, 2)
+    assert _reach_figures([]) == {}  # a summary without its trials: no row
