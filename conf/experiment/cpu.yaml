@@ -12,7 +12,7 @@ data:
   scenes_per_batch: 16
   # deviation (docs/training.md, "Deviations"): a quarter of each scene's samples from free space,
   # outside both surfaces by 0.05; the paper's draw leaves the hand's zero level set unconstrained
-  # away from the surfaces, and the hands come out as blobs (docs/results.md, "The hand channel")
+  # away from the surfaces, and the hands come out as blobs (docs/notes/2026-12-25-learned-half-dv16.md, "The hand channel")
   far_share: 0.25
 loss:
   # deviations from the paper (docs/training.md, "Deviations"):
