@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import logging
 import time
+from collections import Counter
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -872,8 +873,9 @@ def run_pose(conf: PoseRunConf) -> dict:
             eye = -cloud.extrinsics[:3, :3].T @ cloud.extrinsics[:3, 3]  # camera position (world)
             est = _estimate(ctx, module, obj, cloud.points, eye, conf, [conf.seed, k])
             base, g, refined, matched = est.base, est.g, est.refined, est.matched
+            region = contact_region(ctx.phi[g]) if g is not None else None  # where the executed grasp touches
             row = {"trial": k, "points": len(cloud.points), "baseline": pose_errors(base.T_world_object, T_true,
-                                                                                      points_m, ctx.centre),
+                                                                                      points_m, ctx.centre, region),
                    **est.record(), "baseline_runs": base.runs, "seconds_baseline": est.seconds["baseline"],
                    "T_true": T_true.tolist(), "T_baseline": base.T_world_object.tolist()}
             # the oracle: the same rule with a perfect pose (for a symmetric object the estimate may be
@@ -890,8 +892,6 @@ def run_pose(conf: PoseRunConf) -> dict:
                 trials.append(row)
                 drawn.append((k, cloud.points, T_true, base.T_world_object, None))
                 continue
-            region = contact_region(ctx.phi[g])  # where the executed grasp touches the object
-            row["baseline"] = pose_errors(base.T_world_object, T_true, points_m, ctx.centre, region)
             row.update(grasp=int(ctx.store_idx[g]), contact_points=len(matched), seconds_contact=est.seconds["contact"],
                        contact_kept=refined.contact_kept,
                        contact=pose_errors(refined.T_world_object, T_true, points_m, ctx.centre, region),
@@ -976,13 +976,8 @@ def summarise_pose(trials: list[dict]) -> dict:
             for m in ("region_add_mm", "region_adds_mm"):  # at the executed grasp's contact region
                 if len(a.get(m, ())):
                     out[key][f"{m}_median"] = float(np.median(a[m]))
-    causes: dict[str, dict[str, int]] = {}
-    for key in ("baseline", "contact"):
-        for t in trials:
-            c = failure_cause(t, key)
-            if c is not None:
-                causes.setdefault(key, {})[c] = causes.setdefault(key, {}).get(c, 0) + 1
-    out["failure_causes"] = {k: dict(sorted(v.items(), key=lambda kv: (-kv[1], kv[0]))) for k, v in causes.items()}
+    causes = {key: Counter(c for t in trials if (c := failure_cause(t, key)) is not None) for key in ("baseline", "contact")}
+    out["failure_causes"] = {k: dict(sorted(v.items(), key=lambda kv: (-kv[1], kv[0]))) for k, v in causes.items() if v}
     reach = [t for t in trials if t["grasp"] is not None]
     # trials executed through a kept twin, and through a fallback twin (PoseRunConf.twin_fallback)
     out["twin_used"] = sum(t.get("hypothesis", 0) > 0 and not t.get("fallback", False) for t in trials)

@@ -336,7 +336,7 @@ def targets_markdown(evals: list[tuple[str, dict]]) -> str:
           f"Ours (test) over the exact-SDF row: object within {OBJECT_CD_TARGET}x, each hand within "
           f"{HAND_CD_TARGET}x; Near Z at least {NEAR_Z_TARGET} x Near GT. A miss is in bold, with how far beyond "
           "the target it is.", "",
-          "| object | CD obj | " + " | ".join(h.capitalize() if h != "human" else "Human" for h in HANDS_ORDER)
+          "| object | CD obj | " + " | ".join(h.capitalize() for h in HANDS_ORDER)
           + " | Near Z / Near GT |", "|---" * (len(HANDS_ORDER) + 3) + "|"]
     met = total = 0
     for label, r in evals:
@@ -368,7 +368,7 @@ def retrieval_markdown(evals: list[tuple[str, dict]]) -> str:
           "training grasps.", "", "| object | " + " | ".join(f"K = {k}" for k in ks) + " |", "|---" * (len(ks) + 1) + "|"]
 
     def cell(ret: dict, k: int) -> str:
-        v = ret.get(str(k)) or ret.get(k) or {}
+        v = ret.get(str(k)) or {}
         return " / ".join(_fmt(v.get(x)) for x in keys)
 
     for label, r in evals:
@@ -571,36 +571,34 @@ def _reach_lines(pose: list[dict]) -> list[str]:
                for est, group in _by_estimator(rows) for r in group])
 
 
+def _cause_table(columns: list[tuple[str, dict[str, int]]]) -> list[str]:
+    """Markdown rows of failed picks by cause, one column per (header, {cause: count}), the most
+    frequent cause first."""
+    names = sorted({c for _, d in columns for c in d}, key=lambda c: (-sum(d.get(c, 0) for _, d in columns), c))
+    return (["| cause | " + " | ".join(h for h, _ in columns) + " |", "|---" * (len(columns) + 1) + "|"]
+            + [f"| {c} | " + " | ".join(str(d.get(c, 0)) for _, d in columns) + " |" for c in names])
+
+
 def _pooled_cause_lines(pose: list[dict]) -> list[str]:
     """Failed picks by cause per estimator, summed over the objects: one column per (estimator, pose)."""
     groups = [(est, rows) for est, rows in _by_estimator(pose) if any(r.get("failure_causes") is not None for r in rows)]
     if not any(r.get("failure_causes") for _, rows in groups for r in rows):
         return []
-    sums: dict[tuple[str, str], dict[str, int]] = {}
-    for est, rows in groups:
-        for key in ("baseline", "contact"):
-            d = sums.setdefault((est, key), {})
-            for r in rows:
-                for c, n in ((r.get("failure_causes") or {}).get(key) or {}).items():
-                    d[c] = d.get(c, 0) + n
-    names = sorted({c for d in sums.values() for c in d}, key=lambda c: (-sum(d.get(c, 0) for d in sums.values()), c))
-    cols = [(est, key) for est, _ in groups for key in ("baseline", "contact")]
+    from collections import Counter
+
+    columns = [(f"{est}, {'base' if key == 'baseline' else 'contact'}",
+                sum((Counter((r.get("failure_causes") or {}).get(key) or {}) for r in rows), Counter()))
+               for est, rows in groups for key in ("baseline", "contact")]
     return (["", "Failed picks by cause, all objects (ngmodel.downstream.failure_cause; columns: estimator, "
-             "baseline / with contact):", "",
-             "| cause | " + " | ".join(f"{est}, {'base' if key == 'baseline' else 'contact'}" for est, key in cols) + " |",
-             "|---" * (len(cols) + 1) + "|"]
-            + [f"| {c} | " + " | ".join(str(sums[col].get(c, 0)) for col in cols) + " |" for c in names])
+             "baseline / with contact):", ""] + _cause_table(columns))
 
 
 def _cause_lines(causes: dict | None) -> list[str]:
     """Markdown table of failed picks by cause (ngmodel.downstream.failure_cause), baseline and with contact."""
     if not causes:
         return []
-    names = sorted({c for v in causes.values() for c in v},
-                   key=lambda c: (-sum(v.get(c, 0) for v in causes.values()), c))
-    return (["", "Failed picks by cause (ngmodel.downstream.failure_cause):", "",
-             "| cause | baseline | with contact |", "|---|---|---|"]
-            + [f"| {c} | {causes.get('baseline', {}).get(c, 0)} | {causes.get('contact', {}).get(c, 0)} |" for c in names])
+    return (["", "Failed picks by cause (ngmodel.downstream.failure_cause):", ""]
+            + _cause_table([("baseline", causes.get("baseline", {})), ("with contact", causes.get("contact", {}))]))
 
 
 def refresh_index(folder: Path) -> Path:
